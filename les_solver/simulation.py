@@ -1,0 +1,396 @@
+"""`Simulation`: the LES time loop behind one object.
+
+The prognostic state is the horizontal transform of the velocity, (B, nx, ny//2+1, nz) complex
+for u, v (centres) and w (faces). Each Runge-Kutta stage builds the momentum fluxes in
+physical space (advection in divergence form + SGS/viscous stresses + wall stress), transforms
+them together with the body forces, takes their divergence spectrally in x, y and by staggered
+differences in z, advances, dealiases and projects. See `les_solver/README.md`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+import les_solver
+from les_solver.config import CaseConfig
+from les_solver.grid import Grid
+from les_solver.operators import HorizontalSpectral, c2f, ddz_c2f, ddz_f2c, f2c
+from les_solver.physics.base import FlowState, ForcingTerm
+from les_solver.physics.forcing import MeanPressureGradient
+from les_solver.physics.inflow import Fringe, InflowTarget, PlaneSequence, UniformTarget
+from les_solver.physics.sgs import make_sgs
+from les_solver.physics.wall import make_wall
+from les_solver.pressure import PressureProjection
+from les_solver.time_stepping import SCHEMES
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot go on (non-finite values, CFL above the limit)."""
+
+
+def grid_from_config(
+    config: CaseConfig, *, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64
+) -> Grid:
+    """The grid of a case."""
+    d, g = config.domain, config.grid
+    return Grid(
+        nx=g.nx,
+        ny=g.ny,
+        nz=g.nz,
+        lx=d.lx,
+        ly=d.ly,
+        lz=d.lz,
+        device=torch.device(device),
+        dtype=dtype,
+    )
+
+
+class Simulation:
+    """An LES run of one case.
+
+    Besides `forcings` (e.g. turbines), the simulation adds the forcings its config asks for:
+    the mean pressure gradient (`config.pressure_gradient`) and, for uniform or precursor
+    inflow, the fringe region (appended last, after the caller's forcings).
+
+    Args:
+        config: the case.
+        forcings: extra body forces, evaluated in order at every stage.
+        device: torch device.
+        dtype: float64 (validation) or float32 (speed).
+        comm: MPI communicator (one rank only for now; the decomposition is the next issue).
+        batch: number of independent flows B advanced together (e.g. yaw sets).
+        inflow_target: target of the fringe; by default from `config.inflow` (for "precursor"
+            the cached precursor planes, see `les_solver.precursor`).
+        initial: initial physical velocities (u, v, w) broadcastable to (B, nx, ny, nz);
+            by default uniform `inflow.speed` (uniform inflow), the precursor's field
+            (precursor inflow) or a perturbed log law (periodic ABL).
+    """
+
+    def __init__(
+        self,
+        config: CaseConfig,
+        forcings: Sequence[ForcingTerm] = (),
+        *,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float64,
+        comm: Any = None,
+        batch: int = 1,
+        inflow_target: InflowTarget | None = None,
+        initial: tuple[Tensor, Tensor, Tensor] | None = None,
+    ) -> None:
+        if comm is not None and comm.Get_size() > 1:
+            raise NotImplementedError(
+                f"Simulation runs on one rank for now; got a communicator of {comm.Get_size()} "
+                "ranks (domain decomposition is the MPI issue)"
+            )
+        if batch < 1:
+            raise ValueError(f"batch must be >= 1, got {batch}")
+        self.config = config
+        self.comm = comm
+        self.batch = batch
+        self.grid = grid = grid_from_config(config, device=device, dtype=dtype)
+        self.spectral = HorizontalSpectral(grid)
+        self.projection = PressureProjection(grid, self.spectral)
+        self.scheme = SCHEMES[config.time.scheme]
+        physics = config.physics
+        self.sgs = make_sgs(grid, physics)
+        self.wall = make_wall(grid, physics)
+        self.nu = physics.nu
+        self.forcings: list[ForcingTerm] = list(forcings)
+        if config.pressure_gradient:
+            self.forcings.append(MeanPressureGradient(physics))
+        self.precursor_initial: tuple[Tensor, Tensor, Tensor] | None = None
+        if config.inflow.kind != "periodic":
+            if inflow_target is None:
+                inflow_target = self._default_target()
+            self.forcings.append(Fringe(grid, config.inflow, inflow_target))
+        self.inflow_target = inflow_target
+        self.t = 0.0
+        self.steps = 0
+        self.dt = config.time.dt if config.time.dt is not None else float("nan")
+        self.cfl = 0.0
+        self._uh, self._vh, self._wh = self._initial_state(initial)
+        self._physical: tuple[Tensor, Tensor, Tensor] | None = None
+
+    # ----------------------------------------------------------------- set-up
+    def _default_target(self) -> InflowTarget:
+        inflow = self.config.inflow
+        if inflow.kind == "uniform":
+            return UniformTarget(self.grid, inflow.speed)
+        from les_solver.precursor import ensure_precursor
+
+        record = ensure_precursor(self.config)
+        self.precursor_initial = record.initial_field(self.grid)
+        return PlaneSequence(record.times, record.planes, self.grid)
+
+    def _initial_state(
+        self, initial: tuple[Tensor, Tensor, Tensor] | None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        g = self.grid
+        if initial is None and self.precursor_initial is not None:
+            initial = self.precursor_initial
+        if initial is None:
+            initial = self._default_initial()
+        shape = (self.batch, *g.shape)
+        u, v, w = (
+            torch.as_tensor(f, dtype=g.dtype, device=g.device).expand(shape) for f in initial
+        )
+        w = w.clone()
+        w[..., 0] = 0.0
+        sp = self.spectral
+        return self.projection.project(sp.forward(u), sp.forward(v), sp.forward(w))
+
+    def _default_initial(self) -> tuple[Tensor, Tensor, Tensor]:
+        g, physics = self.grid, self.config.physics
+        if self.config.inflow.kind != "periodic":
+            return (
+                torch.full((1, 1, 1, 1), self.config.inflow.speed),
+                torch.zeros(1),
+                torch.zeros(1),
+            )
+        return log_law_initial(g, physics, seed=self.config.inflow.precursor.seed, batch=self.batch)
+
+    # ----------------------------------------------------------------- state
+    @property
+    def state(self) -> FlowState:
+        """The physical-space velocity and the grid at the current time."""
+        u, v, w = self._velocity()
+        return FlowState(u=u, v=v, w=w, grid=self.grid, t=self.t)
+
+    def _velocity(self) -> tuple[Tensor, Tensor, Tensor]:
+        if self._physical is None:
+            stacked = self.spectral.inverse(torch.stack((self._uh, self._vh, self._wh)))
+            self._physical = (stacked[0], stacked[1], stacked[2])
+        return self._physical
+
+    def spectral_state(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Transforms (uh, vh, wh) of the velocity, each (B, nx, ny//2+1, nz)."""
+        return self._uh, self._vh, self._wh
+
+    def divergence(self) -> Tensor:
+        """Discrete divergence of the current velocity [1/s] at the centres, (B, nx, ny, nz)."""
+        return self.spectral.inverse(self.projection.divergence(self._uh, self._vh, self._wh))
+
+    # ----------------------------------------------------------------- right-hand side
+    def _rhs(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        """Momentum tendencies (transforms) from the physical velocities at time t."""
+        sp, dz = self.spectral, self.grid.dz
+        uf, vf, wc = c2f(u), c2f(v), f2c(w)
+        flux_uu, flux_uv, flux_vv = u * u, u * v, v * v
+        flux_uw, flux_vw, flux_ww = uf * w, vf * w, wc * wc
+        if self.sgs is not None or self.nu > 0:
+            s11, s22, s12, s33, s13, s23 = self._strain(u, v, w)
+            nu_c = self.nu
+            if self.sgs is not None:
+                s13_0 = s13.clone()
+                s23_0 = s23.clone()
+                s13_0[..., 0] = s13[..., 1]  # the wall face has no resolved gradient: copy
+                s23_0[..., 0] = s23[..., 1]
+                shear = f2c(s13_0 * s13_0) + f2c(s23_0 * s23_0)
+                magnitude = torch.sqrt(
+                    2.0 * (s11 * s11 + s22 * s22 + s33 * s33) + 4.0 * (s12 * s12 + shear)
+                )
+                nu_c = self.sgs(magnitude) + self.nu
+            nu_f = c2f(nu_c) if isinstance(nu_c, Tensor) else nu_c
+            flux_uu = flux_uu - 2.0 * nu_c * s11
+            flux_vv = flux_vv - 2.0 * nu_c * s22
+            flux_uv = flux_uv - 2.0 * nu_c * s12
+            flux_ww = flux_ww - 2.0 * nu_c * s33
+            flux_uw = flux_uw - 2.0 * nu_f * s13
+            flux_vw = flux_vw - 2.0 * nu_f * s23
+        tau_xz, tau_yz = self.wall(u[..., 0], v[..., 0])
+        flux_uw[..., 0] = tau_xz
+        flux_vw[..., 0] = tau_yz
+        fx, fy, fz = self._forcing(u, v, w, t)
+        shape = u.shape
+        physical = torch.stack(
+            (
+                flux_uu,
+                flux_uv,
+                flux_vv,
+                flux_uw,
+                flux_vw,
+                flux_ww,
+                fx.expand(shape),
+                fy.expand(shape),
+                fz.expand(shape),
+            )
+        )
+        hat = sp.forward(physical)
+        uu, uv, vv, uw, vw, ww, fxh, fyh, fzh = hat.unbind(0)
+        nu_h = fxh - sp.ddx(uu) - sp.ddy(uv) - ddz_f2c(uw, dz)
+        nv_h = fyh - sp.ddx(uv) - sp.ddy(vv) - ddz_f2c(vw, dz)
+        nw_h = fzh - sp.ddx(uw) - sp.ddy(vw) - ddz_c2f(ww, dz)
+        nw_h[..., 0] = 0.0  # w stays zero at the wall
+        return sp.dealias(nu_h), sp.dealias(nv_h), sp.dealias(nw_h)
+
+    def _strain(self, u: Tensor, v: Tensor, w: Tensor) -> tuple[Tensor, ...]:
+        """Strain-rate components [1/s]: S11, S22, S12, S33 at the centres, S13, S23 at faces."""
+        sp, dz = self.spectral, self.grid.dz
+        uh, vh, wh = self._stage_hat
+        grads = sp.inverse(
+            torch.stack(
+                (sp.ddx(uh), sp.ddy(vh), 0.5 * (sp.ddy(uh) + sp.ddx(vh)), sp.ddx(wh), sp.ddy(wh))
+            )
+        )
+        s11, s22, s12, dwdx, dwdy = grads.unbind(0)
+        s33 = ddz_f2c(w, dz)
+        s13 = 0.5 * (ddz_c2f(u, dz) + dwdx)
+        s23 = 0.5 * (ddz_c2f(v, dz) + dwdy)
+        return s11, s22, s12, s33, s13, s23
+
+    def _forcing(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        state = FlowState(u=u, v=v, w=w, grid=self.grid, t=t)
+        zero = torch.zeros((1, 1, 1, 1), dtype=u.dtype, device=u.device)
+        fx, fy, fz = zero, zero, zero
+        for forcing in self.forcings:
+            ax, ay, az = forcing(state, t)
+            fx, fy, fz = fx + ax, fy + ay, fz + az
+        return fx, fy, fz
+
+    # ----------------------------------------------------------------- time loop
+    def _time_step(self, u: Tensor, v: Tensor, w: Tensor) -> float:
+        g = self.grid
+        rate = (u.abs() / g.dx + v.abs() / g.dy + w.abs() / g.dz).amax()
+        rate = float(rate)
+        if not math.isfinite(rate):
+            raise SimulationError(
+                f"non-finite velocity at t = {self.t:.3f} s, step {self.steps}: the run diverged "
+                "(reduce time.dt or time.cfl, or refine the grid)"
+            )
+        time = self.config.time
+        if time.dt is not None:
+            dt = time.dt
+        else:
+            if rate == 0.0:
+                raise SimulationError("time.cfl needs a non-zero velocity; give time.dt instead")
+            dt = time.cfl / rate
+        self.cfl = rate * dt
+        if self.cfl > time.max_cfl:
+            raise SimulationError(
+                f"CFL number {self.cfl:.3f} exceeds time.max_cfl = {time.max_cfl} at t = "
+                f"{self.t:.3f} s, step {self.steps} (dt = {dt} s); reduce time.dt"
+            )
+        return dt
+
+    def step(self) -> None:
+        """Advance one time step (all stages of the scheme)."""
+        u, v, w = self._velocity()
+        dt = self._time_step(u, v, w)
+        sp = self.spectral
+        uh, vh, wh = self._uh, self._vh, self._wh
+        previous: tuple[Tensor, Tensor, Tensor] | None = None
+        t0 = self.t
+        for gamma, zeta, c in zip(self.scheme.gamma, self.scheme.zeta, self.scheme.c, strict=True):
+            self._stage_hat = (uh, vh, wh)
+            rhs = self._rhs(u, v, w, t0 + c * dt)
+            if previous is None:
+                uh, vh, wh = (x + (dt * gamma) * r for x, r in zip((uh, vh, wh), rhs, strict=True))
+            else:
+                uh, vh, wh = (
+                    x + (dt * gamma) * r + (dt * zeta) * p
+                    for x, r, p in zip((uh, vh, wh), rhs, previous, strict=True)
+                )
+            uh, vh, wh = self.projection.project(uh, vh, wh)
+            previous = rhs
+            stacked = sp.inverse(torch.stack((uh, vh, wh)))
+            u, v, w = stacked.unbind(0)
+        self._uh, self._vh, self._wh = uh, vh, wh
+        self._physical = (u, v, w)
+        self.t = t0 + dt
+        self.dt = dt
+        self.steps += 1
+
+    def run(self, t_end: float, callback: Callable[[Simulation], None] | None = None) -> None:
+        """Step until the simulated time reaches `t_end` [s]; `callback(self)` after each step.
+
+        With a fixed dt the loop stops at the first step that reaches t_end within 1e-9 dt.
+        """
+        while self.t < t_end - 1e-9 * (self.dt if math.isfinite(self.dt) else 1.0):
+            self.step()
+            if callback is not None:
+                callback(self)
+
+    # ----------------------------------------------------------------- checkpoints
+    def checkpoint(self, path: str | Path) -> Path:
+        """Write the state needed for a bitwise-identical continuation to `path` (torch file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "version": les_solver.__version__,
+            "config": self.config.to_dict(),
+            "batch": self.batch,
+            "dtype": str(self.grid.dtype),
+            "t": self.t,
+            "steps": self.steps,
+            "dt": self.dt,
+            "uh": self._uh.cpu(),
+            "vh": self._vh.cpu(),
+            "wh": self._wh.cpu(),
+        }
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def restart(
+        cls,
+        path: str | Path,
+        forcings: Sequence[ForcingTerm] = (),
+        *,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype | None = None,
+        comm: Any = None,
+        inflow_target: InflowTarget | None = None,
+    ) -> Simulation:
+        """Continue a run from `checkpoint(path)` (same config; forcings are passed again)."""
+        payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+        config = CaseConfig.from_dict(payload["config"])
+        saved_dtype = getattr(torch, payload["dtype"].removeprefix("torch."))
+        sim = cls(
+            config,
+            forcings,
+            device=device,
+            dtype=dtype or saved_dtype,
+            comm=comm,
+            batch=payload["batch"],
+            inflow_target=inflow_target,
+            initial=(torch.zeros(1), torch.zeros(1), torch.zeros(1)),
+        )
+        complex_dtype = sim.spectral.complex_dtype
+        sim._uh, sim._vh, sim._wh = (
+            payload[k].to(device=sim.grid.device, dtype=complex_dtype) for k in ("uh", "vh", "wh")
+        )
+        sim._physical = None
+        sim.t, sim.steps, sim.dt = payload["t"], payload["steps"], payload["dt"]
+        return sim
+
+
+def log_law_initial(
+    grid: Grid, physics: Any, *, seed: int, batch: int = 1, amplitude: float = 1.0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """A log-law mean profile with seeded random perturbations in the lower half.
+
+    Returns physical (u, v, w), each (batch, nx, ny, nz); perturbations of rms `amplitude`
+    times u* (before dealiasing and projection), tapered to zero above z = delta/2.
+    """
+    generator = torch.Generator(device="cpu").manual_seed(seed)
+    zc = grid.zc.cpu().to(torch.float64)
+    profile = (
+        physics.ustar / physics.kappa * torch.log(torch.clamp(zc, max=physics.delta) / physics.z0)
+    )
+    taper = torch.clamp(1.0 - zc / (0.5 * physics.delta), min=0.0)
+    shape = (batch, *grid.shape)
+    noise = [torch.randn(shape, generator=generator, dtype=torch.float64) for _ in range(3)]
+    scale = amplitude * physics.ustar * taper.view(1, 1, 1, -1)
+    u = profile.view(1, 1, 1, -1) + scale * noise[0]
+    v = scale * noise[1]
+    w = scale * noise[2]
+    return tuple(f.to(device=grid.device, dtype=grid.dtype) for f in (u, v, w))  # type: ignore[return-value]
