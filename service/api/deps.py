@@ -1,0 +1,57 @@
+"""Request dependencies: the database session that owns the request's transaction.
+
+The session commits when the endpoint returns and rolls back when it raises. Work that must
+only happen once the rows are durable (sending Celery messages) is registered with
+:func:`after_commit` and runs right after the commit succeeds, before the answer is sent: a
+worker woken by the message always finds the rows, and a failed commit sends nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session
+
+from service.settings import Settings
+
+logger = logging.getLogger(__name__)
+_AFTER_COMMIT = "mfbo_after_commit"
+
+
+def after_commit(session: Session, action: Callable[[], object]) -> None:
+    """Run ``action()`` once the session's transaction has committed (never on rollback)."""
+    session.info.setdefault(_AFTER_COMMIT, []).append(action)
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    """One session per request: commit on success, roll back on error, then run after-commit."""
+    session: Session = request.app.state.sessionmaker()
+    try:
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        session.info.pop(_AFTER_COMMIT, None)
+        raise
+    finally:
+        actions = session.info.pop(_AFTER_COMMIT, [])
+        session.close()
+    for action in actions:
+        try:
+            action()
+        except Exception:  # the rows are durable: the scheduler's reconcile pass re-sends
+            logger.exception("after-commit action %r failed; reconcile will retry it", action)
+
+
+def get_settings_dep(request: Request) -> Settings:
+    """The settings the app was created with."""
+    return request.app.state.settings
+
+
+# ``scope="function"``: the commit happens before the response is sent, so an answer of 2xx
+# always means the rows are stored.
+SessionDep = Annotated[Session, Depends(get_db, scope="function")]
+SettingsDep = Annotated[Settings, Depends(get_settings_dep)]

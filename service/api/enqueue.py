@@ -1,0 +1,25 @@
+"""Wake the workers once a request's rows are committed (called through ``after_commit``).
+
+The broker only wakes workers; the database holds the state. If sending fails, the
+scheduler's reconcile pass re-sends what is still queued.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+
+def enqueue_advance(study_id: int) -> None:
+    """Send ``study.advance(study_id)`` to the scheduler queue."""
+    from workers.dispatch import send_advance
+
+    send_advance(study_id)
+
+
+def enqueue_evaluations(evaluation_ids: Sequence[int]) -> None:
+    """Send new or re-queued evaluations to the queues of their fidelities."""
+    if not evaluation_ids:
+        return
+    from workers.dispatch import send_evaluations
+
+    send_evaluations(list(evaluation_ids))

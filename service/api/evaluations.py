@@ -1,0 +1,132 @@
+"""Evaluations: read one, and the ask/tell endpoints of external evaluators.
+
+An external evaluator (an LES on someone's own cluster) claims the next queued evaluation of
+a fidelity with a lease, renews the lease with heartbeats while it computes, and reports a
+result or a failure. All of it goes through ``service.evaluations``, the same idempotent path
+the Celery workers use: a result is stored once, by the worker that holds the lease.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Response
+
+from service import evaluations
+from service.api.deps import SessionDep, after_commit
+from service.api.enqueue import enqueue_advance, enqueue_evaluations
+from service.api.errors import InvalidRequest, InvalidState, NotFound
+from service.api.studies import get_study
+from service.api.views import evaluation_out
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
+from service.schemas import (
+    ClaimRequest,
+    ErrorBody,
+    EvaluationOut,
+    FailureRequest,
+    HeartbeatRequest,
+    ResultRequest,
+)
+
+router = APIRouter(tags=["evaluations"])
+
+_ERRORS = {
+    404: {"model": ErrorBody, "description": "no such study or evaluation"},
+    409: {"model": ErrorBody, "description": "the evaluation's state does not allow this"},
+    422: {"model": ErrorBody, "description": "invalid input"},
+}
+
+
+def get_evaluation(session: SessionDep, evaluation_id: int) -> Evaluation:
+    """The evaluation with this id, or a 404 naming it."""
+    evaluation = session.get(Evaluation, evaluation_id)
+    if evaluation is None:
+        raise NotFound(
+            f"evaluation {evaluation_id} does not exist", [("evaluation_id", "unknown evaluation")]
+        )
+    return evaluation
+
+
+EvaluationDep = Annotated[Evaluation, Depends(get_evaluation)]
+
+
+@router.get("/evaluations/{evaluation_id}", response_model=EvaluationOut, responses=_ERRORS)
+def read_evaluation(evaluation: EvaluationDep) -> EvaluationOut:
+    """One evaluation: yaw, status, lease, powers, cost, error."""
+    return evaluation_out(evaluation, evaluation.study)
+
+
+@router.post(
+    "/studies/{study_id}/claims",
+    response_model=EvaluationOut,
+    status_code=201,
+    responses={**_ERRORS, 204: {"description": "nothing of this fidelity is queued right now"}},
+)
+def claim_evaluation(
+    body: ClaimRequest,
+    study: Annotated[Study, Depends(get_study)],
+    session: SessionDep,
+) -> EvaluationOut | Response:
+    """Lease the oldest queued evaluation of one fidelity (204 when none is queued now)."""
+    names = [f["name"] for f in study.spec["fidelities"]]
+    if body.fidelity not in names:
+        raise InvalidRequest(
+            f"study {study.id} has no fidelity {body.fidelity!r}; its fidelities are {names}",
+            [("fidelity", f"expected one of {names}")],
+        )
+    if study.status != StudyStatus.RUNNING:
+        raise InvalidState(
+            f"study {study.id} is {study.status}: only a running study hands out evaluations"
+        )
+    evaluation = evaluations.claim_next(
+        session, study.id, body.fidelity, body.worker, body.lease_s, external=True
+    )
+    if evaluation is None:
+        return Response(status_code=204)
+    return evaluation_out(evaluation, study)
+
+
+@router.post(
+    "/evaluations/{evaluation_id}/heartbeat", response_model=EvaluationOut, responses=_ERRORS
+)
+def heartbeat(
+    body: HeartbeatRequest, evaluation: EvaluationDep, session: SessionDep
+) -> EvaluationOut:
+    """Renew the lease of a running evaluation held by ``worker``."""
+    row = evaluations.heartbeat(session, evaluation.id, body.worker, body.lease_s)
+    return evaluation_out(row, row.study)
+
+
+@router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
+def post_result(
+    body: ResultRequest, evaluation: EvaluationDep, session: SessionDep
+) -> EvaluationOut:
+    """Store the result of a running evaluation, once; then the study takes its next step."""
+    row = evaluations.record_result(
+        session,
+        evaluation.id,
+        body.worker,
+        body.turbine_powers,
+        wall_time=body.wall_time,
+        core_seconds=body.core_seconds,
+        extra=body.extra,
+    )
+    study_id = row.study_id
+    after_commit(session, lambda: enqueue_advance(study_id))
+    return evaluation_out(row, row.study)
+
+
+@router.post(
+    "/evaluations/{evaluation_id}/failure", response_model=EvaluationOut, responses=_ERRORS
+)
+def post_failure(
+    body: FailureRequest, evaluation: EvaluationDep, session: SessionDep
+) -> EvaluationOut:
+    """Report a failed run: it is queued again while attempts are left, else marked failed."""
+    row = evaluations.record_failure(session, evaluation.id, body.worker, body.error)
+    evaluation_id, study_id = row.id, row.study_id
+    if row.status == EvaluationStatus.QUEUED:
+        after_commit(session, lambda: enqueue_evaluations([evaluation_id]))
+    else:
+        after_commit(session, lambda: enqueue_advance(study_id))
+    return evaluation_out(row, row.study)

@@ -1,0 +1,223 @@
+"""``/studies``: create, list, inspect, pause/resume/cancel, delete and export studies."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+import yaml
+from fastapi import APIRouter, Depends, Query, Request, Response
+from sqlalchemy import func, select
+
+from service import scheduler
+from service.api.deps import SessionDep, after_commit
+from service.api.enqueue import enqueue_evaluations
+from service.api.errors import InvalidRequest, InvalidState, NotFound
+from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
+from service.models import Evaluation, Study, StudyStatus
+from service.schemas import ErrorBody, EvaluationOut, StudyDetail, StudySummary
+from service.spec import SpecError, StudySpec, load_spec
+
+router = APIRouter(prefix="/studies", tags=["studies"])
+
+_ERRORS = {
+    404: {"model": ErrorBody, "description": "no such study"},
+    409: {"model": ErrorBody, "description": "the study's state does not allow this"},
+    422: {"model": ErrorBody, "description": "invalid input"},
+}
+_YAML_TYPES = ("application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml")
+MAX_SPEC_BYTES = 2_000_000
+
+
+async def read_spec(request: Request) -> StudySpec:
+    """The request body as a validated study spec (JSON, or YAML by its Content-Type).
+
+    Raises:
+        SpecError: the body is not a valid spec (one problem per path).
+        InvalidRequest: the body is empty, too large, or of an unsupported content type.
+    """
+    content_type = request.headers.get("content-type", "application/json").split(";")[0].strip()
+    body = await request.body()
+    if not body.strip():
+        raise InvalidRequest(
+            "empty request body: send the study spec as JSON (Content-Type: application/json) "
+            "or YAML (Content-Type: application/yaml)",
+            [("body", "required")],
+        )
+    if len(body) > MAX_SPEC_BYTES:
+        raise InvalidRequest(f"study spec is {len(body)} bytes, over the {MAX_SPEC_BYTES} limit")
+    text = body.decode("utf-8", errors="replace")
+    if content_type in _YAML_TYPES:
+        # Parsed here, not by load_spec: a one-line body must never be taken for a file path.
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise SpecError([("", f"body is not valid YAML: {exc}")]) from None
+        return _spec_from_data(data)
+    if content_type != "application/json":
+        raise InvalidRequest(
+            f"unsupported Content-Type {content_type!r}: expected application/json or "
+            "application/yaml",
+            [("headers.content-type", "expected application/json or application/yaml")],
+        )
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidRequest(
+            f"body is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
+            [("body", exc.msg)],
+        ) from None
+    return _spec_from_data(data)
+
+
+def _spec_from_data(data: object) -> StudySpec:
+    # Only a mapping goes to load_spec: a bare string there would be read as a file path.
+    if not isinstance(data, dict):
+        raise SpecError([("", f"expected a mapping of study fields, got {type(data).__name__}")])
+    return load_spec(data)
+
+
+SpecBody = Annotated[StudySpec, Depends(read_spec)]
+
+
+def get_study(session: SessionDep, study_id: int) -> Study:
+    """The study with this id, or a 404 naming it."""
+    study = session.get(Study, study_id)
+    if study is None:
+        raise NotFound(f"study {study_id} does not exist", [("study_id", "unknown study")])
+    return study
+
+
+def _evaluations(session: SessionDep, study_id: int, after: int = 0) -> list[Evaluation]:
+    return list(
+        session.scalars(
+            select(Evaluation)
+            .where(Evaluation.study_id == study_id, Evaluation.id > after)
+            .order_by(Evaluation.id)
+        )
+    )
+
+
+def _detail(session: SessionDep, study: Study) -> StudyDetail:
+    return study_detail(study, _evaluations(session, study.id))
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=StudyDetail,
+    responses=_ERRORS,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "description": "the study spec (see service/spec.py), as JSON or YAML",
+            "content": {
+                "application/json": {"schema": StudySpec.model_json_schema()},
+                "application/yaml": {"schema": {"type": "string"}},
+            },
+        }
+    },
+)
+def create_study(
+    spec: SpecBody,
+    session: SessionDep,
+    owner: Annotated[str | None, Query(min_length=1, max_length=200)] = None,
+) -> StudyDetail:
+    """Create a study and queue its initial design; later proposals happen in the workers."""
+    study = scheduler.create_study(session, spec, owner=owner)
+    ids = scheduler.start_study(session, study)
+    after_commit(session, lambda: enqueue_evaluations(ids))
+    return _detail(session, study)
+
+
+@router.get("", response_model=list[StudySummary])
+def list_studies(
+    session: SessionDep,
+    status: StudyStatus | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> list[StudySummary]:
+    """Studies, newest first, optionally with one status."""
+    counts = (
+        select(Evaluation.study_id, func.count(Evaluation.id).label("n"))
+        .group_by(Evaluation.study_id)
+        .subquery()
+    )
+    query = (
+        select(Study, func.coalesce(counts.c.n, 0))
+        .outerjoin(counts, counts.c.study_id == Study.id)
+        .order_by(Study.id.desc())
+        .limit(limit)
+        .offset(offset)
+    )
+    if status is not None:
+        query = query.where(Study.status == status)
+    return [study_summary(study, n) for study, n in session.execute(query)]
+
+
+@router.get("/{study_id}", response_model=StudyDetail, responses=_ERRORS)
+def read_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+    """Status, best yaw and efficiency, gain, counts and cost per fidelity, convergence."""
+    return _detail(session, study)
+
+
+@router.post("/{study_id}/pause", response_model=StudyDetail, responses=_ERRORS)
+def pause_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+    """Pause: evaluations in flight finish and are kept; nothing new is claimed or proposed."""
+    scheduler.pause_study(session, study.id)
+    return _detail(session, study)
+
+
+@router.post("/{study_id}/resume", response_model=StudyDetail, responses=_ERRORS)
+def resume_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+    """Resume a paused study where it stopped: its queued evaluations are sent again."""
+    ids = scheduler.resume_study(session, study.id)
+    after_commit(session, lambda: enqueue_evaluations(ids))
+    return _detail(session, study)
+
+
+@router.post("/{study_id}/cancel", response_model=StudyDetail, responses=_ERRORS)
+def cancel_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+    """Cancel for good: queued evaluations are dropped, results in flight are still kept."""
+    scheduler.cancel_study(session, study.id)
+    return _detail(session, study)
+
+
+@router.delete("/{study_id}", status_code=204, responses=_ERRORS)
+def delete_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> Response:
+    """Delete a study with its evaluations and snapshots (a running one must be paused or
+    cancelled first, so that no worker is still computing for it)."""
+    if study.status == StudyStatus.RUNNING:
+        raise InvalidState(
+            f"study {study.id} is running; cancel it first (POST /api/v1/studies/{study.id}"
+            "/cancel), then delete it"
+        )
+    session.delete(study)
+    return Response(status_code=204)
+
+
+@router.get("/{study_id}/evaluations", response_model=list[EvaluationOut], responses=_ERRORS)
+def list_evaluations(
+    study: Annotated[Study, Depends(get_study)],
+    session: SessionDep,
+    after: Annotated[int, Query(ge=0, description="only evaluations with a larger id")] = 0,
+) -> list[EvaluationOut]:
+    """The study's evaluations with an id above ``after``, in id order (incremental polling)."""
+    return [evaluation_out(e, study) for e in _evaluations(session, study.id, after)]
+
+
+@router.get("/{study_id}/export", responses={**_ERRORS, 200: {"content": {"text/csv": {}}}})
+def export_study(
+    study: Annotated[Study, Depends(get_study)],
+    session: SessionDep,
+    format: Literal["csv", "json"] = "json",
+) -> Response:
+    """Every evaluation of the study, as CSV (one row each) or JSON (with the summary)."""
+    evaluations = _evaluations(session, study.id)
+    if format == "csv":
+        return Response(
+            export_csv(study, evaluations),
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="study-{study.id}.csv"'},
+        )
+    return Response(export_json(study, evaluations), media_type="application/json")

@@ -1,0 +1,193 @@
+"""Turn stored rows into the API's response bodies (pure: no queries, no writes)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from service.models import Evaluation, EvaluationStatus, Study
+from service.schemas import (
+    BestPoint,
+    ConvergencePoint,
+    EvaluationOut,
+    FidelityStats,
+    StudyDetail,
+    StudySummary,
+)
+
+#: Columns of the CSV export, in order; per-turbine yaw and power follow as yaw_0.., power_0..
+EXPORT_COLUMNS = (
+    "id",
+    "fidelity",
+    "fidelity_index",
+    "source",
+    "status",
+    "farm_power",
+    "efficiency",
+    "wall_time",
+    "core_seconds",
+    "attempts",
+    "worker",
+    "created_at",
+    "finished_at",
+    "error",
+)
+
+
+def _efficiency(evaluation: Evaluation, baseline_power: float | None, highest: int) -> float | None:
+    """eta = farm power / zero-yaw farm power at the highest fidelity (highest fidelity only)."""
+    if evaluation.farm_power is None or not baseline_power or evaluation.fidelity_index != highest:
+        return None
+    return evaluation.farm_power / baseline_power
+
+
+def _highest_index(study: Study) -> int:
+    return len(study.spec["fidelities"]) - 1
+
+
+def evaluation_out(evaluation: Evaluation, study: Study) -> EvaluationOut:
+    """The response body of one evaluation."""
+    return EvaluationOut(
+        id=evaluation.id,
+        study_id=evaluation.study_id,
+        fidelity=evaluation.fidelity,
+        fidelity_index=evaluation.fidelity_index,
+        source=str(evaluation.source),
+        x=list(evaluation.x),
+        yaw_deg=list(evaluation.yaw),
+        status=str(evaluation.status),
+        attempts=evaluation.attempts or 0,
+        worker=evaluation.worker,
+        lease_expires_at=evaluation.lease_expires_at,
+        turbine_powers=evaluation.turbine_powers,
+        farm_power=evaluation.farm_power,
+        efficiency=_efficiency(evaluation, study.baseline_power, _highest_index(study)),
+        wall_time=evaluation.wall_time,
+        core_seconds=evaluation.core_seconds,
+        error=evaluation.error,
+        created_at=evaluation.created_at,
+        finished_at=evaluation.finished_at,
+    )
+
+
+def study_summary(study: Study, n_evaluations: int) -> StudySummary:
+    """One line of the study list."""
+    return StudySummary(
+        id=study.id,
+        name=study.name,
+        status=str(study.status),
+        owner=study.owner,
+        seed=study.seed,
+        created_at=study.created_at,
+        updated_at=study.updated_at,
+        n_evaluations=n_evaluations,
+        best_efficiency=study.best_efficiency,
+    )
+
+
+def best_evaluation(study: Study, evaluations: Sequence[Evaluation]) -> Evaluation | None:
+    """The succeeded highest-fidelity evaluation with the most farm power (earliest on ties)."""
+    highest = _highest_index(study)
+    best: Evaluation | None = None
+    for evaluation in evaluations:
+        if evaluation.status != EvaluationStatus.SUCCEEDED or evaluation.fidelity_index != highest:
+            continue
+        if best is None or evaluation.farm_power > best.farm_power:
+            best = evaluation
+    return best
+
+
+def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail:
+    """A study's full state, from its row and all its evaluations (in id order)."""
+    highest = _highest_index(study)
+    stats = {
+        f["name"]: {
+            "name": f["name"],
+            "evaluator": f["evaluator"],
+            **{s.value: 0 for s in EvaluationStatus},
+            "wall_time": 0.0,
+            "core_seconds": 0.0,
+        }
+        for f in study.spec["fidelities"]
+    }
+    convergence: list[ConvergencePoint] = []
+    running_best: float | None = None
+    for evaluation in evaluations:
+        row = stats[evaluation.fidelity]
+        row[str(evaluation.status)] += 1
+        row["wall_time"] += evaluation.wall_time or 0.0
+        row["core_seconds"] += evaluation.core_seconds or 0.0
+        if evaluation.fidelity_index == highest and evaluation.status == EvaluationStatus.SUCCEEDED:
+            eta = _efficiency(evaluation, study.baseline_power, highest)
+            if eta is not None:
+                running_best = eta if running_best is None else max(running_best, eta)
+            convergence.append(
+                ConvergencePoint(
+                    evaluation_id=evaluation.id,
+                    iteration=len(convergence) + 1,
+                    efficiency=eta,
+                    best_efficiency=running_best,
+                )
+            )
+    best = best_evaluation(study, evaluations)
+    best_point = None
+    if best is not None:
+        best_point = BestPoint(
+            evaluation_id=best.id,
+            x=list(best.x),
+            yaw_deg=list(best.yaw),
+            farm_power=best.farm_power,
+            efficiency=_efficiency(best, study.baseline_power, highest),
+        )
+    gain = None
+    if best_point is not None and best_point.efficiency is not None:
+        gain = 100.0 * (best_point.efficiency - 1.0)
+    return StudyDetail(
+        **study_summary(study, len(evaluations)).model_dump(),
+        spec=study.spec,
+        mode=str(study.mode) if study.mode is not None else None,
+        best=best_point,
+        baseline_power=study.baseline_power,
+        gain_percent=gain,
+        fidelities=[FidelityStats(**row) for row in stats.values()],
+        convergence=convergence,
+        converged=study.converged,
+        stop_reason=study.stop_reason,
+    )
+
+
+def export_json(study: Study, evaluations: Sequence[Evaluation]) -> str:
+    """The whole study as one JSON document: its summary plus every evaluation."""
+    detail = study_detail(study, evaluations)
+    payload: dict[str, Any] = {
+        "study": detail.model_dump(mode="json"),
+        "evaluations": [evaluation_out(e, study).model_dump(mode="json") for e in evaluations],
+    }
+    return json.dumps(payload, indent=2)
+
+
+def export_csv(study: Study, evaluations: Sequence[Evaluation]) -> str:
+    """One CSV row per evaluation: its columns, then ``yaw_i`` [deg] and ``power_i`` [W]."""
+    n_turbines = len(study.spec["farm"]["layout_x"])
+    header = [
+        *EXPORT_COLUMNS,
+        *(f"yaw_{i}" for i in range(n_turbines)),
+        *(f"power_{i}" for i in range(n_turbines)),
+    ]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for evaluation in evaluations:
+        row = evaluation_out(evaluation, study).model_dump(mode="json")
+        powers = row["turbine_powers"] or [None] * n_turbines
+        writer.writerow(
+            [
+                *("" if row[c] is None else row[c] for c in EXPORT_COLUMNS),
+                *row["yaw_deg"],
+                *("" if p is None else p for p in powers),
+            ]
+        )
+    return buffer.getvalue()

@@ -1,0 +1,463 @@
+"""``mfbo``: the one command-line entry point of the project.
+
+Server side: ``serve``, ``worker``, ``up`` (server + one worker per queue on one machine).
+Client side (talk to a running server over REST): ``submit``, ``status``, ``export``.
+In-process: ``run-local`` (the engine and evaluators, no server) and ``demo`` (``up`` on a fresh
+embedded state, one study through the API, compared with ``run-local``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from service.client import MfboClient, MfboError, default_url
+
+QUEUES = ("floris", "les", "scheduler")
+DEMO_SPEC = Path("cases/two_turbines_mf.yaml")
+DEMO_DIR = Path("var/demo")
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def _print_summary(study: dict[str, Any], out=sys.stdout) -> None:
+    """Print a study's headline numbers: status, best yaw, efficiency, gain, evaluation counts."""
+    best = study.get("best") or {}
+    print(f"study {study['id']} ({study.get('name', '')}): {study['status']}", file=out)
+    if study.get("stop_reason"):
+        print(f"  stopped: {study['stop_reason']}", file=out)
+    if best:
+        yaw = ", ".join(f"{v:.2f}" for v in best["yaw_deg"])
+        print(f"  best yaw [deg]: [{yaw}]", file=out)
+        if best.get("efficiency") is not None:
+            print(f"  best efficiency: {best['efficiency']:.5f}", file=out)
+    if study.get("gain_percent") is not None:
+        print(f"  gain: {study['gain_percent']:+.3f} %", file=out)
+    for fid in study.get("fidelities", []):
+        print(
+            f"  {fid['name']:>12}: {fid['succeeded']} done, {fid['running']} running, "
+            f"{fid['queued']} queued, {fid['failed']} failed, "
+            f"{fid['core_seconds']:.2f} core-s",
+            file=out,
+        )
+
+
+def _wait_with_progress(client: MfboClient, study_id: int, timeout_s: float | None) -> dict:
+    """Follow a study with a tqdm bar (finished evaluations) until it reaches a final state."""
+    from tqdm import tqdm
+
+    with tqdm(desc=f"study {study_id}", unit="eval", dynamic_ncols=True) as bar:
+
+        def progress(study: dict[str, Any]) -> None:
+            done = sum(f["succeeded"] + f["failed"] for f in study.get("fidelities", []))
+            bar.update(max(0, done - bar.n))
+            best = study.get("best") or {}
+            eff = best.get("efficiency")
+            bar.set_postfix_str(
+                f"{study['status']}" + (f", best eta {eff:.4f}" if eff is not None else "")
+            )
+
+        return client.wait(study_id, poll_s=0.25, timeout_s=timeout_s, progress=progress)
+
+
+def _free_port(host: str) -> int:
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_for_server(url: str, processes: Sequence[subprocess.Popen], timeout_s: float) -> None:
+    """Poll ``/healthz`` until the server answers; fail early if a child process died."""
+    deadline = time.monotonic() + timeout_s
+    with MfboClient(url, timeout=2.0) as client:
+        while True:
+            for proc in processes:
+                if proc.poll() is not None:
+                    raise MfboError(f"`{' '.join(proc.args)}` exited with code {proc.returncode}")
+            try:
+                client.health()
+                return
+            except MfboError:
+                if time.monotonic() > deadline:
+                    raise MfboError(
+                        f"server at {url} did not answer within {timeout_s:g} s"
+                    ) from None
+                time.sleep(0.2)
+
+
+class Cluster:
+    """The server and one worker per queue as child processes (what ``mfbo up`` runs).
+
+    Args:
+        host, port: where the API listens.
+        env: environment overrides for the children (e.g. database and broker URLs).
+        log_dir: where each child's output goes (``None``: inherit this terminal).
+    """
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        env: dict[str, str] | None = None,
+        log_dir: Path | None = None,
+    ) -> None:
+        self.url = f"http://{host}:{port}"
+        self.env = {**os.environ, **(env or {})}
+        self.log_dir = log_dir
+        self.commands = [
+            ["serve", "--host", host, "--port", str(port), "--no-migrate"],
+            *(["worker", "--queue", queue] for queue in QUEUES),
+        ]
+        self.processes: list[subprocess.Popen] = []
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Upgrade the schema, start every child and wait until the API answers."""
+        migrate = subprocess.run(
+            [sys.executable, "-m", "service", "migrate"],
+            env=self.env,
+            capture_output=True,
+            text=True,
+        )
+        if migrate.returncode != 0:
+            raise MfboError(f"`mfbo migrate` failed:\n{migrate.stdout}{migrate.stderr}")
+        for args in self.commands:
+            out = None
+            if self.log_dir is not None:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                name = "-".join(a for a in args if not a.startswith("-"))[:40]
+                out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - owned by child
+            self.processes.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "service", *args],
+                    env=self.env,
+                    stdout=out,
+                    stderr=subprocess.STDOUT if out else None,
+                    start_new_session=True,
+                )
+            )
+        _wait_for_server(self.url, self.processes, timeout_s)
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        """Ask every child to stop (SIGTERM to its process group), then kill stragglers."""
+        for proc in self.processes:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for proc in self.processes:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        self.processes.clear()
+
+    def __enter__(self) -> Cluster:
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+# -- commands ---------------------------------------------------------------------------------
+def cmd_migrate(_: argparse.Namespace) -> int:
+    from service.db import upgrade_database
+    from service.settings import get_settings
+
+    upgrade_database()
+    print(f"database schema is up to date: {_redact(get_settings().database_url)}")
+    return 0
+
+
+def _redact(url: str) -> str:
+    """A URL with its password hidden, for printing."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import create_app
+
+    if not args.no_migrate:
+        cmd_migrate(args)
+    uvicorn.run(create_app(), host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    from workers.celery_app import celery_app
+
+    argv = [
+        "worker",
+        "--queues",
+        args.queue,
+        "--concurrency",
+        str(args.concurrency),
+        "--hostname",
+        f"{args.queue}-{os.getpid()}@%h",
+        "--loglevel",
+        args.log_level.upper(),
+        "--without-gossip",
+        "--without-mingle",
+    ]
+    if args.pool:
+        argv += ["--pool", args.pool]
+    celery_app.worker_main(argv)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    cluster = Cluster(args.host, args.port)
+    try:
+        cluster.start()
+        print(f"mfbo is up at {cluster.url} (API docs at {cluster.url}/docs); Ctrl-C stops it")
+        while all(proc.poll() is None for proc in cluster.processes):
+            time.sleep(0.5)
+        dead = [p for p in cluster.processes if p.poll() is not None]
+        print(f"`{' '.join(dead[0].args)}` exited with code {dead[0].returncode}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        cluster.stop()
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    with MfboClient(args.url) as client:
+        study = client.submit(Path(args.spec))
+        print(f"submitted study {study['id']} ({study.get('name', '')})")
+        if not args.wait:
+            return 0
+        study = _wait_with_progress(client, study["id"], args.timeout)
+        _print_summary(study)
+        return 0 if study["status"] == "completed" else 1
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    with MfboClient(args.url) as client:
+        if args.id is not None:
+            _print_summary(client.get(args.id))
+            return 0
+        studies = client.list()
+        if not studies:
+            print("no studies")
+        for study in studies:
+            eff = study.get("best_efficiency")
+            print(
+                f"{study['id']:>5}  {study['status']:<10} {study.get('name', ''):<32} "
+                f"{study.get('n_evaluations', 0):>5} evals"
+                + (f"  best eta {eff:.4f}" if eff is not None else "")
+            )
+        return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    with MfboClient(args.url) as client:
+        text = client.export(args.id, format=args.format)
+    if args.output:
+        Path(args.output).write_text(text)
+        print(f"wrote {args.output}")
+    else:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    return 0
+
+
+def cmd_run_local(args: argparse.Namespace) -> int:
+    summary = _run_local(args.spec, args.seed)
+    _print_local_summary(summary)
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _run_local(spec_path: str | Path, seed: int | None) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from service.runner import run_local
+    from service.spec import load_spec
+
+    spec = load_spec(Path(spec_path))
+    with tqdm(desc="run-local", unit="step", dynamic_ncols=True) as bar:
+
+        def progress(line: str) -> None:
+            bar.update(1)
+            bar.set_postfix_str(line.rsplit(": ", 1)[-1][-60:])
+
+        return run_local(spec, seed=seed, progress=progress)
+
+
+def _print_local_summary(summary: dict[str, Any]) -> None:
+    yaw = ", ".join(f"{v:.2f}" for v in summary["best_yaw_deg"])
+    print(f"best yaw [deg]: [{yaw}]")
+    print(f"best efficiency: {summary['best_efficiency']:.5f}")
+    print(f"gain: {summary['gain_percent']:+.3f} %")
+    print(f"evaluations: {summary['evaluations']}, converged: {summary['converged']}")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    spec_path = Path(args.spec)
+    if not spec_path.is_file():
+        print(f"demo spec {spec_path} not found (run from the repository root)", file=sys.stderr)
+        return 2
+    state = DEMO_DIR
+    shutil.rmtree(state, ignore_errors=True)
+    state.mkdir(parents=True)
+    env = {
+        "MFBO_DATABASE_URL": f"sqlite:///{(state / 'mfbo.sqlite3').resolve()}",
+        "MFBO_BROKER_URL": f"sqla+sqlite:///{(state / 'broker.sqlite3').resolve()}",
+    }
+    host = "127.0.0.1"
+    port = args.port or _free_port(host)
+    started = time.monotonic()
+    print(f"starting server and workers on {host}:{port} (state and logs in {state}/)")
+    with Cluster(host, port, env=env, log_dir=state / "logs") as cluster:
+        with MfboClient(cluster.url) as client:
+            study = client.submit(spec_path)
+            print(f"submitted {spec_path} as study {study['id']}")
+            study = _wait_with_progress(client, study["id"], args.timeout)
+    _print_summary(study)
+    print(f"service run took {time.monotonic() - started:.1f} s")
+    if study["status"] != "completed":
+        print(f"demo failed: study ended {study['status']}", file=sys.stderr)
+        return 1
+    seed = study.get("seed")
+    print(f"now the same spec in-process: mfbo run-local {spec_path} --seed {seed}")
+    local = _run_local(spec_path, seed)
+    _print_local_summary(local)
+    match = _summaries_match(study, local)
+    print(f"service and run-local {'MATCH' if match else 'DIFFER'}")
+    return 0 if match else 1
+
+
+def _summaries_match(study: dict[str, Any], local: dict[str, Any], tol: float = 1e-6) -> bool:
+    """Whether a service study and a ``run_local`` summary found the same optimum."""
+    best = study.get("best") or {}
+    if not best or len(best["yaw_deg"]) != len(local["best_yaw_deg"]):
+        return False
+    same_yaw = all(
+        math.isclose(a, b, abs_tol=tol)
+        for a, b in zip(best["yaw_deg"], local["best_yaw_deg"], strict=True)
+    )
+    same_eta = math.isclose(best["efficiency"], local["best_efficiency"], rel_tol=tol)
+    counts = {f["name"]: f["succeeded"] for f in study.get("fidelities", [])}
+    return same_yaw and same_eta and counts == dict(local["evaluations"])
+
+
+# -- parser -----------------------------------------------------------------------------------
+def _add_url(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--url",
+        default=None,
+        help=f"server URL (default: $MFBO_URL, else {default_url()})",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mfbo`` argument parser: one sub-command per action, each with its own ``--help``."""
+    parser = argparse.ArgumentParser(
+        prog="mfbo",
+        description="Multi-fidelity Bayesian optimisation of wind-farm yaw angles "
+        "(FLORIS wake models + LES) as a service.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, func: Callable[[argparse.Namespace], int], help: str):
+        p = sub.add_parser(name, help=help, description=help)
+        p.set_defaults(func=func)
+        return p
+
+    add("migrate", cmd_migrate, "Create or upgrade the database schema (Alembic) and exit.")
+
+    p = add(
+        "serve",
+        cmd_serve,
+        "Run the REST API server (FastAPI under uvicorn); upgrades the schema first.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on")
+    p.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
+    p.add_argument(
+        "--no-migrate",
+        action="store_true",
+        help="do not upgrade the schema at start (when a separate `mfbo migrate` does it)",
+    )
+    p.add_argument("--log-level", default="info", help="uvicorn log level")
+
+    p = add("worker", cmd_worker, "Run a Celery worker that consumes one queue.")
+    p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
+    p.add_argument("--concurrency", type=int, default=1, help="worker processes")
+    p.add_argument("--pool", default=None, help="Celery pool (prefork, solo, threads)")
+    p.add_argument("--log-level", default="info", help="Celery log level")
+
+    p = add(
+        "up",
+        cmd_up,
+        "Run the server and one worker per queue (floris, les, scheduler) together; "
+        "Ctrl-C stops them all. Uses the configured database and broker (embedded SQLite "
+        "by default).",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on")
+    p.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
+
+    p = add("submit", cmd_submit, "Submit a study spec (YAML or JSON file) to a server.")
+    p.add_argument("spec", help="path to the study spec")
+    p.add_argument("--wait", action="store_true", help="follow with a progress bar until done")
+    p.add_argument("--timeout", type=float, default=None, help="give up waiting after N s")
+    _add_url(p)
+
+    p = add("status", cmd_status, "List studies, or show one study's summary.")
+    p.add_argument("id", nargs="?", type=int, default=None, help="study id (omit to list)")
+    _add_url(p)
+
+    p = add("export", cmd_export, "Export a study's evaluations as CSV or JSON.")
+    p.add_argument("id", type=int, help="study id")
+    p.add_argument("--format", choices=("csv", "json"), default="csv", help="output format")
+    p.add_argument("-o", "--output", default=None, help="write to FILE instead of stdout")
+    _add_url(p)
+
+    p = add("run-local", cmd_run_local, "Run a whole study in this process (no server).")
+    p.add_argument("spec", help="path to the study spec")
+    p.add_argument("--seed", type=int, default=None, help="override the spec's seed")
+    p.add_argument("--json", default=None, metavar="OUT", help="write the summary to OUT")
+
+    p = add(
+        "demo",
+        cmd_demo,
+        "Start server and workers on a fresh embedded state under var/demo, run the two-turbine "
+        "Gauss -> GCH study through the API, compare with run-local, stop everything.",
+    )
+    p.add_argument("--spec", default=str(DEMO_SPEC), help="study spec to run")
+    p.add_argument("--port", type=int, default=None, help="API port (default: a free one)")
+    p.add_argument("--timeout", type=float, default=240.0, help="give up after N s")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the command; errors from the server become a one-line message."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except MfboError as exc:
+        print(f"mfbo {args.command}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,35 @@
+"""Pydantic request and response bodies of the REST API (separate from the ORM models)."""
+
+from __future__ import annotations
+
+from service.schemas.evaluations import (
+    ClaimRequest,
+    EvaluationOut,
+    FailureRequest,
+    HeartbeatRequest,
+    ResultRequest,
+)
+from service.schemas.studies import (
+    BestPoint,
+    ConvergencePoint,
+    ErrorBody,
+    FidelityStats,
+    Problem,
+    StudyDetail,
+    StudySummary,
+)
+
+__all__ = [
+    "BestPoint",
+    "ClaimRequest",
+    "ConvergencePoint",
+    "ErrorBody",
+    "EvaluationOut",
+    "FailureRequest",
+    "FidelityStats",
+    "HeartbeatRequest",
+    "Problem",
+    "ResultRequest",
+    "StudyDetail",
+    "StudySummary",
+]
