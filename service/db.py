@@ -1,0 +1,128 @@
+"""Database engines and sessions.
+
+The request edge (an API dependency, a Celery task, a CLI command) owns the transaction: it
+opens a session with :func:`session_scope`, which commits on success and rolls back on error.
+Everything below it (``service.evaluations``, ``service.scheduler``) only flushes.
+
+On SQLite (the embedded default) every transaction starts with ``BEGIN IMMEDIATE``, so that
+concurrent processes serialise on the write lock instead of failing half-way with
+"database is locked"; WAL mode and a busy timeout let them wait for each other.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.settings import get_settings
+
+MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+
+
+def _prepare_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Let SQLAlchemy, not the sqlite3 module, decide when transactions begin.
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA journal_mode = WAL")
+        cursor.execute("PRAGMA foreign_keys = ON")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Any) -> None:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+_engines: dict[str, Engine] = {}
+
+
+def get_engine(url: str | None = None) -> Engine:
+    """The (cached) SQLAlchemy engine of a database URL.
+
+    Args:
+        url: SQLAlchemy URL; default ``Settings.database_url``. The folder of a SQLite file
+            is created if missing.
+
+    Returns:
+        One engine per URL and process.
+    """
+    settings = get_settings()
+    url = url or settings.database_url
+    if url not in _engines:
+        _engines[url] = _create_engine(url, echo=settings.sql_echo)
+    return _engines[url]
+
+
+def _create_engine(url: str, echo: bool) -> Engine:
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        database = parsed.database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(url, echo=echo, connect_args={"check_same_thread": False})
+        _prepare_sqlite(engine)
+        return engine
+    return create_engine(url, echo=echo, pool_pre_ping=True)
+
+
+@lru_cache(maxsize=32)
+def get_sessionmaker(url: str | None = None) -> sessionmaker[Session]:
+    """A session factory bound to :func:`get_engine` (``expire_on_commit=False``)."""
+    return sessionmaker(bind=get_engine(url), expire_on_commit=False)
+
+
+@contextmanager
+def session_scope(url: str | None = None) -> Iterator[Session]:
+    """One unit of work: commit when the block succeeds, roll back when it raises.
+
+    Example:
+        >>> with session_scope() as session:  # doctest: +SKIP
+        ...     ids = scheduler.advance(session, study_id)
+        >>> send_evaluations(ids)  # only after the commit  # doctest: +SKIP
+    """
+    session = get_sessionmaker(url)()
+    try:
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+def alembic_config(url: str | None = None) -> Any:
+    """The Alembic configuration of the project's migrations, for a database URL."""
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    # ConfigParser interpolates "%": URL-encoded options (e.g. search_path) must be doubled.
+    config.set_main_option(
+        "sqlalchemy.url", (url or get_settings().database_url).replace("%", "%%")
+    )
+    return config
+
+
+def upgrade_database(url: str | None = None, revision: str = "head") -> None:
+    """Bring a database's schema to ``revision`` (default: the newest), creating it if new."""
+    from alembic import command
+
+    command.upgrade(alembic_config(url), revision)
+
+
+def dispose_engines() -> None:
+    """Close every pooled connection (tests, and after ``fork``)."""
+    get_sessionmaker.cache_clear()
+    while _engines:
+        _engines.popitem()[1].dispose()

@@ -1,0 +1,425 @@
+"""The one idempotent path by which an evaluation changes state.
+
+Celery workers and external evaluators (the REST ask/tell endpoints) both go through these
+functions. Every state change is a conditional UPDATE on the evaluation row, so that two
+claimants racing for the same row cannot both win and a result cannot be stored twice:
+
+    queued --claim--> running --record_result--> succeeded
+                        |  \\--record_failure--> queued (attempts left) | failed
+                        \\--lease expires--> claimable again (taken over by the next claim)
+
+Only evaluations of a *running* study can be claimed: a paused study keeps its queued rows
+queued (nothing is lost), and what is already running may still report. The functions only
+flush; the caller owns the transaction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import ColumnElement, and_, or_, select, update
+from sqlalchemy.orm import Session
+
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
+from service.settings import get_settings
+
+MAX_ERROR_CHARS = 10_000
+
+
+class EvaluationError(Exception):
+    """Base of the errors of this module; ``http_status`` is what the API answers."""
+
+    http_status = 409
+
+    def __init__(self, evaluation_id: int, message: str) -> None:
+        super().__init__(f"evaluation {evaluation_id}: {message}")
+        self.evaluation_id = evaluation_id
+
+
+class EvaluationNotFound(EvaluationError):
+    """No evaluation has this id."""
+
+    http_status = 404
+
+
+class EvaluationNotRunning(EvaluationError):
+    """The evaluation is queued or failed: nobody holds it, so it takes no heartbeat/result."""
+
+
+class ResultAlreadyRecorded(EvaluationError):
+    """The evaluation already succeeded; a second result is refused, the first one stays."""
+
+
+class LeaseNotHeld(EvaluationError):
+    """The evaluation is running for another worker (its lease expired and was taken over)."""
+
+
+class InvalidResult(EvaluationError):
+    """The reported numbers are unusable (non-finite, negative, wrong number of turbines)."""
+
+    http_status = 422
+
+
+def _claimable(now: Any) -> ColumnElement[bool]:
+    running_studies = select(Study.id).where(Study.status == StudyStatus.RUNNING)
+    return and_(
+        Evaluation.study_id.in_(running_studies.scalar_subquery()),
+        or_(
+            Evaluation.status == EvaluationStatus.QUEUED,
+            and_(
+                Evaluation.status == EvaluationStatus.RUNNING,
+                Evaluation.lease_expires_at < now,
+            ),
+        ),
+    )
+
+
+def _claim_values(worker: str, lease_s: float, external: bool, now: Any) -> dict[str, Any]:
+    return {
+        "status": EvaluationStatus.RUNNING,
+        "worker": worker,
+        "external": external,
+        "attempts": Evaluation.attempts + 1,
+        "lease_expires_at": now + timedelta(seconds=lease_s),
+        "heartbeat_at": now,
+        "started_at": now,
+        "handle": None,
+    }
+
+
+def _check_lease(lease_s: float | None) -> float:
+    lease_s = get_settings().lease_s if lease_s is None else lease_s
+    if not (math.isfinite(lease_s) and lease_s > 0):
+        raise ValueError(f"lease_s must be a positive number of seconds, got {lease_s!r}")
+    return float(lease_s)
+
+
+def _claim_ids(
+    session: Session,
+    ids: Sequence[int],
+    worker: str,
+    lease_s: float | None,
+    external: bool,
+) -> list[Evaluation]:
+    if not ids:
+        return []
+    now = utcnow()
+    claimed = session.scalars(
+        update(Evaluation)
+        .where(Evaluation.id.in_(list(ids)), _claimable(now))
+        .values(**_claim_values(worker, _check_lease(lease_s), external, now))
+        .returning(Evaluation.id)
+        .execution_options(synchronize_session=False)
+    ).all()
+    if not claimed:
+        return []
+    rows = session.scalars(
+        select(Evaluation)
+        .where(Evaluation.id.in_(claimed))
+        .order_by(Evaluation.id)
+        .execution_options(populate_existing=True)
+    ).all()
+    return list(rows)
+
+
+def claim(
+    session: Session,
+    evaluation_id: int,
+    worker: str,
+    lease_s: float | None = None,
+    *,
+    external: bool = False,
+) -> Evaluation | None:
+    """Lease one evaluation for ``worker``.
+
+    Args:
+        session: the caller's session (flushed, not committed).
+        evaluation_id: the evaluation to claim.
+        worker: who claims it (a Celery worker's hostname, an external evaluator's name).
+        lease_s: lease length [s]; default ``Settings.lease_s``.
+        external: whether the claimant is an external evaluator (REST ask/tell).
+
+    Returns:
+        The evaluation, now running for ``worker``, or None when it is not claimable: it does
+        not exist, is running under a live lease, is finished, or its study is not running.
+    """
+    rows = _claim_ids(session, [evaluation_id], worker, lease_s, external)
+    return rows[0] if rows else None
+
+
+def _claimable_ids(session: Session, study_id: int, fidelity: str, limit: int) -> list[int]:
+    now = utcnow()
+    return list(
+        session.scalars(
+            select(Evaluation.id)
+            .where(
+                Evaluation.study_id == study_id,
+                Evaluation.fidelity == fidelity,
+                _claimable(now),
+            )
+            .order_by(Evaluation.id)
+            .limit(limit)
+        ).all()
+    )
+
+
+def claim_next(
+    session: Session,
+    study_id: int,
+    fidelity: str,
+    worker: str,
+    lease_s: float | None = None,
+    *,
+    external: bool = False,
+) -> Evaluation | None:
+    """Lease the oldest claimable evaluation of a study at one fidelity (by name).
+
+    Rows lost to a concurrent claimant between the SELECT and the UPDATE are skipped, so this
+    returns None only when nothing claimable is left.
+    """
+    while True:
+        ids = _claimable_ids(session, study_id, fidelity, limit=8)
+        if not ids:
+            return None
+        for evaluation_id in ids:
+            row = claim(session, evaluation_id, worker, lease_s, external=external)
+            if row is not None:
+                return row
+
+
+def claim_batch(
+    session: Session,
+    study_id: int,
+    fidelity: str,
+    worker: str,
+    limit: int = 1000,
+    lease_s: float | None = None,
+) -> list[Evaluation]:
+    """Lease up to ``limit`` claimable evaluations of a study at one fidelity, in id order.
+
+    One conditional UPDATE takes them all; rows that a concurrent claimant took first are
+    simply not in the result. Used by the FLORIS worker to evaluate a whole batch in one call.
+    """
+    if limit < 1:
+        raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
+    ids = _claimable_ids(session, study_id, fidelity, limit)
+    return _claim_ids(session, ids, worker, lease_s, external=False)
+
+
+def _explain(session: Session, evaluation_id: int, worker: str) -> EvaluationError:
+    """Why a conditional UPDATE on a held evaluation matched no row."""
+    row = session.get(Evaluation, evaluation_id, populate_existing=True)
+    if row is None:
+        return EvaluationNotFound(evaluation_id, "no such evaluation")
+    if row.status == EvaluationStatus.SUCCEEDED:
+        return ResultAlreadyRecorded(
+            evaluation_id, "already succeeded; its first result is kept and this one refused"
+        )
+    if row.status != EvaluationStatus.RUNNING:
+        return EvaluationNotRunning(evaluation_id, f"is {row.status}, not running: claim it first")
+    return LeaseNotHeld(
+        evaluation_id,
+        f"is running for worker {row.worker!r}, not {worker!r} (the lease expired and was "
+        "taken over)",
+    )
+
+
+def _held_update(evaluation_id: int, worker: str) -> Any:
+    return (
+        update(Evaluation)
+        .where(
+            Evaluation.id == evaluation_id,
+            Evaluation.status == EvaluationStatus.RUNNING,
+            Evaluation.worker == worker,
+        )
+        .execution_options(synchronize_session=False)
+    )
+
+
+def _apply(session: Session, statement: Any, evaluation_id: int, worker: str) -> Evaluation:
+    if session.execute(statement.returning(Evaluation.id)).first() is None:
+        raise _explain(session, evaluation_id, worker)
+    row = session.get(Evaluation, evaluation_id, populate_existing=True)
+    assert row is not None
+    return row
+
+
+def heartbeat(
+    session: Session,
+    evaluation_id: int,
+    worker: str,
+    lease_s: float | None = None,
+    handle: dict[str, Any] | None = None,
+) -> Evaluation:
+    """Renew ``worker``'s lease on a running evaluation (and optionally store its run handle).
+
+    Raises:
+        EvaluationNotFound, EvaluationNotRunning, ResultAlreadyRecorded, LeaseNotHeld.
+    """
+    now = utcnow()
+    values: dict[str, Any] = {
+        "heartbeat_at": now,
+        "lease_expires_at": now + timedelta(seconds=_check_lease(lease_s)),
+    }
+    if handle is not None:
+        values["handle"] = handle
+    return _apply(
+        session, _held_update(evaluation_id, worker).values(**values), evaluation_id, worker
+    )
+
+
+def _check_number(evaluation_id: int, name: str, value: float | None) -> float | None:
+    if value is None:
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InvalidResult(evaluation_id, f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number < 0:
+        raise InvalidResult(evaluation_id, f"{name} must be finite and >= 0 [s], got {value!r}")
+    return number
+
+
+def record_result(
+    session: Session,
+    evaluation_id: int,
+    worker: str,
+    turbine_powers: Sequence[float],
+    wall_time: float | None = None,
+    core_seconds: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Evaluation:
+    """Store the result of a running evaluation held by ``worker``; exactly once.
+
+    Args:
+        turbine_powers: power of every turbine [W], (n_turbines,), finite; the farm power is
+            their sum.
+        wall_time: wall-clock time of the run [s].
+        core_seconds: cores x seconds it used [core s] (the measured cost).
+        extra: evaluator-specific details kept with the row (JSON-serialisable).
+
+    Raises:
+        InvalidResult: non-finite or wrong-length powers, negative times (nothing stored).
+        ResultAlreadyRecorded: a result was already stored (the first one is kept).
+        EvaluationNotRunning, LeaseNotHeld, EvaluationNotFound.
+    """
+    row = session.get(Evaluation, evaluation_id)
+    if row is None:
+        raise EvaluationNotFound(evaluation_id, "no such evaluation")
+    try:
+        powers = [float(p) for p in turbine_powers]
+    except (TypeError, ValueError):
+        raise InvalidResult(
+            evaluation_id, f"turbine_powers must be a list of numbers [W], got {turbine_powers!r}"
+        ) from None
+    if len(powers) != len(row.yaw):
+        raise InvalidResult(
+            evaluation_id,
+            f"turbine_powers has {len(powers)} values, expected one per turbine ({len(row.yaw)})",
+        )
+    bad = [i for i, p in enumerate(powers) if not math.isfinite(p)]
+    if bad:
+        raise InvalidResult(
+            evaluation_id,
+            f"turbine_powers must be finite; turbines {bad} are {[powers[i] for i in bad]}",
+        )
+    values = {
+        "status": EvaluationStatus.SUCCEEDED,
+        "turbine_powers": powers,
+        "farm_power": math.fsum(powers),
+        "wall_time": _check_number(evaluation_id, "wall_time", wall_time),
+        "core_seconds": _check_number(evaluation_id, "core_seconds", core_seconds),
+        "extra": extra,
+        "error": None,
+        "lease_expires_at": None,
+        "finished_at": utcnow(),
+    }
+    return _apply(
+        session, _held_update(evaluation_id, worker).values(**values), evaluation_id, worker
+    )
+
+
+def record_failure(
+    session: Session,
+    evaluation_id: int,
+    worker: str,
+    error: str,
+    *,
+    retry: bool = True,
+    max_attempts: int | None = None,
+) -> Evaluation:
+    """Report that ``worker``'s run of an evaluation failed.
+
+    The evaluation goes back to queued while it has attempts left (and ``retry`` is true),
+    else it is marked failed. Either way the error text is kept.
+
+    Args:
+        error: what went wrong (stored, truncated to 10 000 characters).
+        retry: False for errors that would fail again (e.g. a bad case file).
+        max_attempts: claims allowed in all; default ``Settings.max_attempts``.
+
+    Returns:
+        The evaluation, queued (check ``status``) or failed.
+    """
+    max_attempts = get_settings().max_attempts if max_attempts is None else max_attempts
+    row = session.get(Evaluation, evaluation_id, populate_existing=True)
+    if row is None:
+        raise EvaluationNotFound(evaluation_id, "no such evaluation")
+    now = utcnow()
+    values: dict[str, Any] = {"error": str(error)[:MAX_ERROR_CHARS], "lease_expires_at": None}
+    if retry and row.attempts < max_attempts:
+        values.update(status=EvaluationStatus.QUEUED, worker=None, queued_at=now)
+    else:
+        values.update(status=EvaluationStatus.FAILED, finished_at=now)
+    return _apply(
+        session, _held_update(evaluation_id, worker).values(**values), evaluation_id, worker
+    )
+
+
+def release_expired(session: Session, max_attempts: int | None = None) -> list[Evaluation]:
+    """Put every running evaluation whose lease has expired back in the queue.
+
+    Those that used all their attempts are marked failed instead. Used by the reconcile pass;
+    a claim would also take an expired row over directly.
+
+    Returns:
+        The evaluations that were re-queued (not those marked failed), in id order.
+    """
+    max_attempts = get_settings().max_attempts if max_attempts is None else max_attempts
+    now = utcnow()
+    expired = and_(Evaluation.status == EvaluationStatus.RUNNING, Evaluation.lease_expires_at < now)
+    session.execute(
+        update(Evaluation)
+        .where(expired, Evaluation.attempts >= max_attempts)
+        .values(
+            status=EvaluationStatus.FAILED,
+            finished_at=now,
+            lease_expires_at=None,
+            error=f"lease expired after {max_attempts} attempts (worker lost)",
+        )
+        .execution_options(synchronize_session=False)
+    )
+    ids = session.scalars(
+        update(Evaluation)
+        .where(expired)
+        .values(
+            status=EvaluationStatus.QUEUED,
+            worker=None,
+            lease_expires_at=None,
+            queued_at=now,
+            error="lease expired (worker lost); re-queued",
+        )
+        .returning(Evaluation.id)
+        .execution_options(synchronize_session=False)
+    ).all()
+    return list(
+        session.scalars(
+            select(Evaluation)
+            .where(Evaluation.id.in_(ids))
+            .order_by(Evaluation.id)
+            .execution_options(populate_existing=True)
+        ).all()
+    )

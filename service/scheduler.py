@@ -1,0 +1,375 @@
+"""The scheduler: turns finished evaluations into new ones by asking the engine.
+
+Every function takes the caller's session and only flushes; the caller commits and, *after*
+the commit, sends the returned evaluation ids to their queues (``workers.dispatch``). The
+database is the source of truth, so a lost message only delays a study until
+:func:`reconcile` re-sends it.
+
+Concurrency (several API and worker processes): :func:`advance` locks the study row
+(``SELECT ... FOR UPDATE`` on PostgreSQL; on SQLite every transaction is ``BEGIN IMMEDIATE``),
+and the study's ``version`` column makes a concurrent writer that slipped past the lock fail
+at flush. So one event yields one proposal; a second ``advance`` on the same state sees the
+first one's new rows as pending and proposes nothing more.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from datetime import timedelta
+from typing import TYPE_CHECKING
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from service.engine.records import Candidate, Observation
+from service.evaluations import release_expired
+from service.models import (
+    Evaluation,
+    EvaluationSource,
+    EvaluationStatus,
+    Study,
+    StudyMode,
+    StudyStatus,
+    SurrogateSnapshot,
+    utcnow,
+)
+from service.settings import get_settings
+from service.spec import StudySpec
+
+if TYPE_CHECKING:
+    from service.engine.suggest import Engine
+
+PENDING = (EvaluationStatus.QUEUED, EvaluationStatus.RUNNING)
+
+
+class StudyNotFound(LookupError):
+    """No study has this id (the API answers 404)."""
+
+    http_status = 404
+
+    def __init__(self, study_id: int) -> None:
+        super().__init__(f"study {study_id}: no such study")
+        self.study_id = study_id
+
+
+class StudyStateError(ValueError):
+    """The study's status does not allow the requested change (the API answers 409)."""
+
+    http_status = 409
+
+
+def create_study(
+    session: Session, spec: StudySpec, owner: str | None = None, seed: int | None = None
+) -> Study:
+    """Add a new study (status ``created``) for a validated spec; call :func:`start_study` next.
+
+    Args:
+        spec: the validated study spec; stored as JSON.
+        owner: who submitted it.
+        seed: overrides ``spec.seed``.
+    """
+    study = Study(
+        name=spec.name,
+        spec=spec.model_dump(mode="json"),
+        seed=spec.seed if seed is None else int(seed),
+        mode=StudyMode(spec.optimizer.mode),
+        owner=owner,
+        status=StudyStatus.CREATED,
+    )
+    session.add(study)
+    session.flush()
+    return study
+
+
+def study_spec(study: Study) -> StudySpec:
+    """The study's spec as a :class:`StudySpec` (it was validated when the study was made)."""
+    return StudySpec.model_validate(study.spec)
+
+
+def _engine(spec: StudySpec, study: Study) -> Engine:
+    from service.engine.suggest import Engine  # fits GPs: imported only where it is needed
+
+    return Engine(spec.to_problem(seed=study.seed))
+
+
+def _new_evaluation(study: Study, spec: StudySpec, candidate: Candidate) -> Evaluation:
+    fidelity = spec.fidelities[candidate.fidelity]
+    x = [float(v) for v in candidate.x]
+    return Evaluation(
+        study_id=study.id,
+        fidelity=fidelity.name,
+        fidelity_index=candidate.fidelity,
+        evaluator=fidelity.evaluator,
+        x=x,
+        yaw=[float(v) for v in spec.full_yaw(x)],
+        source=EvaluationSource(candidate.source),
+        acquisition=candidate.acquisition,
+        status=EvaluationStatus.QUEUED,
+        queued_at=utcnow(),
+    )
+
+
+def _add(session: Session, rows: list[Evaluation]) -> list[int]:
+    session.add_all(rows)
+    session.flush()
+    return [row.id for row in rows]
+
+
+def start_study(session: Session, study: Study) -> list[int]:
+    """Queue the initial design (LHS per fidelity + zero-yaw baseline at the highest fidelity).
+
+    Returns:
+        The new evaluation ids, in creation order, to send after the commit.
+
+    Raises:
+        StudyStateError: the study was already started.
+    """
+    if study.status != StudyStatus.CREATED:
+        raise StudyStateError(f"study {study.id} is {study.status}; only a created study starts")
+    session.flush()
+    spec = study_spec(study)
+    rows = [_new_evaluation(study, spec, c) for c in _engine(spec, study).initial_design()]
+    study.status = StudyStatus.RUNNING
+    return _add(session, rows)
+
+
+def _lock(session: Session, study_id: int) -> Study:
+    study = session.scalars(
+        select(Study)
+        .where(Study.id == study_id)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    ).first()
+    if study is None:
+        raise StudyNotFound(study_id)
+    return study
+
+
+def _observation(row: Evaluation) -> Observation:
+    assert row.farm_power is not None
+    return Observation(
+        x=tuple(row.x), fidelity=row.fidelity_index, y=row.farm_power, source=str(row.source)
+    )
+
+
+def _pending(row: Evaluation) -> Candidate:
+    return Candidate(
+        x=tuple(row.x), fidelity=row.fidelity_index, source=str(row.source), acquisition=None
+    )
+
+
+def _update_best(
+    study: Study, spec: StudySpec, engine: Engine, rows: list[Evaluation], obs: list[Observation]
+) -> Observation | None:
+    top = len(spec.fidelities) - 1
+    baseline = next(
+        (
+            r.farm_power
+            for r in rows
+            if r.source == EvaluationSource.BASELINE
+            and r.fidelity_index == top
+            and r.status == EvaluationStatus.SUCCEEDED
+        ),
+        None,
+    )
+    best = engine.best(obs)
+    study.baseline_power = baseline
+    if best is not None:
+        study.best_yaw = [float(v) for v in spec.full_yaw(best.x)]
+        study.best_efficiency = best.y / baseline if baseline else None
+    return best
+
+
+def _counts(spec: StudySpec, rows: list[Evaluation]) -> dict[str, int]:
+    done = Counter(r.fidelity for r in rows if r.status == EvaluationStatus.SUCCEEDED)
+    return {f.name: done.get(f.name, 0) for f in spec.fidelities}
+
+
+def _free_slots(spec: StudySpec, pending: list[Candidate]) -> int:
+    in_flight = Counter(c.fidelity for c in pending)
+    return sum(max(f.max_in_flight - in_flight[m], 0) for m, f in enumerate(spec.fidelities))
+
+
+def advance(session: Session, study_id: int) -> list[int]:
+    """Take one scheduling step for a study: stop it, or propose new evaluations.
+
+    Observations are the succeeded evaluations in id (creation) order; pending are the queued
+    and running ones. ``sequential`` studies wait until nothing is pending and then propose one
+    candidate (the paper's loop, the same sequence as ``service.runner.run_local``); ``async``
+    studies wait for the initial design, then fill each fidelity's free ``max_in_flight``
+    slots with pending points passed to the engine. A permanently failed evaluation fails the
+    study (its error is kept). Paused, finished or cancelled studies are left as they are.
+
+    Returns:
+        The new evaluation ids (possibly none), to send after the commit.
+
+    Raises:
+        StudyNotFound: no study has this id.
+    """
+    study = _lock(session, study_id)
+    if study.status != StudyStatus.RUNNING:
+        return []
+    rows = list(
+        session.scalars(
+            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+        ).all()
+    )
+    failed = [r for r in rows if r.status == EvaluationStatus.FAILED]
+    if failed:
+        study.status = StudyStatus.FAILED
+        study.stop_reason = "evaluation failed"
+        study.error = f"evaluation {failed[0].id} ({failed[0].fidelity}) failed: {failed[0].error}"
+        return []
+    pending_rows = [r for r in rows if r.status in PENDING]
+    sequential = study.mode == StudyMode.SEQUENTIAL
+    initial_pending = any(r.source != EvaluationSource.ACQUISITION for r in pending_rows)
+    if (sequential and pending_rows) or initial_pending:
+        return []
+
+    spec = study_spec(study)
+    engine = _engine(spec, study)
+    observations = [_observation(r) for r in rows if r.status == EvaluationStatus.SUCCEEDED]
+    pending = [_pending(r) for r in pending_rows]
+    decision = engine.should_stop(observations, pending)
+    if decision.stop:
+        if not pending:
+            _update_best(study, spec, engine, rows, observations)
+            study.status = StudyStatus.COMPLETED
+            study.stop_reason = decision.reason
+            study.converged = decision.converged
+        return []
+    k = 1 if sequential else _free_slots(spec, pending)
+    candidates = engine.suggest(observations, pending, k=k) if k > 0 else []
+    best = _update_best(study, spec, engine, rows, observations)
+    if not candidates:
+        study.updated_at = utcnow()  # bump the version: this step happened once
+        return []
+    new_ids = _add(session, [_new_evaluation(study, spec, c) for c in candidates])
+    session.add(
+        SurrogateSnapshot(
+            study_id=study.id,
+            iteration=_snapshot_count(session, study.id) + 1,
+            state=json.loads(json.dumps(engine.state_dict(), default=float)),
+            best_yaw=study.best_yaw,
+            best_power=best.y if best is not None else None,
+            best_efficiency=study.best_efficiency,
+            counts=_counts(spec, rows),
+        )
+    )
+    session.flush()
+    return new_ids
+
+
+def _snapshot_count(session: Session, study_id: int) -> int:
+    return (
+        session.scalar(
+            select(func.count())
+            .select_from(SurrogateSnapshot)
+            .where(SurrogateSnapshot.study_id == study_id)
+        )
+        or 0
+    )
+
+
+def reconcile(session: Session) -> list[int]:
+    """Repair what a lost message or a lost worker left behind.
+
+    Running evaluations whose lease expired go back to the queue (or fail after their last
+    attempt), and queued evaluations of running studies whose message is older than
+    ``Settings.requeue_after_s`` are re-sent (their ``queued_at`` is reset). External
+    evaluations are re-queued but not sent: external evaluators poll for them.
+
+    Returns:
+        Evaluation ids to send (again) after the commit.
+    """
+    released = {row.id for row in release_expired(session)}
+    cutoff = utcnow() - timedelta(seconds=get_settings().requeue_after_s)
+    running_studies = select(Study.id).where(Study.status == StudyStatus.RUNNING)
+    stale = set(
+        session.scalars(
+            update(Evaluation)
+            .where(
+                Evaluation.status == EvaluationStatus.QUEUED,
+                Evaluation.queued_at < cutoff,
+                Evaluation.study_id.in_(running_studies.scalar_subquery()),
+            )
+            .values(queued_at=utcnow())
+            .returning(Evaluation.id)
+            .execution_options(synchronize_session=False)
+        ).all()
+    )
+    ids = sorted(released | stale)
+    if not ids:
+        return []
+    return list(
+        session.scalars(
+            select(Evaluation.id)
+            .where(Evaluation.id.in_(ids), Evaluation.evaluator != "external")
+            .order_by(Evaluation.id)
+        ).all()
+    )
+
+
+def stalled_studies(session: Session) -> list[int]:
+    """Running studies with nothing queued or running: their ``study.advance`` was lost (or
+    never sent), so the reconcile task advances them."""
+    busy = select(Evaluation.study_id).where(Evaluation.status.in_(PENDING))
+    return list(
+        session.scalars(
+            select(Study.id)
+            .where(Study.status == StudyStatus.RUNNING, Study.id.not_in(busy))
+            .order_by(Study.id)
+        ).all()
+    )
+
+
+def pause_study(session: Session, study_id: int) -> Study:
+    """Stop proposing and claiming for a running study; what is running may still report."""
+    study = _lock(session, study_id)
+    if study.status != StudyStatus.RUNNING:
+        raise StudyStateError(f"study {study_id} is {study.status}; only a running study pauses")
+    study.status = StudyStatus.PAUSED
+    session.flush()
+    return study
+
+
+def resume_study(session: Session, study_id: int) -> list[int]:
+    """Resume a paused study: its queued evaluations are re-sent, then one :func:`advance`.
+
+    Returns:
+        Evaluation ids to send after the commit (the queued ones and any new proposals).
+    """
+    study = _lock(session, study_id)
+    if study.status != StudyStatus.PAUSED:
+        raise StudyStateError(f"study {study_id} is {study.status}; only a paused study resumes")
+    study.status = StudyStatus.RUNNING
+    session.flush()
+    queued = session.scalars(
+        update(Evaluation)
+        .where(Evaluation.study_id == study_id, Evaluation.status == EvaluationStatus.QUEUED)
+        .values(queued_at=utcnow())
+        .returning(Evaluation.id)
+        .execution_options(synchronize_session=False)
+    ).all()
+    return sorted(set(queued) | set(advance(session, study_id)))
+
+
+def cancel_study(session: Session, study_id: int) -> Study:
+    """Cancel a study: nothing more is proposed and its queued evaluations fail as cancelled.
+
+    Running evaluations may still report their results (they are kept).
+    """
+    study = _lock(session, study_id)
+    if study.status.is_final:
+        raise StudyStateError(f"study {study_id} is already {study.status}")
+    study.status = StudyStatus.CANCELLED
+    study.stop_reason = "cancelled"
+    session.execute(
+        update(Evaluation)
+        .where(Evaluation.study_id == study_id, Evaluation.status == EvaluationStatus.QUEUED)
+        .values(status=EvaluationStatus.FAILED, error="study cancelled", finished_at=utcnow())
+        .execution_options(synchronize_session=False)
+    )
+    session.flush()
+    return study
