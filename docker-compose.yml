@@ -60,7 +60,8 @@ services:
 
   worker-scheduler:
     <<: *mfbo
-    command: ["mfbo", "worker", "--queue", "scheduler", "--concurrency", "2"]
+    # --beat: the periodic reconcile and harvest passes; keep exactly one replica with it.
+    command: ["mfbo", "worker", "--queue", "scheduler", "--concurrency", "2", "--beat"]
 
   worker-floris:
     <<: *mfbo

@@ -17,6 +17,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -116,7 +117,10 @@ class Cluster:
         self.log_dir = log_dir
         self.commands = [
             ["serve", "--host", host, "--port", str(port), "--no-migrate"],
-            *(["worker", "--queue", queue] for queue in QUEUES),
+            *(
+                ["worker", "--queue", queue, *(["--beat"] if queue == "scheduler" else [])]
+                for queue in QUEUES
+            ),
         ]
         self.processes: list[subprocess.Popen] = []
 
@@ -219,6 +223,10 @@ def cmd_worker(args: argparse.Namespace) -> int:
     ]
     if args.pool:
         argv += ["--pool", args.pool]
+    if args.beat:
+        # Periodic reconcile/harvest passes; the schedule file only keeps last-run times.
+        schedule = Path(tempfile.gettempdir()) / f"mfbo-beat-{os.getpid()}"
+        argv += ["--beat", "--schedule", str(schedule)]
     celery_app.worker_main(argv)
     return 0
 
@@ -404,6 +412,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
     p.add_argument("--concurrency", type=int, default=1, help="worker processes")
     p.add_argument("--pool", default=None, help="Celery pool (prefork, solo, threads)")
+    p.add_argument(
+        "--beat",
+        action="store_true",
+        help="also run the periodic reconcile and LES harvest passes (in ONE process only)",
+    )
     p.add_argument("--log-level", default="info", help="Celery log level")
 
     p = add(
