@@ -1,0 +1,23 @@
+"""Files a run writes: `result.json` (atomically, last), `hub_slice.npz`, `power_timeseries.csv`."""
+
+from __future__ import annotations
+
+from les_solver.io.results import (
+    RESULT_FILE,
+    SLICE_FILE,
+    TIMESERIES_FILE,
+    read_result,
+    write_hub_slice,
+    write_json_atomic,
+    write_power_timeseries,
+)
+
+__all__ = [
+    "RESULT_FILE",
+    "SLICE_FILE",
+    "TIMESERIES_FILE",
+    "read_result",
+    "write_hub_slice",
+    "write_json_atomic",
+    "write_power_timeseries",
+]

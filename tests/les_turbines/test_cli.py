@@ -1,0 +1,122 @@
+"""The LES command line and its files, run as a real subprocess on the CI-sized case."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from les_solver.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ROOT / "les_solver" / "examples" / "ci_tiny.yaml"
+
+pytestmark = pytest.mark.integration
+
+
+def les(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, "-m", "les_solver", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def write_case(tmp_path: Path, **changes) -> Path:
+    case = yaml.safe_load(TINY.read_text())
+    for dotted, value in changes.items():
+        section, key = dotted.split("__")
+        case[section][key] = value
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump(case))
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    out = tmp_path_factory.mktemp("tiny") / "out"
+    proc = les("run", str(TINY), "--yaw", "20,0", "--out", str(out))
+    return out, proc
+
+
+def test_run_writes_result_slice_and_timeseries(tiny_run):
+    out, proc = tiny_run
+    assert proc.returncode == 0, proc.stderr
+    assert "steps/s" in proc.stderr and "ETA" in proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    for key in ("wall_time", "core_seconds", "cells", "steps", "dt", "version", "case_hash"):
+        assert key in result, key
+    assert result["cells"] == 24 * 8 * 8
+    assert result["steps"] == 20 and result["dt"] == pytest.approx(2.0)
+    turbines = result["turbines"]
+    assert [t["yaw"] for t in turbines] == [20.0, 0.0]
+    for t in turbines:
+        assert t["power"] > 0 and t["thrust"] > 0 and 0 < t["u_d"] < 8.0
+        # P = F u_d holds sample by sample; averaged, only up to the correlation of F and u_d
+        assert t["power"] == pytest.approx(t["thrust"] * t["u_d"], rel=0.02)
+    assert result["farm_power"] == pytest.approx(sum(t["power"] for t in turbines))
+    with np.load(out / "hub_slice.npz") as data:
+        assert data["u"].shape == (1, 24, 8) and data["x"].shape == (24,)
+        assert float(data["z"]) == pytest.approx(252.0)
+        assert np.isfinite(data["u"]).all() and 0 < data["u"].mean() < 9
+    with open(out / "power_timeseries.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 20
+    assert set(rows[0]) >= {"t", "power_0", "power_1", "thrust_0", "u_d_1"}
+    averaged = [float(r["power_0"]) for r in rows if float(r["t"]) > 20.0]
+    assert np.mean(averaged) == pytest.approx(turbines[0]["power"], rel=1e-9)
+    assert not list(out.glob(".*tmp"))  # the atomic write left no temporary file
+
+
+def test_yawed_turbine_makes_less_power_and_batched_sets_match(tiny_run, tmp_path):
+    out, _ = tiny_run
+    single = json.loads((out / "result.json").read_text())
+    proc = les("run", str(TINY), "--yaw", "0,0", "--yaw", "20,0", "--out", str(tmp_path / "b"))
+    assert proc.returncode == 0, proc.stderr
+    batched = json.loads((tmp_path / "b" / "result.json").read_text())
+    assert len(batched["yaw_sets"]) == 2
+    unyawed, yawed = (s["turbines"][0]["power"] for s in batched["yaw_sets"])
+    assert yawed < unyawed * math.cos(math.radians(20.0)) ** 1.4
+    # the 20,0 member of the batch is the same run as the single one
+    assert batched["yaw_sets"][1]["turbines"][0]["power"] == pytest.approx(
+        single["turbines"][0]["power"], rel=1e-10
+    )
+
+
+def test_bad_cases_exit_2_with_a_message(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    bad = write_case(tmp_path, grid__nq=4)
+    proc = les("run", str(bad), "--out", out)  # once through the real entry point
+    assert proc.returncode == 2
+    assert "grid.nq" in proc.stderr and "unknown key" in proc.stderr
+    for args, message in (
+        (["run", str(TINY), "--yaw", "10", "--out", out], "one angle per turbine"),
+        (["run", str(TINY), "--yaw", "10,abc", "--out", out], "comma-separated"),
+        (["run", str(TINY), "--yaw", "95,0", "--out", out], "within (-90, 90)"),
+        (["run", str(tmp_path / "missing.yaml"), "--out", out], "does not exist"),
+        (["precursor", str(TINY)], "inflow.kind"),
+        (["run", str(TINY)], "--out"),
+    ):
+        assert main(args) == 2, args
+        assert message in capsys.readouterr().err, args
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_cfl_violation_exits_3_without_a_result(tmp_path):
+    case = write_case(tmp_path, time__dt=40.0)
+    proc = les("run", str(case), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 3, proc.stderr
+    assert "CFL" in proc.stderr
+    assert not (tmp_path / "o" / "result.json").exists()
