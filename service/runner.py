@@ -1,0 +1,239 @@
+"""Run a whole study in this process: the engine and the evaluators, no server.
+
+This is what ``mfbo run-local SPEC.yaml [--seed N] [--json OUT]`` calls. The loop is the paper's
+sequential one (DESIGN.md section 2): the initial design (Latin hypercube per fidelity plus the
+zero-yaw baseline at the highest fidelity), then ``suggest`` / evaluate / ``should_stop`` until
+the lambda criterion or a budget stops it. Candidates of the same fidelity proposed together are
+evaluated with one evaluator call (one batched FLORIS run).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.evaluators import get_evaluator
+from service.spec import StudySpec, load_spec
+
+__all__ = ["ProgressCallback", "run_local", "stderr_progress", "summarize"]
+
+#: Receives one human-readable progress line per step (initial design, each iteration, stop).
+ProgressCallback = Callable[[str], None]
+
+
+def stderr_progress(line: str) -> None:
+    """A progress callback that prints to stderr (what the CLI uses)."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def _evaluate(spec: StudySpec, candidates: Sequence[Any], start_index: int) -> list[dict[str, Any]]:
+    """Evaluate candidates, one evaluator call per fidelity, and return history records.
+
+    Records come back in the candidates' order, whatever order the fidelity groups ran in.
+    """
+    records: list[dict[str, Any] | None] = [None] * len(candidates)
+    levels = sorted({c.fidelity for c in candidates})
+    for level in levels:
+        fidelity = spec.fidelities[level]
+        idx = [i for i, c in enumerate(candidates) if c.fidelity == level]
+        yaw_sets = spec.full_yaw(np.array([candidates[i].x for i in idx], dtype=float))
+        results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaw_sets)
+        if len(results) != len(idx):
+            raise RuntimeError(
+                f"evaluator {fidelity.evaluator!r} returned {len(results)} results for "
+                f"{len(idx)} yaw sets (fidelity {fidelity.name!r})"
+            )
+        for i, result in zip(idx, results, strict=True):
+            c = candidates[i]
+            records[i] = {
+                "index": start_index + i,
+                "x": [float(v) for v in c.x],
+                "fidelity": fidelity.name,
+                "level": level,
+                "source": c.source,
+                "acquisition": c.acquisition,
+                "y": result.farm_power,
+                "turbine_powers": list(result.turbine_powers),
+                "wall_time": result.wall_time,
+                "cost": fidelity.cost,
+            }
+    return [r for r in records if r is not None]
+
+
+def run_local(
+    spec: StudySpec | str | Path | Mapping[str, Any],
+    seed: int | None = None,
+    progress: ProgressCallback | None = None,
+    json_out: str | Path | None = None,
+    max_iterations: int | None = None,
+) -> dict[str, Any]:
+    """Run a study to its end in-process and return its summary.
+
+    Args:
+        spec: a :class:`StudySpec`, a path to a spec file, YAML text or a dict.
+        seed: overrides the spec's seed (same spec and seed give the same run).
+        progress: called with one line per step; :func:`stderr_progress` prints to stderr.
+        json_out: if given, the summary is also written there as JSON.
+        max_iterations: optional cap on BO iterations (steps after the initial design), on top
+            of the spec's own budgets; stops with ``stop_reason`` ``"max_iterations"``.
+
+    Returns:
+        The summary from :func:`summarize`: ``best_yaw_deg`` (one per turbine),
+        ``best_efficiency``, ``gain_percent``, ``evaluations`` (per fidelity name),
+        ``iterations``, ``converged``, ``stop_reason``, ``history``, ...
+
+    Raises:
+        SpecError: the spec is invalid.
+        EvaluatorUnavailable: a fidelity's evaluator cannot run in this process.
+    """
+    from service.engine.suggest import Engine, Observation
+
+    spec = load_spec(spec)
+    problem = spec.to_problem(seed)
+    engine = Engine(problem)
+    say = progress or (lambda _line: None)
+    started = time.perf_counter()
+
+    history: list[dict[str, Any]] = []
+    observations: list[Observation] = []
+
+    def run_batch(candidates: Sequence[Any]) -> None:
+        records = _evaluate(spec, candidates, len(history))
+        history.extend(records)
+        observations.extend(
+            Observation(x=tuple(r["x"]), fidelity=r["level"], y=r["y"], source=r["source"])
+            for r in records
+        )
+
+    design = engine.initial_design()
+    run_batch(design)
+    baseline = _baseline_power(history, spec)
+    counts = {f.name: sum(r["fidelity"] == f.name for r in history) for f in spec.fidelities}
+    say(
+        f"[{spec.name}] initial design: "
+        + ", ".join(f"{n} {name}" for name, n in counts.items())
+        + f"; zero-yaw {spec.highest.name} farm power {baseline / 1e6:.4f} MW"
+    )
+
+    iterations, stop_reason, converged = 0, "", False
+    k = problem.batch_size if spec.optimizer.mode == "async" else 1
+    while True:
+        decision = engine.should_stop(observations, [])
+        if decision.stop:
+            stop_reason, converged = decision.reason, decision.converged
+            break
+        if max_iterations is not None and iterations >= max_iterations:
+            stop_reason = "max_iterations"
+            break
+        candidates = engine.suggest(observations, [], k=k)
+        if not candidates:
+            stop_reason = "the engine proposed no further candidates"
+            break
+        run_batch(candidates)
+        iterations += 1
+        best = _best_record(history, spec)
+        last = history[-1]
+        say(
+            f"[{spec.name}] iteration {iterations}: {last['fidelity']} at "
+            f"[{', '.join(f'{v:.2f}' for v in last['x'])}] deg -> eta "
+            f"{last['y'] / baseline:.5f}; best eta {best['y'] / baseline:.5f}"
+        )
+
+    summary = summarize(
+        spec,
+        history,
+        iterations=iterations,
+        converged=converged,
+        stop_reason=stop_reason,
+        seed=problem.seed,
+    )
+    summary["wall_time_s"] = time.perf_counter() - started
+    say(
+        f"[{spec.name}] stopped after {iterations} iterations ({stop_reason}); best eta "
+        f"{summary['best_efficiency']:.5f} ({summary['gain_percent']:+.2f} %)"
+    )
+    if json_out is not None:
+        path = Path(json_out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _baseline_power(history: Sequence[Mapping[str, Any]], spec: StudySpec) -> float:
+    """Zero-yaw farm power at the highest fidelity [W]: the normaliser of eta."""
+    top = len(spec.fidelities) - 1
+    for r in history:
+        if r["level"] == top and r["source"] == "baseline":
+            return float(r["y"])
+    for r in history:  # a design that happens to contain x = 0 at the top fidelity
+        if r["level"] == top and not any(r["x"]):
+            return float(r["y"])
+    raise RuntimeError(
+        f"no zero-yaw baseline at the highest fidelity {spec.highest.name!r} in the initial design"
+    )
+
+
+def _best_record(history: Sequence[Mapping[str, Any]], spec: StudySpec) -> Mapping[str, Any]:
+    top = len(spec.fidelities) - 1
+    return max((r for r in history if r["level"] == top), key=lambda r: r["y"])
+
+
+def summarize(
+    spec: StudySpec,
+    history: Sequence[Mapping[str, Any]],
+    *,
+    iterations: int,
+    converged: bool,
+    stop_reason: str,
+    seed: int,
+) -> dict[str, Any]:
+    """The JSON-serialisable summary of a finished (or stopped) study.
+
+    Args:
+        spec: the study.
+        history: evaluation records in creation order (``x``, ``fidelity``, ``level``, ``y``
+            [W], ``source``, ``turbine_powers`` [W], ``cost``, ...).
+        iterations: BO iterations after the initial design.
+        converged: whether the lambda criterion (not a budget) stopped it.
+        stop_reason: the engine's words for why it stopped.
+        seed: the seed the engine ran with.
+
+    Returns:
+        ``best_yaw_deg`` (every turbine [deg]), ``best_controlled_yaw_deg``, ``best_efficiency``
+        (eta: farm power over the zero-yaw farm power, both at the highest fidelity),
+        ``gain_percent`` (100 (eta - 1)), ``best_farm_power_w``, ``baseline_power_w``,
+        ``best_turbine_powers_w``, ``evaluations`` and ``cost`` per fidelity name,
+        ``iterations``, ``converged``, ``stop_reason``, ``history`` (each record with its eta).
+    """
+    baseline = _baseline_power(history, spec)
+    best = _best_record(history, spec)
+    eta = float(best["y"]) / baseline
+    return {
+        "name": spec.name,
+        "seed": seed,
+        "fidelities": [f.name for f in spec.fidelities],
+        "best_yaw_deg": [float(v) for v in spec.full_yaw(best["x"])],
+        "best_controlled_yaw_deg": [float(v) for v in best["x"]],
+        "best_efficiency": eta,
+        "gain_percent": 100.0 * (eta - 1.0),
+        "best_farm_power_w": float(best["y"]),
+        "best_turbine_powers_w": list(best["turbine_powers"]),
+        "baseline_power_w": baseline,
+        "evaluations": {
+            f.name: sum(1 for r in history if r["fidelity"] == f.name) for f in spec.fidelities
+        },
+        "cost": {
+            f.name: float(sum(r["cost"] for r in history if r["fidelity"] == f.name))
+            for f in spec.fidelities
+        },
+        "iterations": iterations,
+        "converged": bool(converged),
+        "stop_reason": stop_reason,
+        "history": [{**r, "eta": float(r["y"]) / baseline} for r in history],
+    }
