@@ -178,35 +178,21 @@ class Simulation:
         return self.spectral.inverse(self.projection.divergence(self._uh, self._vh, self._wh))
 
     # ----------------------------------------------------------------- right-hand side
-    def _rhs(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
-        """Momentum tendencies (transforms) from the physical velocities at time t."""
+    def _rhs(
+        self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor, t: float
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Momentum tendencies (transforms) from the velocity (transforms and physical) at t."""
         sp, dz = self.spectral, self.grid.dz
         uf, vf, wc = c2f(u), c2f(v), f2c(w)
         flux_uu, flux_uv, flux_vv = u * u, u * v, v * v
         flux_uw, flux_vw, flux_ww = uf * w, vf * w, wc * wc
-        if self.sgs is not None or self.nu > 0:
-            s11, s22, s12, s33, s13, s23 = self._strain(u, v, w)
-            nu_c = self.nu
-            if self.sgs is not None:
-                s13_0 = s13.clone()
-                s23_0 = s23.clone()
-                s13_0[..., 0] = s13[..., 1]  # the wall face has no resolved gradient: copy
-                s23_0[..., 0] = s23[..., 1]
-                shear = f2c(s13_0 * s13_0) + f2c(s23_0 * s23_0)
-                magnitude = torch.sqrt(
-                    2.0 * (s11 * s11 + s22 * s22 + s33 * s33) + 4.0 * (s12 * s12 + shear)
-                )
-                nu_c = self.sgs(magnitude) + self.nu
-            nu_f = c2f(nu_c) if isinstance(nu_c, Tensor) else nu_c
-            flux_uu = flux_uu - 2.0 * nu_c * s11
-            flux_vv = flux_vv - 2.0 * nu_c * s22
-            flux_uv = flux_uv - 2.0 * nu_c * s12
-            flux_ww = flux_ww - 2.0 * nu_c * s33
-            flux_uw = flux_uw - 2.0 * nu_f * s13
-            flux_vw = flux_vw - 2.0 * nu_f * s23
-        tau_xz, tau_yz = self.wall(u[..., 0], v[..., 0])
-        flux_uw[..., 0] = tau_xz
-        flux_vw[..., 0] = tau_yz
+        stresses = self._stresses(hat, u, v, w)
+        if stresses is not None:
+            t11, t22, t12, t33, t13, t23 = stresses
+            flux_uu, flux_vv, flux_uv = flux_uu + t11, flux_vv + t22, flux_uv + t12
+            flux_ww, flux_uw, flux_vw = flux_ww + t33, flux_uw + t13, flux_vw + t23
+        else:  # inviscid: only the wall stress (w = 0 makes the advective wall flux zero)
+            flux_uw[..., 0], flux_vw[..., 0] = self.wall(u[..., 0], v[..., 0])
         fx, fy, fz = self._forcing(u, v, w, t)
         shape = u.shape
         physical = torch.stack(
@@ -222,18 +208,53 @@ class Simulation:
                 fz.expand(shape),
             )
         )
-        hat = sp.forward(physical)
-        uu, uv, vv, uw, vw, ww, fxh, fyh, fzh = hat.unbind(0)
+        uu, uv, vv, uw, vw, ww, fxh, fyh, fzh = sp.forward(physical).unbind(0)
         nu_h = fxh - sp.ddx(uu) - sp.ddy(uv) - ddz_f2c(uw, dz)
         nv_h = fyh - sp.ddx(uv) - sp.ddy(vv) - ddz_f2c(vw, dz)
         nw_h = fzh - sp.ddx(uw) - sp.ddy(vw) - ddz_c2f(ww, dz)
         nw_h[..., 0] = 0.0  # w stays zero at the wall
         return sp.dealias(nu_h), sp.dealias(nv_h), sp.dealias(nw_h)
 
-    def _strain(self, u: Tensor, v: Tensor, w: Tensor) -> tuple[Tensor, ...]:
+    def _stresses(
+        self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
+    ) -> tuple[Tensor, ...] | None:
+        """SGS + viscous stresses tau_ij = -2 (nu + nu_t) S_ij [m^2/s^2], or None if inviscid.
+
+        Returns (t11, t22, t12, t33) at the centres and (t13, t23) at the faces, each
+        (B, nx, ny, nz); the wall face of t13, t23 holds the wall model's stress.
+        """
+        if self.sgs is None and self.nu == 0:
+            return None
+        s11, s22, s12, s33, s13, s23 = self._strain(hat, u, v, w)
+        nu_c: Tensor | float = self.nu
+        if self.sgs is not None:
+            # the wall face has no resolved gradient: |S| there takes the first face's shear
+            s13_0 = torch.cat((s13[..., 1:2], s13[..., 1:]), dim=-1)
+            s23_0 = torch.cat((s23[..., 1:2], s23[..., 1:]), dim=-1)
+            shear = f2c(s13_0 * s13_0 + s23_0 * s23_0)
+            magnitude = torch.sqrt(
+                2.0 * (s11 * s11 + s22 * s22 + s33 * s33) + 4.0 * (s12 * s12 + shear)
+            )
+            nu_c = self.sgs(magnitude) + self.nu
+        nu_f = c2f(nu_c) if isinstance(nu_c, Tensor) else nu_c
+        t13 = -2.0 * nu_f * s13
+        t23 = -2.0 * nu_f * s23
+        t13[..., 0], t23[..., 0] = self.wall(u[..., 0], v[..., 0])
+        return (
+            -2.0 * nu_c * s11,
+            -2.0 * nu_c * s22,
+            -2.0 * nu_c * s12,
+            -2.0 * nu_c * s33,
+            t13,
+            t23,
+        )
+
+    def _strain(
+        self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
+    ) -> tuple[Tensor, ...]:
         """Strain-rate components [1/s]: S11, S22, S12, S33 at the centres, S13, S23 at faces."""
         sp, dz = self.spectral, self.grid.dz
-        uh, vh, wh = self._stage_hat
+        uh, vh, wh = hat
         grads = sp.inverse(
             torch.stack(
                 (sp.ddx(uh), sp.ddy(vh), 0.5 * (sp.ddy(uh) + sp.ddx(vh)), sp.ddx(wh), sp.ddy(wh))
@@ -244,6 +265,20 @@ class Simulation:
         s13 = 0.5 * (ddz_c2f(u, dz) + dwdx)
         s23 = 0.5 * (ddz_c2f(v, dz) + dwdy)
         return s11, s22, s12, s33, s13, s23
+
+    def sgs_shear_stress(self) -> tuple[Tensor, Tensor]:
+        """Modelled shear stresses (tau_xz, tau_yz) [m^2/s^2] at the faces, (B, nx, ny, nz).
+
+        SGS + viscous stress on the interior faces, the wall model's stress on the wall face;
+        zeros where the case is inviscid (then only the wall face is non-zero).
+        """
+        u, v, w = self._velocity()
+        stresses = self._stresses((self._uh, self._vh, self._wh), u, v, w)
+        if stresses is not None:
+            return stresses[4], stresses[5]
+        t13, t23 = torch.zeros_like(u), torch.zeros_like(v)
+        t13[..., 0], t23[..., 0] = self.wall(u[..., 0], v[..., 0])
+        return t13, t23
 
     def _forcing(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
         state = FlowState(u=u, v=v, w=w, grid=self.grid, t=t)
@@ -288,8 +323,7 @@ class Simulation:
         previous: tuple[Tensor, Tensor, Tensor] | None = None
         t0 = self.t
         for gamma, zeta, c in zip(self.scheme.gamma, self.scheme.zeta, self.scheme.c, strict=True):
-            self._stage_hat = (uh, vh, wh)
-            rhs = self._rhs(u, v, w, t0 + c * dt)
+            rhs = self._rhs((uh, vh, wh), u, v, w, t0 + c * dt)
             if previous is None:
                 uh, vh, wh = (x + (dt * gamma) * r for x, r in zip((uh, vh, wh), rhs, strict=True))
             else:

@@ -1,0 +1,181 @@
+"""The neutral ABL precursor: run once per (inflow, grid, dt), record inflow planes, cache.
+
+The precursor is a periodic channel of the turbine domain's cross-section (same ly, lz, ny, nz,
+dt and physics, its own lx and nx) driven by the mean pressure gradient. After its spin-up it
+records the y-z plane at x = 0 every `record_every` steps for the turbine run's whole length
+(spin-up + averaging), and the 3-D field at the start of the recording. The record is stored
+under `inflow.precursor.cache_dir/<key>.pt`, where the key hashes everything that changes it;
+every run whose key matches loads it instead of recomputing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+import les_solver
+from les_solver.config import (
+    CaseConfig,
+    DomainConfig,
+    GridConfig,
+    InflowConfig,
+    OutputConfig,
+    config_key,
+)
+from les_solver.grid import Grid
+
+
+@dataclass
+class PrecursorRecord:
+    """Recorded precursor inflow.
+
+    Attributes:
+        key: the cache key.
+        times: (T,) times [s] of the planes, from 0 at the start of the recording.
+        planes: (T, 3, ny, nz) u, v (centres) and w (faces) [m/s] at x = 0.
+        field: (3, nx_p, ny, nz) the precursor's velocity at the start of the recording.
+        lx: precursor length [m].
+    """
+
+    key: str
+    times: Tensor
+    planes: Tensor
+    field: Tensor
+    lx: float
+
+    def initial_field(self, grid: Grid) -> tuple[Tensor, Tensor, Tensor]:
+        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz).
+
+        The precursor's 3-D field when the grids match, otherwise its first plane repeated
+        along x (the projection and the spin-up make it consistent).
+        """
+        field = self.field.to(device=grid.device, dtype=grid.dtype)
+        if tuple(field.shape[1:]) == grid.shape and abs(self.lx - grid.lx) < 1e-9 * grid.lx:
+            return field[0:1], field[1:2], field[2:3]
+        plane = self.planes[0].to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
+        shape = (1, *grid.shape)
+        return tuple(plane[i : i + 1].expand(shape) for i in range(3))  # type: ignore[return-value]
+
+
+def precursor_case(config: CaseConfig) -> CaseConfig:
+    """The periodic precursor case that feeds `config`'s inflow."""
+    settings = config.inflow.precursor
+    lx = settings.lx if settings.lx is not None else config.domain.lx
+    nx = settings.nx if settings.nx is not None else config.grid.nx
+    return CaseConfig(
+        domain=DomainConfig(lx=lx, ly=config.domain.ly, lz=config.domain.lz),
+        grid=GridConfig(nx=nx, ny=config.grid.ny, nz=config.grid.nz),
+        time=dataclasses.replace(config.time, spinup=settings.spinup, average=0.0),
+        physics=dataclasses.replace(config.physics, pressure_gradient=True),
+        inflow=InflowConfig(kind="periodic", precursor=settings),
+        turbines=(),
+        output=OutputConfig(),
+    )
+
+
+def precursor_key(config: CaseConfig) -> str:
+    """Cache key of `config`'s precursor: its case (less output/cache dir) and duration."""
+    case = precursor_case(config)
+    settings = dataclasses.replace(case.inflow.precursor, cache_dir="")
+    duration = config.time.spinup + config.time.average
+    return config_key(
+        case.domain,
+        case.grid,
+        case.time,
+        case.physics,
+        settings,
+        {"duration": duration, "version": les_solver.__version__},
+    )
+
+
+def precursor_path(config: CaseConfig) -> Path:
+    """Where `config`'s precursor record is cached."""
+    return Path(config.inflow.precursor.cache_dir) / f"{precursor_key(config)}.pt"
+
+
+def run_precursor(
+    config: CaseConfig,
+    *,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float64,
+    progress: bool = True,
+) -> PrecursorRecord:
+    """Run the precursor of `config` (spin-up, then record planes) and return the record."""
+    from les_solver.simulation import Simulation
+
+    case = precursor_case(config)
+    sim = Simulation(case, device=device, dtype=dtype)
+    settings = case.inflow.precursor
+    duration = config.time.spinup + config.time.average
+    started = time.monotonic()
+    last_report = [started]
+
+    def report(s: Simulation) -> None:
+        now = time.monotonic()
+        if progress and now - last_report[0] >= config.output.progress_every:
+            last_report[0] = now
+            print(
+                f"precursor: t = {s.t:.1f} s, {s.steps / (now - started):.2f} steps/s, "
+                f"CFL {s.cfl:.3f}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    sim.run(settings.spinup, callback=report)
+    t_start = sim.t
+    state = sim.state
+    field = torch.stack((state.u[0], state.v[0], state.w[0])).cpu()
+    times = [0.0]
+    planes = [field[:, 0].clone()]
+    while sim.t - t_start < duration - 1e-9:
+        sim.step()
+        report(sim)
+        if sim.steps % settings.record_every == 0:
+            state = sim.state
+            times.append(sim.t - t_start)
+            planes.append(torch.stack((state.u[0, 0], state.v[0, 0], state.w[0, 0])).cpu())
+    return PrecursorRecord(
+        key=precursor_key(config),
+        times=torch.tensor(times, dtype=torch.float64),
+        planes=torch.stack(planes),
+        field=field,
+        lx=case.domain.lx,
+    )
+
+
+def save_precursor(record: PrecursorRecord, path: str | Path) -> Path:
+    """Write a record atomically (torch file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(dataclasses.asdict(record), tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_precursor(path: str | Path) -> PrecursorRecord:
+    """Read a record written by `save_precursor`."""
+    data = torch.load(Path(path), map_location="cpu", weights_only=True)
+    return PrecursorRecord(**data)
+
+
+def ensure_precursor(
+    config: CaseConfig,
+    *,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float64,
+    progress: bool = True,
+) -> PrecursorRecord:
+    """The cached precursor of `config`, computed and cached first if there is none."""
+    path = precursor_path(config)
+    if path.is_file():
+        return load_precursor(path)
+    record = run_precursor(config, device=device, dtype=dtype, progress=progress)
+    save_precursor(record, path)
+    return record
