@@ -19,7 +19,7 @@ from collections import Counter
 from datetime import timedelta
 from typing import TYPE_CHECKING
 
-from sqlalchemy import func, select, update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -229,6 +229,11 @@ def advance(session: Session, study_id: int) -> list[int]:
 
     spec = study_spec(study)
     engine = _engine(spec, study)
+    last = _last_snapshot(session, study.id)
+    if last is not None:
+        # Warm-start where the previous step's fit ended, as one long-lived engine would
+        # (run_local): the same observations then give the same proposals.
+        engine.load_state_dict(last.state)
     observations = [_observation(r) for r in rows if r.status == EvaluationStatus.SUCCEEDED]
     pending = [_pending(r) for r in pending_rows]
     decision = engine.should_stop(observations, pending)
@@ -249,7 +254,7 @@ def advance(session: Session, study_id: int) -> list[int]:
     session.add(
         SurrogateSnapshot(
             study_id=study.id,
-            iteration=_snapshot_count(session, study.id) + 1,
+            iteration=(last.iteration if last is not None else 0) + 1,
             state=json.loads(json.dumps(engine.state_dict(), default=float)),
             best_yaw=study.best_yaw,
             best_power=best.y if best is not None else None,
@@ -261,15 +266,13 @@ def advance(session: Session, study_id: int) -> list[int]:
     return new_ids
 
 
-def _snapshot_count(session: Session, study_id: int) -> int:
-    return (
-        session.scalar(
-            select(func.count())
-            .select_from(SurrogateSnapshot)
-            .where(SurrogateSnapshot.study_id == study_id)
-        )
-        or 0
-    )
+def _last_snapshot(session: Session, study_id: int) -> SurrogateSnapshot | None:
+    return session.scalars(
+        select(SurrogateSnapshot)
+        .where(SurrogateSnapshot.study_id == study_id)
+        .order_by(SurrogateSnapshot.iteration.desc())
+        .limit(1)
+    ).first()
 
 
 def reconcile(session: Session) -> list[int]:

@@ -1,0 +1,259 @@
+"""The LES evaluator: runs ``les_solver`` through a command template and reads its files.
+
+It never imports ``les_solver`` (that runs on MPI nodes): it talks to the solver through its
+command line and the ``result.json`` it writes (docs/architecture.md section 6). A run is split
+in two so that a Celery worker never holds a broker message for hours:
+
+* :func:`launch` copies the case into a fresh run folder and starts the command template
+  (``Settings.les_command``, e.g. ``mpirun -n {ranks} {python} -m les_solver run {case}
+  --yaw {yaw} --out {out}`` or an ``srun`` line) as a detached process, and returns at once;
+* :func:`harvest` looks at the run folder later: a result, a failure, or still running.
+
+:meth:`LESEvaluator.evaluate` does both and waits, for ``run_local``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from service.evaluators import EvaluationResult, register_evaluator
+from service.settings import get_settings
+
+if TYPE_CHECKING:  # pragma: no cover - type hints only
+    from service.spec import FidelitySpec, StudySpec
+
+RESULT_FILE = "result.json"
+EXIT_CODE_FILE = "exit_code"
+LAUNCH_FILE = "launch.json"
+STDOUT_FILE = "stdout.log"
+STDERR_FILE = "stderr.log"
+CASE_FILE = "case.yaml"
+OPTION_TYPES = {"ranks": int}
+
+
+class LESRunFailed(RuntimeError):
+    """An LES run ended without a usable result; the message says why and where to look."""
+
+
+def _ranks(fidelity: FidelitySpec) -> int:
+    return int(fidelity.options.get("ranks", get_settings().les_ranks))
+
+
+def command_line(case: Path, yaw: Sequence[float], out: Path, ranks: int) -> str:
+    """The shell command of one run, from ``Settings.les_command``.
+
+    Args:
+        case: the case file in the run folder.
+        yaw: every turbine's yaw [deg], (n_turbines,).
+        out: the run folder (``--out``).
+        ranks: MPI ranks.
+    """
+    return get_settings().les_command.format(
+        ranks=ranks,
+        python=shlex.quote(sys.executable),
+        case=shlex.quote(str(case)),
+        yaw=",".join(repr(float(v)) for v in yaw),
+        out=shlex.quote(str(out)),
+    )
+
+
+def launch(
+    spec: StudySpec, fidelity: FidelitySpec, yaw: Sequence[float], run_dir: str | Path
+) -> dict[str, Any]:
+    """Start one LES run in ``run_dir`` (which must not exist yet) and return at once.
+
+    The command runs in its own session under ``/bin/sh``, with stdout/stderr in the run
+    folder; the shell writes the command's exit status to ``exit_code`` when it ends.
+
+    Args:
+        spec: the study.
+        fidelity: an ``les`` fidelity of the study (its ``case`` file, ``options.ranks``).
+        yaw: every turbine's yaw [deg], (n_turbines,).
+        run_dir: the run's own folder.
+
+    Returns:
+        The run's handle (JSON): ``run_dir``, ``pid``, ``host``, ``command``.
+
+    Raises:
+        LESRunFailed: the case file is missing or the folder is already used.
+    """
+    run_dir = Path(run_dir).resolve()
+    case = fidelity.case_path()
+    if case is None or not case.is_file():
+        raise LESRunFailed(
+            f"fidelity {fidelity.name!r}: LES case file {fidelity.case!r} not found "
+            f"(relative to {Path.cwd()})"
+        )
+    try:
+        run_dir.mkdir(parents=True, exist_ok=False)
+    except FileExistsError:
+        raise LESRunFailed(f"run folder {run_dir} already exists; refusing to reuse it") from None
+    shutil.copyfile(case, run_dir / CASE_FILE)
+    command = command_line(run_dir / CASE_FILE, yaw, run_dir, _ranks(fidelity))
+    script = f"{command} > {STDOUT_FILE} 2> {STDERR_FILE}; echo $? > {EXIT_CODE_FILE}"
+    process = subprocess.Popen(
+        ["/bin/sh", "-c", script],
+        cwd=run_dir,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # survives the worker; not killed with its process group
+    )
+    handle = {
+        "run_dir": str(run_dir),
+        "pid": process.pid,
+        "host": socket.gethostname(),
+        "command": command,
+        "started": time.time(),
+    }
+    (run_dir / LAUNCH_FILE).write_text(json.dumps(handle, indent=2) + "\n")
+    return handle
+
+
+def _tail(path: Path, chars: int = 2000) -> str:
+    try:
+        return path.read_text(errors="replace")[-chars:].strip()
+    except FileNotFoundError:
+        return ""
+
+
+def harvest(run_dir: str | Path) -> EvaluationResult | None:
+    """Read a run folder: its result, or None while the run has not ended.
+
+    Returns:
+        The result (powers from ``result.json``) once the run wrote it, else None.
+
+    Raises:
+        LESRunFailed: the command exited without a result, or the result is unusable; the
+            message quotes the end of its stderr.
+    """
+    run_dir = Path(run_dir)
+    result_file = run_dir / RESULT_FILE
+    if result_file.is_file():
+        return _read_result(result_file)
+    exit_code = _tail(run_dir / EXIT_CODE_FILE)
+    if not exit_code:
+        return None
+    raise LESRunFailed(
+        f"LES run in {run_dir} exited with code {exit_code} without writing {RESULT_FILE}; "
+        f"end of {STDERR_FILE}:\n{_tail(run_dir / STDERR_FILE)}"
+    )
+
+
+def _read_result(path: Path) -> EvaluationResult:
+    try:
+        data = json.loads(path.read_text())
+        powers = [float(t["power"]) for t in data["turbines"]]
+        wall_time = float(data.get("wall_time", 0.0))
+        core_seconds = float(data.get("core_seconds", wall_time))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise LESRunFailed(
+            f"{path}: not a valid LES result (expected turbines[].power, wall_time, "
+            f"core_seconds): {exc!r}"
+        ) from None
+    if not powers or not all(math.isfinite(p) for p in powers):
+        raise LESRunFailed(f"{path}: turbine powers {powers} are empty or not finite")
+    extra = {k: data[k] for k in ("cells", "steps", "version", "case_hash") if k in data}
+    extra["run_dir"] = str(path.parent)
+    return EvaluationResult(
+        turbine_powers=powers,
+        farm_power=math.fsum(powers),
+        wall_time=wall_time,
+        core_seconds=core_seconds,
+        extra=extra,
+    )
+
+
+def is_alive(handle: dict[str, Any]) -> bool | None:
+    """Whether a launched run's process still runs: True/False on its own host, None elsewhere.
+
+    A finished child that nobody waited for (a zombie) counts as dead, and is reaped.
+    """
+    if handle.get("host") != socket.gethostname():
+        return None
+    pid = int(handle["pid"])
+    try:
+        if os.waitpid(pid, os.WNOHANG)[0] == pid:
+            return False  # our child, and it has just been reaped
+    except ChildProcessError:
+        pass  # not our child (launched by another worker process): ask the kernel
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: fall back to a signal probe
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+
+@register_evaluator("les")
+class LESEvaluator:
+    """The ``les`` evaluator of the registry (one run per yaw set)."""
+
+    name = "les"
+    poll_s = 0.2
+
+    def evaluate(
+        self, spec: StudySpec, fidelity: FidelitySpec, yaw_sets: np.ndarray
+    ) -> list[EvaluationResult]:
+        """Launch one run per yaw set ((n, n_turbines) [deg]), all at once, and wait for all.
+
+        Raises:
+            LESRunFailed: a run failed (the others are left to finish in their folders).
+        """
+        batch = Path(get_settings().les_run_dir) / f"local-{uuid.uuid4().hex[:12]}"
+        handles = [
+            launch(spec, fidelity, yaw, batch / f"run-{i}")
+            for i, yaw in enumerate(np.atleast_2d(yaw_sets))
+        ]
+        results: list[EvaluationResult | None] = [None] * len(handles)
+        while any(r is None for r in results):
+            for i, handle in enumerate(handles):
+                if results[i] is None:
+                    results[i] = harvest(handle["run_dir"])
+                    if results[i] is None and is_alive(handle) is False:
+                        results[i] = harvest(handle["run_dir"])  # it may have just finished
+                        if results[i] is None:
+                            raise LESRunFailed(
+                                f"LES process {handle['pid']} in {handle['run_dir']} died "
+                                f"without a result; end of {STDERR_FILE}:\n"
+                                f"{_tail(Path(handle['run_dir']) / STDERR_FILE)}"
+                            )
+            if any(r is None for r in results):
+                time.sleep(self.poll_s)
+        return [r for r in results if r is not None]
+
+    def check_fidelity(self, spec: StudySpec, fidelity: FidelitySpec) -> list[tuple[str, str]]:
+        """An LES fidelity needs a ``case`` file; ``options`` may only set ``ranks`` (>= 1)."""
+        problems: list[tuple[str, str]] = []
+        if not fidelity.case:
+            problems.append(("case", "an 'les' fidelity needs a case file (e.g. cases/les.yaml)"))
+        for key, value in fidelity.options.items():
+            if key not in OPTION_TYPES:
+                problems.append(
+                    (
+                        f"options.{key}",
+                        f"unknown LES option; expected one of {sorted(OPTION_TYPES)}",
+                    )
+                )
+            elif isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                problems.append((f"options.{key}", f"expected an integer >= 1, got {value!r}"))
+        return problems

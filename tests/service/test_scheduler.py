@@ -1,0 +1,192 @@
+"""The scheduler on real databases with real FLORIS, driven in-process (no broker)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import select
+
+from service import evaluations as ev
+from service import scheduler
+from service.evaluators import get_evaluator
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, SurrogateSnapshot
+from service.runner import run_local
+from service.settings import get_settings
+from service.spec import load_spec
+
+pytestmark = pytest.mark.integration
+
+CASE = Path(__file__).resolve().parents[2] / "cases" / "two_turbines_mf.yaml"
+
+
+def tiny_spec(**optimizer):
+    data = load_spec(CASE).model_dump()
+    data["optimizer"]["max_evaluations"] = {"gauss": 8, "gch": 5}
+    data["optimizer"].update(optimizer)
+    return load_spec(data)
+
+
+def evaluate_queued(sessions, study_id: int) -> int:
+    """Act as a FLORIS worker: one batched call per fidelity for every claimable row."""
+    done = 0
+    with sessions.begin() as session:
+        spec = scheduler.study_spec(session.get(Study, study_id))
+    for fidelity in spec.fidelities:
+        with sessions.begin() as session:
+            rows = ev.claim_batch(session, study_id, fidelity.name, "test-worker")
+            ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+        if not ids:
+            continue
+        results = get_evaluator("floris").evaluate(spec, fidelity, yaws)
+        with sessions.begin() as session:
+            for eid, result in zip(ids, results, strict=True):
+                ev.record_result(session, eid, "test-worker", result.turbine_powers)
+        done += len(ids)
+    return done
+
+
+def run_study(sessions, spec, max_steps: int = 60) -> int:
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    for _ in range(max_steps):
+        evaluate_queued(sessions, study_id)
+        with sessions.begin() as session:
+            scheduler.advance(session, study_id)
+            if session.get(Study, study_id).status != StudyStatus.RUNNING:
+                return study_id
+    raise AssertionError(f"study did not finish in {max_steps} steps")
+
+
+def history(sessions, study_id: int) -> list[tuple[tuple[float, ...], str, str]]:
+    with sessions.begin() as session:
+        rows = session.scalars(
+            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+        ).all()
+        return [(tuple(r.x), r.fidelity, str(r.source)) for r in rows]
+
+
+@pytest.fixture(scope="module")
+def local_run():
+    return run_local(tiny_spec())
+
+
+def test_sequential_mode_reproduces_run_local(sessions, local_run):
+    study_id = run_study(sessions, tiny_spec())
+    expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
+    assert history(sessions, study_id) == expected
+    with sessions.begin() as session:
+        study = session.get(Study, study_id)
+        assert study.status == StudyStatus.COMPLETED
+        assert study.stop_reason == local_run["stop_reason"]
+        assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"])
+        assert study.best_efficiency == pytest.approx(local_run["best_efficiency"])
+        snapshots = session.scalars(
+            select(SurrogateSnapshot).where(SurrogateSnapshot.study_id == study_id)
+        ).all()
+        assert [s.iteration for s in snapshots] == list(range(1, local_run["iterations"] + 1))
+
+
+def test_one_proposal_per_event_under_concurrent_advance(sessions):
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, tiny_spec())
+        scheduler.start_study(session, study)
+        study_id = study.id
+    evaluate_queued(sessions, study_id)
+    barrier = threading.Barrier(3)
+    proposed: list[list[int]] = []
+    errors: list[BaseException] = []
+
+    def step() -> None:
+        try:
+            barrier.wait(timeout=10)
+            with sessions.begin() as session:
+                proposed.append(scheduler.advance(session, study_id))
+        except BaseException as exc:  # a lost optimistic-lock race is allowed, nothing else
+            errors.append(exc)
+
+    threads = [threading.Thread(target=step) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert all(type(e).__name__ == "StaleDataError" for e in errors), errors
+    assert sorted(len(p) for p in proposed)[-1] == 1
+    assert sum(len(p) for p in proposed) == 1
+    with sessions.begin() as session:
+        pending = session.scalars(
+            select(Evaluation).where(
+                Evaluation.study_id == study_id, Evaluation.status == EvaluationStatus.QUEUED
+            )
+        ).all()
+        assert len(pending) == 1
+
+
+def test_pause_resume_loses_nothing_and_cancel_stops(sessions):
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, tiny_spec())
+        initial = scheduler.start_study(session, study)
+        study_id = study.id
+    with sessions.begin() as session:
+        scheduler.pause_study(session, study_id)
+    assert evaluate_queued(sessions, study_id) == 0  # paused: nothing is handed out
+    with sessions.begin() as session:
+        assert scheduler.advance(session, study_id) == []
+        with pytest.raises(scheduler.StudyStateError, match="only a running study pauses"):
+            scheduler.pause_study(session, study_id)
+    with sessions.begin() as session:
+        assert scheduler.resume_study(session, study_id) == initial  # all re-sent
+    assert evaluate_queued(sessions, study_id) == len(initial)
+    with sessions.begin() as session:
+        new = scheduler.advance(session, study_id)
+        assert len(new) == 1
+    with sessions.begin() as session:
+        scheduler.cancel_study(session, study_id)
+    with sessions.begin() as session:
+        row = session.get(Evaluation, new[0])
+        assert (row.status, row.error) == (EvaluationStatus.FAILED, "study cancelled")
+        assert scheduler.advance(session, study_id) == []
+        with pytest.raises(scheduler.StudyStateError):
+            scheduler.resume_study(session, study_id)
+    with sessions.begin() as session, pytest.raises(scheduler.StudyNotFound):
+        scheduler.advance(session, 99_999)
+
+
+def test_reconcile_resends_old_messages_and_expired_leases(sessions, monkeypatch):
+    monkeypatch.setenv("MFBO_REQUEUE_AFTER_S", "0.2")
+    get_settings.cache_clear()
+    try:
+        with sessions.begin() as session:
+            study = scheduler.create_study(session, tiny_spec())
+            ids = scheduler.start_study(session, study)
+        with sessions.begin() as session:
+            assert scheduler.reconcile(session) == []  # messages are fresh
+            ev.claim(session, ids[0], "lost-worker", lease_s=0.05)
+        time.sleep(0.3)
+        with sessions.begin() as session:
+            assert scheduler.reconcile(session) == ids  # one expired lease + old messages
+        with sessions.begin() as session:
+            assert scheduler.reconcile(session) == []  # queued_at was reset
+            assert session.get(Evaluation, ids[0]).status == EvaluationStatus.QUEUED
+            assert scheduler.stalled_studies(session) == []
+    finally:
+        get_settings.cache_clear()
+
+
+def test_a_failed_evaluation_fails_the_study(sessions):
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, tiny_spec())
+        ids = scheduler.start_study(session, study)
+        study_id = study.id
+    with sessions.begin() as session:
+        ev.claim(session, ids[0], "w", lease_s=60)
+        ev.record_failure(session, ids[0], "w", "FLORIS exploded", retry=False)
+    with sessions.begin() as session:
+        scheduler.advance(session, study_id)
+        study = session.get(Study, study_id)
+        assert study.status == StudyStatus.FAILED and "FLORIS exploded" in study.error

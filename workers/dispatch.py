@@ -1,0 +1,84 @@
+"""Send work to the queues *after* the transaction that created it has committed.
+
+``send_evaluations`` turns evaluation ids into messages: one ``floris.evaluate`` per study and
+FLORIS fidelity (the worker batches every queued row of it into one FLORIS call), one
+``les.launch`` per LES evaluation, and nothing for ``external`` fidelities (external
+evaluators claim through the REST API). Tasks are sent by name, so the API process never
+imports FLORIS or the LES code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from sqlalchemy import select
+
+from service.db import session_scope
+from service.models import Evaluation
+from workers.queues import Task
+
+Row = Any  # (id, study_id, fidelity) rows of the evaluations table
+
+
+def _send(task: Task, *args: Any) -> None:
+    from workers.celery_app import celery_app
+
+    celery_app.send_task(task.value, args=list(args))
+
+
+def _send_floris(rows: Sequence[Row]) -> None:
+    for study_id, fidelity in sorted({(r.study_id, r.fidelity) for r in rows}):
+        _send(Task.FLORIS_EVALUATE, study_id, fidelity)
+
+
+def _send_les(rows: Sequence[Row]) -> None:
+    for row in rows:
+        _send(Task.LES_LAUNCH, row.id)
+
+
+def _send_nothing(rows: Sequence[Row]) -> None:
+    """External evaluators poll ``POST /studies/{id}/claims``; nothing to wake."""
+
+
+#: evaluator kind -> how its evaluations are sent (a registry, not an if/else chain)
+SENDERS: dict[str, Callable[[Sequence[Row]], None]] = {
+    "floris": _send_floris,
+    "les": _send_les,
+    "external": _send_nothing,
+}
+
+
+def send_evaluations(evaluation_ids: Sequence[int], url: str | None = None) -> None:
+    """Wake the workers of these (committed) evaluations.
+
+    Args:
+        evaluation_ids: ids returned by the scheduler, after their transaction committed.
+        url: database URL (default: the settings').
+
+    Raises:
+        KeyError: an evaluation's evaluator has no sender (a new evaluator kind needs one).
+    """
+    if not evaluation_ids:
+        return
+    with session_scope(url) as session:
+        rows = session.execute(
+            select(Evaluation.id, Evaluation.study_id, Evaluation.fidelity, Evaluation.evaluator)
+            .where(Evaluation.id.in_(list(evaluation_ids)))
+            .order_by(Evaluation.id)
+        ).all()
+    by_kind: dict[str, list[Row]] = {}
+    for row in rows:
+        by_kind.setdefault(row.evaluator, []).append(row)
+    for kind, group in by_kind.items():
+        if kind not in SENDERS:
+            raise KeyError(
+                f"no queue for evaluator {kind!r} (evaluations {[r.id for r in group]}); "
+                f"known: {sorted(SENDERS)}"
+            )
+        SENDERS[kind](group)
+
+
+def send_advance(study_id: int) -> None:
+    """Ask the scheduler queue for one ``advance`` step of a study."""
+    _send(Task.STUDY_ADVANCE, study_id)

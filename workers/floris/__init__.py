@@ -1,0 +1,1 @@
+"""The ``floris`` queue: batched FLORIS evaluations."""

@@ -1,0 +1,94 @@
+"""``floris.evaluate``: every queued FLORIS evaluation of a study and fidelity, one call."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from service import evaluations
+from service.db import session_scope
+from service.evaluators import EvaluatorUnavailable, get_evaluator
+from service.models import EvaluationStatus
+from service.scheduler import study_spec
+from workers.base import TRANSIENT_ERRORS, worker_name
+from workers.celery_app import celery_app
+from workers.dispatch import send_advance, send_evaluations
+from workers.queues import Task
+
+log = logging.getLogger(__name__)
+
+
+@celery_app.task(
+    name=Task.FLORIS_EVALUATE.value,
+    autoretry_for=TRANSIENT_ERRORS,
+    retry_backoff=True,
+    retry_backoff_max=30,
+    max_retries=5,
+)
+def evaluate(study_id: int, fidelity: str) -> int:
+    """Claim every claimable evaluation of ``study_id`` at ``fidelity``, run them in one
+    evaluator call, record the results, then ask for the study's next step.
+
+    The claims are committed before FLORIS runs (others see them running), and the results in
+    a second transaction; a message for a batch that another worker took finds nothing.
+
+    Returns:
+        How many evaluations succeeded.
+    """
+    worker = worker_name()
+    with session_scope() as session:
+        rows = evaluations.claim_batch(session, study_id, fidelity, worker)
+        if not rows:
+            return 0
+        spec = study_spec(rows[0].study)
+        ids = [row.id for row in rows]
+        yaw_sets = np.array([row.yaw for row in rows], dtype=float)
+    fid = spec.fidelity(fidelity)
+    try:
+        results = get_evaluator(fid.evaluator).evaluate(spec, fid, yaw_sets)
+        if len(results) != len(ids):
+            raise RuntimeError(f"{len(results)} results for {len(ids)} yaw sets")
+    except Exception as exc:
+        # A missing evaluator will be missing next time too; anything else may pass.
+        retry = not isinstance(exc, EvaluatorUnavailable)
+        _fail(study_id, ids, worker, f"{type(exc).__name__}: {exc}", retry=retry)
+        return 0
+    succeeded = 0
+    with session_scope() as session:
+        for evaluation_id, result in zip(ids, results, strict=True):
+            try:
+                evaluations.record_result(
+                    session,
+                    evaluation_id,
+                    worker,
+                    result.turbine_powers,
+                    wall_time=result.wall_time,
+                    core_seconds=result.core_seconds,
+                    extra=result.extra,
+                )
+                succeeded += 1
+            except evaluations.InvalidResult as exc:
+                evaluations.record_failure(session, evaluation_id, worker, str(exc), retry=False)
+            except evaluations.EvaluationError as exc:  # lease lost: its new holder reports
+                log.warning("%s", exc)
+    send_advance(study_id)
+    return succeeded
+
+
+def _fail(study_id: int, ids: list[int], worker: str, error: str, retry: bool) -> None:
+    """Record a failed batch: re-send what is re-queued; a final failure fails the study."""
+    requeued = []
+    with session_scope() as session:
+        for evaluation_id in ids:
+            try:
+                row = evaluations.record_failure(session, evaluation_id, worker, error, retry=retry)
+            except evaluations.EvaluationError as exc:
+                log.warning("%s", exc)
+                continue
+            if row.status == EvaluationStatus.QUEUED:
+                requeued.append(evaluation_id)
+    log.error("FLORIS batch %s of study %s failed: %s", ids, study_id, error)
+    send_evaluations(requeued)
+    if len(requeued) < len(ids):
+        send_advance(study_id)

@@ -1,0 +1,142 @@
+"""``les.launch`` starts an LES run and returns; ``les.harvest`` collects finished runs.
+
+No task holds a broker message while an LES runs (that takes minutes to hours): ``launch``
+claims the evaluation, starts the command template detached and stores the run's handle;
+the periodic ``harvest`` pass (Celery beat) records results and failures through the same
+idempotent path as everyone else, and renews the leases of runs still alive.
+"""
+
+from __future__ import annotations
+
+import logging
+import uuid
+from typing import Any
+
+from sqlalchemy import select
+
+from service import evaluations
+from service.db import session_scope
+from service.evaluators import les
+from service.models import Evaluation, EvaluationStatus
+from service.scheduler import study_spec
+from service.settings import get_settings
+from workers.base import TRANSIENT_ERRORS, worker_name
+from workers.celery_app import celery_app
+from workers.dispatch import send_advance, send_evaluations
+from workers.queues import Task
+
+log = logging.getLogger(__name__)
+
+
+@celery_app.task(
+    name=Task.LES_LAUNCH.value,
+    autoretry_for=TRANSIENT_ERRORS,
+    retry_backoff=True,
+    retry_backoff_max=30,
+    max_retries=5,
+)
+def launch(evaluation_id: int) -> dict[str, Any] | None:
+    """Claim an LES evaluation and start its run in a fresh folder; return at once.
+
+    Returns:
+        The run's handle (``run_dir``, ``pid``, ``host``, ``command``), or None when the
+        evaluation was not claimable (already taken, finished, or its study not running).
+    """
+    settings = get_settings()
+    worker = worker_name()
+    with session_scope() as session:
+        row = evaluations.claim(session, evaluation_id, worker, lease_s=settings.les_lease_s)
+        if row is None:
+            return None
+        spec = study_spec(row.study)
+        fidelity = spec.fidelity(row.fidelity)
+        yaw = list(row.yaw)
+        study_id = row.study_id
+        run_dir = (
+            settings.les_run_dir
+            / f"study-{study_id}"
+            / f"evaluation-{evaluation_id}-attempt-{row.attempts}-{uuid.uuid4().hex[:8]}"
+        )
+    try:
+        handle = les.launch(spec, fidelity, yaw, run_dir)
+    except Exception as exc:
+        # A missing case file stays missing; an OS error starting the process may pass.
+        retry = not isinstance(exc, les.LESRunFailed)
+        _fail(evaluation_id, study_id, worker, f"launch failed: {exc}", retry=retry)
+        return None
+    with session_scope() as session:
+        evaluations.heartbeat(
+            session, evaluation_id, worker, lease_s=settings.les_lease_s, handle=handle
+        )
+    log.info("LES evaluation %s launched: %s", evaluation_id, handle["command"])
+    return handle
+
+
+def _fail(evaluation_id: int, study_id: int, worker: str, error: str, retry: bool = True) -> None:
+    with session_scope() as session:
+        row = evaluations.record_failure(session, evaluation_id, worker, error, retry=retry)
+        requeued = row.status == EvaluationStatus.QUEUED
+    log.warning("LES evaluation %s failed (%s): %s", evaluation_id, row.status, error)
+    if requeued:
+        send_evaluations([evaluation_id])
+    else:
+        send_advance(study_id)
+
+
+def _harvest_one(evaluation_id: int, study_id: int, worker: str, handle: dict[str, Any]) -> str:
+    run_dir = handle["run_dir"]
+    try:
+        result = les.harvest(run_dir)
+        if result is None and les.is_alive(handle) is False:
+            result = les.harvest(run_dir)  # it may have finished since the first look
+            if result is None:
+                raise les.LESRunFailed(
+                    f"LES process {handle.get('pid')} in {run_dir} is gone without a result"
+                )
+    except les.LESRunFailed as exc:
+        _fail(evaluation_id, study_id, worker, str(exc))
+        return "failed"
+    if result is None:
+        if les.is_alive(handle):
+            with session_scope() as session:
+                evaluations.heartbeat(
+                    session, evaluation_id, worker, lease_s=get_settings().les_lease_s
+                )
+            return "running"
+        return "elsewhere"  # launched on another host: that host's harvest looks after it
+    with session_scope() as session:
+        evaluations.record_result(
+            session,
+            evaluation_id,
+            worker,
+            result.turbine_powers,
+            wall_time=result.wall_time,
+            core_seconds=result.core_seconds,
+            extra=result.extra,
+        )
+    send_advance(study_id)
+    return "succeeded"
+
+
+@celery_app.task(name=Task.LES_HARVEST.value, autoretry_for=TRANSIENT_ERRORS, max_retries=3)
+def harvest() -> dict[str, str]:
+    """Look at every running LES evaluation's run folder once.
+
+    Returns:
+        ``{evaluation id: "succeeded" | "failed" | "running" | "elsewhere"}``.
+    """
+    with session_scope() as session:
+        rows = session.execute(
+            select(Evaluation.id, Evaluation.study_id, Evaluation.worker, Evaluation.handle)
+            .where(Evaluation.evaluator == "les", Evaluation.status == EvaluationStatus.RUNNING)
+            .order_by(Evaluation.id)
+        ).all()
+    outcome: dict[str, str] = {}
+    for row in rows:
+        if not row.handle or not row.worker:  # claimed, not yet launched
+            continue
+        try:
+            outcome[str(row.id)] = _harvest_one(row.id, row.study_id, row.worker, row.handle)
+        except evaluations.EvaluationError as exc:  # finished or taken over meanwhile
+            log.info("harvest: %s", exc)
+    return outcome

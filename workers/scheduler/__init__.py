@@ -1,0 +1,1 @@
+"""The ``scheduler`` queue: study steps and the reconcile pass."""
