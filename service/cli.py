@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -71,7 +69,8 @@ def _wait_with_progress(client: MfboClient, study_id: int, timeout_s: float | No
         return client.wait(study_id, poll_s=0.25, timeout_s=timeout_s, progress=progress)
 
 
-def _free_port(host: str) -> int:
+def free_port(host: str) -> int:
+    """A TCP port that is free on ``host`` right now."""
     with socket.socket() as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
@@ -103,6 +102,7 @@ class Cluster:
         host, port: where the API listens.
         env: environment overrides for the children (e.g. database and broker URLs).
         log_dir: where each child's output goes (``None``: inherit this terminal).
+        queues: which queues get a worker (the scheduler's also runs the periodic passes).
     """
 
     def __init__(
@@ -111,6 +111,7 @@ class Cluster:
         port: int,
         env: dict[str, str] | None = None,
         log_dir: Path | None = None,
+        queues: Sequence[str] = QUEUES,
     ) -> None:
         self.url = f"http://{host}:{port}"
         self.env = {**os.environ, **(env or {})}
@@ -119,7 +120,7 @@ class Cluster:
             ["serve", "--host", host, "--port", str(port), "--no-migrate"],
             *(
                 ["worker", "--queue", queue, *(["--beat"] if queue == "scheduler" else [])]
-                for queue in QUEUES
+                for queue in queues
             ),
         ]
         self.processes: list[subprocess.Popen] = []
@@ -223,10 +224,8 @@ def cmd_worker(args: argparse.Namespace) -> int:
     ]
     if args.pool:
         argv += ["--pool", args.pool]
-    if args.beat:
-        # Periodic reconcile/harvest passes; the schedule file only keeps last-run times.
-        schedule = Path(tempfile.gettempdir()) / f"mfbo-beat-{os.getpid()}"
-        argv += ["--beat", "--schedule", str(schedule)]
+    if args.beat:  # schedule state file: MFBO_BEAT_SCHEDULE_PATH
+        argv.append("--beat")
     celery_app.worker_main(argv)
     return 0
 
@@ -331,9 +330,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     env = {
         "MFBO_DATABASE_URL": f"sqlite:///{(state / 'mfbo.sqlite3').resolve()}",
         "MFBO_BROKER_URL": f"sqla+sqlite:///{(state / 'broker.sqlite3').resolve()}",
+        "MFBO_BEAT_SCHEDULE_PATH": str((state / "celerybeat-schedule").resolve()),
+        "MFBO_LES_RUN_DIR": str((state / "les_runs").resolve()),
     }
     host = "127.0.0.1"
-    port = args.port or _free_port(host)
+    port = args.port or free_port(host)
     started = time.monotonic()
     print(f"starting server and workers on {host}:{port} (state and logs in {state}/)")
     with Cluster(host, port, env=env, log_dir=state / "logs") as cluster:
@@ -341,6 +342,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             study = client.submit(spec_path)
             print(f"submitted {spec_path} as study {study['id']}")
             study = _wait_with_progress(client, study["id"], args.timeout)
+            evaluations = client.evaluations(study["id"])
     _print_summary(study)
     print(f"service run took {time.monotonic() - started:.1f} s")
     if study["status"] != "completed":
@@ -350,23 +352,63 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"now the same spec in-process: mfbo run-local {spec_path} --seed {seed}")
     local = _run_local(spec_path, seed)
     _print_local_summary(local)
-    match = _summaries_match(study, local)
-    print(f"service and run-local {'MATCH' if match else 'DIFFER'}")
-    return 0 if match else 1
+    diff = compare_with_local(study, evaluations, local)
+    if diff["identical"]:
+        print(
+            f"service and run-local MATCH: the same {len(evaluations)} evaluations in the "
+            "same order, the same best yaw and gain"
+        )
+    else:
+        print(
+            f"service and run-local trajectories differ from evaluation "
+            f"{diff['first_difference']} on ({len(evaluations)} vs {len(local['history'])} "
+            f"evaluations); best yaw differs by {diff.get('best_yaw_diff_deg', float('nan')):.3g}"
+            f" deg, best eta by {diff.get('eta_rel_diff', float('nan')):.2g} (relative): "
+            + ("the same optimum" if diff["same_optimum"] else "NOT the same optimum")
+        )
+    return 0 if diff["same_optimum"] else 1
 
 
-def _summaries_match(study: dict[str, Any], local: dict[str, Any], tol: float = 1e-6) -> bool:
-    """Whether a service study and a ``run_local`` summary found the same optimum."""
-    best = study.get("best") or {}
-    if not best or len(best["yaw_deg"]) != len(local["best_yaw_deg"]):
-        return False
-    same_yaw = all(
-        math.isclose(a, b, abs_tol=tol)
-        for a, b in zip(best["yaw_deg"], local["best_yaw_deg"], strict=True)
+def compare_with_local(
+    study: dict[str, Any], evaluations: Sequence[dict[str, Any]], local: dict[str, Any]
+) -> dict[str, Any]:
+    """Compare a service study with a ``run_local`` summary of the same spec and seed.
+
+    Args:
+        study: the finished study (``GET /studies/{id}``).
+        evaluations: its evaluations in id order (``GET /studies/{id}/evaluations``).
+        local: the ``run_local`` summary (with its ``history`` in proposal order).
+
+    Returns:
+        ``identical`` (same fidelities and yaw, to 1e-9 deg, in the same order),
+        ``first_difference`` (index of the first differing evaluation, or None),
+        ``best_yaw_diff_deg`` (largest per-turbine difference of the best yaw [deg]),
+        ``eta_rel_diff`` (relative difference of the best efficiencies), and ``same_optimum``
+        (best yaw within the study's lambda and eta within 1e-4).
+    """
+    ours = [(e["fidelity"], e["x"]) for e in evaluations]
+    theirs = [(r["fidelity"], r["x"]) for r in local["history"]]
+    first = next(
+        (
+            i
+            for i, (a, b) in enumerate(zip(ours, theirs, strict=False))
+            if a[0] != b[0] or any(abs(u - v) > 1e-9 for u, v in zip(a[1], b[1], strict=True))
+        ),
+        None if len(ours) == len(theirs) else min(len(ours), len(theirs)),
     )
-    same_eta = math.isclose(best["efficiency"], local["best_efficiency"], rel_tol=tol)
-    counts = {f["name"]: f["succeeded"] for f in study.get("fidelities", [])}
-    return same_yaw and same_eta and counts == dict(local["evaluations"])
+    best = study.get("best") or {}
+    if not best or best.get("efficiency") is None:
+        return {"identical": False, "first_difference": first, "same_optimum": False}
+    yaw_diff = max(abs(a - b) for a, b in zip(best["yaw_deg"], local["best_yaw_deg"], strict=True))
+    eta_diff = abs(best["efficiency"] - local["best_efficiency"]) / local["best_efficiency"]
+    tolerance = study["spec"]["optimizer"]["tolerance_deg"]
+    return {
+        "identical": first is None,
+        "first_difference": first,
+        "best_yaw_diff_deg": yaw_diff,
+        "eta_rel_diff": eta_diff,
+        "same_optimum": yaw_diff <= tolerance and eta_diff <= 1e-4,
+    }
 
 
 # -- parser -----------------------------------------------------------------------------------

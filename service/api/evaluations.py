@@ -13,7 +13,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Response
 
 from service import evaluations
-from service.api.deps import SessionDep, after_commit
+from service.api.deps import SessionDep, SettingsDep, after_commit
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
 from service.api.studies import get_study
@@ -120,13 +120,13 @@ def post_result(
     "/evaluations/{evaluation_id}/failure", response_model=EvaluationOut, responses=_ERRORS
 )
 def post_failure(
-    body: FailureRequest, evaluation: EvaluationDep, session: SessionDep
+    body: FailureRequest, evaluation: EvaluationDep, session: SessionDep, settings: SettingsDep
 ) -> EvaluationOut:
     """Report a failed run: it is queued again while attempts are left, else marked failed."""
     row = evaluations.record_failure(session, evaluation.id, body.worker, body.error)
     evaluation_id, study_id = row.id, row.study_id
     if row.status == EvaluationStatus.QUEUED:
-        after_commit(session, lambda: enqueue_evaluations([evaluation_id]))
+        after_commit(session, lambda: enqueue_evaluations([evaluation_id], settings.database_url))
     else:
         after_commit(session, lambda: enqueue_advance(study_id))
     return evaluation_out(row, row.study)

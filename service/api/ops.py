@@ -47,7 +47,9 @@ def render_metrics(session: SessionDep) -> str:
         lines.append(f"# TYPE {name} {kind}")
         lines.extend(f"{name}{_labels(**labels)} {value:g}" for labels, value in samples)
 
-    by_status = dict(session.execute(select(Study.status, func.count()).group_by(Study.status)))
+    by_status = dict(
+        session.execute(select(Study.status, func.count()).group_by(Study.status)).tuples().all()
+    )
     family(
         "mfbo_studies",
         "gauge",

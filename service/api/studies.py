@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from sqlalchemy import func, select
 
 from service import scheduler
-from service.api.deps import SessionDep, after_commit
+from service.api.deps import SessionDep, SettingsDep, after_commit
 from service.api.enqueue import enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
 from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
@@ -121,12 +121,13 @@ def _detail(session: SessionDep, study: Study) -> StudyDetail:
 def create_study(
     spec: SpecBody,
     session: SessionDep,
+    settings: SettingsDep,
     owner: Annotated[str | None, Query(min_length=1, max_length=200)] = None,
 ) -> StudyDetail:
     """Create a study and queue its initial design; later proposals happen in the workers."""
     study = scheduler.create_study(session, spec, owner=owner)
     ids = scheduler.start_study(session, study)
-    after_commit(session, lambda: enqueue_evaluations(ids))
+    after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
     return _detail(session, study)
 
 
@@ -169,10 +170,12 @@ def pause_study(study: Annotated[Study, Depends(get_study)], session: SessionDep
 
 
 @router.post("/{study_id}/resume", response_model=StudyDetail, responses=_ERRORS)
-def resume_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+def resume_study(
+    study: Annotated[Study, Depends(get_study)], session: SessionDep, settings: SettingsDep
+) -> StudyDetail:
     """Resume a paused study where it stopped: its queued evaluations are sent again."""
     ids = scheduler.resume_study(session, study.id)
-    after_commit(session, lambda: enqueue_evaluations(ids))
+    after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
     return _detail(session, study)
 
 
