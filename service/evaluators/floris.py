@@ -194,6 +194,7 @@ def turbine_powers(
     wind_speed: float,
     wind_direction: float,
     turbulence_intensity: float,
+    same_conditions: bool = False,
 ) -> np.ndarray:
     """Per-turbine power of ``n`` yaw sets in one batched FLORIS run.
 
@@ -203,18 +204,25 @@ def turbine_powers(
         wind_speed: hub-height wind speed [m/s].
         wind_direction: meteorological wind direction [deg] (270 = from the west).
         turbulence_intensity: ambient turbulence intensity [-] (0.086 = 8.6 %).
+        same_conditions: the caller knows ``fm`` was last run with the same ``n`` and inflow;
+            then only the yaws are set, skipping FLORIS's re-initialisation (most of the
+            fixed cost of a small call). Results are identical either way.
 
     Returns:
         (n, n_turbines) powers [W].
     """
     yaw_sets = np.ascontiguousarray(yaw_sets, dtype=float)
     n = yaw_sets.shape[0]
-    fm.set(
-        wind_speeds=np.full(n, float(wind_speed)),
-        wind_directions=np.full(n, float(wind_direction)),
-        turbulence_intensities=np.full(n, float(turbulence_intensity)),
-        yaw_angles=yaw_sets,
-    )
+    conditions = (n, float(wind_speed), float(wind_direction), float(turbulence_intensity))
+    if same_conditions:
+        fm.set_operation(yaw_angles=yaw_sets)
+    else:
+        fm.set(
+            wind_speeds=np.full(n, conditions[1]),
+            wind_directions=np.full(n, conditions[2]),
+            turbulence_intensities=np.full(n, conditions[3]),
+            yaw_angles=yaw_sets,
+        )
     fm.run()
     return np.asarray(fm.get_turbine_powers(), dtype=float)
 
@@ -228,6 +236,8 @@ class FlorisEvaluator:
 
     def __init__(self) -> None:
         self._models: OrderedDict[tuple[Any, ...], FlorisModel] = OrderedDict()
+        # model key -> (n, wind speed, direction, TI) it was last run with
+        self._last_conditions: dict[tuple[Any, ...], tuple[float, ...]] = {}
         self._lock = threading.Lock()
 
     def check_fidelity(self, spec: StudySpec, fidelity: FidelitySpec) -> list[tuple[str, str]]:
@@ -249,20 +259,25 @@ class FlorisEvaluator:
             problems.append(("case", "only LES fidelities take a case file; remove it"))
         return problems
 
+    @staticmethod
+    def _key(spec: StudySpec, fidelity: FidelitySpec) -> tuple[Any, ...]:
+        farm = spec.farm
+        return (farm.turbine, tuple(farm.layout_x), tuple(farm.layout_y), fidelity.wake_model)
+
     def model_for(self, spec: StudySpec, fidelity: FidelitySpec) -> FlorisModel:
-        """The cached FlorisModel for this study's farm and the fidelity's wake model."""
-        key = (
-            spec.farm.turbine,
-            tuple(spec.farm.layout_x),
-            tuple(spec.farm.layout_y),
-            fidelity.wake_model,
-        )
+        """The cached FlorisModel for this study's farm and the fidelity's wake model.
+
+        Callers that change the returned model's conditions themselves should take a
+        ``copy()`` of it: the evaluator assumes it alone sets them.
+        """
+        key = self._key(spec, fidelity)
         fm = self._models.get(key)
         if fm is None:
             fm = build_model(spec.farm.turbine, key[1], key[2], str(fidelity.wake_model))
             self._models[key] = fm
             while len(self._models) > self.cache_size:
-                self._models.popitem(last=False)
+                old, _ = self._models.popitem(last=False)
+                self._last_conditions.pop(old, None)
         else:
             self._models.move_to_end(key)
         return fm
@@ -292,15 +307,23 @@ class FlorisEvaluator:
         if len(yaw_sets) == 0:
             return []
         start, cpu_start = time.perf_counter(), time.process_time()
+        inflow = spec.inflow
+        conditions = (
+            len(yaw_sets),
+            float(inflow.wind_speed),
+            float(inflow.wind_direction),
+            float(inflow.turbulence_intensity),
+        )
         with self._lock:
+            key = self._key(spec, fidelity)
             fm = self.model_for(spec, fidelity)
             powers = turbine_powers(
                 fm,
                 yaw_sets,
-                spec.inflow.wind_speed,
-                spec.inflow.wind_direction,
-                spec.inflow.turbulence_intensity,
+                *conditions[1:],
+                same_conditions=self._last_conditions.get(key) == conditions,
             )
+            self._last_conditions[key] = conditions
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
         extra = {"wake_model": fidelity.wake_model, "batch_size": len(yaw_sets), "batch_wall": wall}
         return results_from_powers(powers, wall_time=wall, core_seconds=cpu, extra=extra)

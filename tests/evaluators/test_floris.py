@@ -67,6 +67,23 @@ def test_batched_equals_one_by_one(row_spec, wake_model):
     assert batched[0].extra["batch_size"] == 7 and batched[0].extra["wake_model"] == wake_model
 
 
+def test_repeated_calls_reuse_conditions_exactly(row_spec):
+    """Same batch size and inflow as the last call: only the yaws are re-set (fast path);
+    the powers equal those of a fresh evaluator that re-initialises FLORIS."""
+    warm, rng = FlorisEvaluator(), np.random.default_rng(2)
+    for _ in range(3):
+        yaw = rng.uniform(-25.0, 25.0, size=(4, row_spec.n_turbines))
+        again = warm.evaluate(row_spec, row_spec.highest, yaw)
+        fresh = FlorisEvaluator().evaluate(row_spec, row_spec.highest, yaw)
+        assert [r.turbine_powers for r in again] == [r.turbine_powers for r in fresh]
+    faster = row_spec.model_copy(
+        update={"inflow": row_spec.inflow.model_copy(update={"wind_speed": 9.0})}
+    )
+    (r9,) = warm.evaluate(faster, faster.highest, yaw[:1])
+    (r9_fresh,) = FlorisEvaluator().evaluate(faster, faster.highest, yaw[:1])
+    assert r9.turbine_powers == r9_fresh.turbine_powers != again[0].turbine_powers
+
+
 def test_model_is_built_once_and_cached(row_spec):
     ev = FlorisEvaluator()
     yaw = np.zeros((2, row_spec.n_turbines))
