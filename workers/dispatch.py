@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from celery import Celery
 from sqlalchemy import select
 
 from service.db import session_scope
@@ -21,40 +22,43 @@ from workers.queues import Task
 Row = Any  # (id, study_id, fidelity) rows of the evaluations table
 
 
-def _send(task: Task, *args: Any) -> None:
-    from workers.celery_app import celery_app
+def _send(app: Celery | None, task: Task, *args: Any) -> None:
+    if app is None:
+        from workers.celery_app import celery_app as app
+    app.send_task(task.value, args=list(args))
 
-    celery_app.send_task(task.value, args=list(args))
 
-
-def _send_floris(rows: Sequence[Row]) -> None:
+def _send_floris(app: Celery | None, rows: Sequence[Row]) -> None:
     for study_id, fidelity in sorted({(r.study_id, r.fidelity) for r in rows}):
-        _send(Task.FLORIS_EVALUATE, study_id, fidelity)
+        _send(app, Task.FLORIS_EVALUATE, study_id, fidelity)
 
 
-def _send_les(rows: Sequence[Row]) -> None:
+def _send_les(app: Celery | None, rows: Sequence[Row]) -> None:
     for row in rows:
-        _send(Task.LES_LAUNCH, row.id)
+        _send(app, Task.LES_LAUNCH, row.id)
 
 
-def _send_nothing(rows: Sequence[Row]) -> None:
+def _send_nothing(app: Celery | None, rows: Sequence[Row]) -> None:
     """External evaluators poll ``POST /studies/{id}/claims``; nothing to wake."""
 
 
 #: evaluator kind -> how its evaluations are sent (a registry, not an if/else chain)
-SENDERS: dict[str, Callable[[Sequence[Row]], None]] = {
+SENDERS: dict[str, Callable[[Celery | None, Sequence[Row]], None]] = {
     "floris": _send_floris,
     "les": _send_les,
     "external": _send_nothing,
 }
 
 
-def send_evaluations(evaluation_ids: Sequence[int], url: str | None = None) -> None:
+def send_evaluations(
+    evaluation_ids: Sequence[int], url: str | None = None, app: Celery | None = None
+) -> None:
     """Wake the workers of these (committed) evaluations.
 
     Args:
         evaluation_ids: ids returned by the scheduler, after their transaction committed.
         url: database URL (default: the settings').
+        app: Celery app to send with (default: ``workers.celery_app.celery_app``).
 
     Raises:
         KeyError: an evaluation's evaluator has no sender (a new evaluator kind needs one).
@@ -76,9 +80,9 @@ def send_evaluations(evaluation_ids: Sequence[int], url: str | None = None) -> N
                 f"no queue for evaluator {kind!r} (evaluations {[r.id for r in group]}); "
                 f"known: {sorted(SENDERS)}"
             )
-        SENDERS[kind](group)
+        SENDERS[kind](app, group)
 
 
-def send_advance(study_id: int) -> None:
+def send_advance(study_id: int, app: Celery | None = None) -> None:
     """Ask the scheduler queue for one ``advance`` step of a study."""
-    _send(Task.STUDY_ADVANCE, study_id)
+    _send(app, Task.STUDY_ADVANCE, study_id)

@@ -12,6 +12,7 @@ from sqlalchemy import select
 
 from service import evaluations as ev
 from service import scheduler
+from service.db import get_sessionmaker, upgrade_database
 from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, SurrogateSnapshot
 from service.runner import run_local
@@ -76,7 +77,10 @@ def local_run():
     return run_local(tiny_spec())
 
 
-def test_sequential_mode_reproduces_run_local(sessions, local_run):
+def test_sequential_mode_reproduces_run_local(pg_schema_url, local_run):
+    # PostgreSQL here; the embedded SQLite path is compared with run_local in tests/workers.
+    upgrade_database(pg_schema_url)
+    sessions = get_sessionmaker(pg_schema_url)
     study_id = run_study(sessions, tiny_spec())
     expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
     assert history(sessions, study_id) == expected
@@ -141,15 +145,17 @@ def test_pause_resume_loses_nothing_and_cancel_stops(sessions):
             scheduler.pause_study(session, study_id)
     with sessions.begin() as session:
         assert scheduler.resume_study(session, study_id) == initial  # all re-sent
-    assert evaluate_queued(sessions, study_id) == len(initial)
-    with sessions.begin() as session:
-        new = scheduler.advance(session, study_id)
-        assert len(new) == 1
+        claimed = ev.claim(session, initial[0], "w", lease_s=60)
     with sessions.begin() as session:
         scheduler.cancel_study(session, study_id)
+    with sessions.begin() as session:  # what was running may still report, and is kept
+        ev.record_result(session, claimed.id, "w", [1.0e6, 1.0e6])
     with sessions.begin() as session:
-        row = session.get(Evaluation, new[0])
-        assert (row.status, row.error) == (EvaluationStatus.FAILED, "study cancelled")
+        statuses = [session.get(Evaluation, i).status for i in initial]
+        assert statuses == [EvaluationStatus.SUCCEEDED] + [EvaluationStatus.FAILED] * (
+            len(initial) - 1
+        )
+        assert session.get(Evaluation, initial[1]).error == "study cancelled"
         assert scheduler.advance(session, study_id) == []
         with pytest.raises(scheduler.StudyStateError):
             scheduler.resume_study(session, study_id)

@@ -1,0 +1,2 @@
+sleep: 0.0
+fail: true

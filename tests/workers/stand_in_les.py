@@ -1,0 +1,72 @@
+"""A seconds-cheap stand-in for ``python -m les_solver run CASE --yaw A,B --out DIR``.
+
+It takes the same arguments as the real LES command line and writes ``DIR/result.json`` in the
+documented format (docs/architecture.md section 6), so that the service's real launcher path
+(command template, detached process, harvest) is tested without running an LES. Powers follow
+a smooth two-turbine wake-steering shape: the yawed front turbine loses cos^1.88 of its power,
+the one behind gains as the wake is deflected. ``fail: true`` in the case makes it exit with
+code 3 and no result, like a diverged run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+P_RATED = 1.9e6  # [W] at 8.2 m/s, about the NREL 5MW's
+
+
+def powers(yaw_deg: list[float]) -> list[float]:
+    """Per-turbine power [W] of a row of turbines for their yaw angles [deg]."""
+    out = []
+    for i, yaw in enumerate(yaw_deg):
+        own = P_RATED * math.cos(math.radians(yaw)) ** 1.88
+        if i > 0:  # in the wake of the turbine in front, less so when it is steered away
+            deflection = math.sin(math.radians(yaw_deg[i - 1]))
+            own *= 1.0 - 0.55 * math.exp(-((deflection / 0.35) ** 2))
+        out.append(own)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("command", choices=["run"])
+    parser.add_argument("case")
+    parser.add_argument("--yaw", required=True)
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args()
+    rank = int(os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
+    if rank != 0:
+        return 0
+    case = yaml.safe_load(Path(args.case).read_text())
+    time.sleep(float(case.get("sleep", 0.0)))
+    if case.get("fail"):
+        print("stand-in LES: CFL exceeded at step 17 (as asked by the case)", file=sys.stderr)
+        return 3
+    yaw = [float(v) for v in args.yaw.split(",")]
+    p = powers(yaw)
+    result = {
+        "version": "stand-in",
+        "turbines": [{"power": v, "thrust": 0.0, "u_d": 0.0} for v in p],
+        "farm_power": sum(p),
+        "wall_time": 0.01,
+        "core_seconds": 0.01,
+        "cells": 1,
+        "steps": 1,
+    }
+    out = Path(args.out)
+    tmp = out / ".result.json.tmp"
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, out / "result.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

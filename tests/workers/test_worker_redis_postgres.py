@@ -1,0 +1,42 @@
+"""A real Celery worker on Redis + PostgreSQL runs a study to the same result as run_local."""
+
+from __future__ import annotations
+
+import pytest
+from sqlalchemy import select
+
+from service import scheduler
+from service.models import Evaluation, StudyStatus
+from workers.dispatch import send_evaluations
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+REDIS_DB = 13  # a database of its own, so other tests' messages never reach this worker
+
+
+def test_study_completes_with_the_in_process_trajectory(
+    kit, pg_schema_url, redis_url, start_worker, local_run
+):
+    broker = f"{redis_url.rsplit('/', 1)[0]}/{REDIS_DB}"
+    sessions = kit.migrated(pg_schema_url)
+    app = kit.app(broker)
+    app.control.purge()
+    worker = start_worker(pg_schema_url, broker, "floris,scheduler")
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, kit.tiny_spec())
+        ids = scheduler.start_study(session, study)
+        study_id = study.id
+    send_evaluations(ids, url=pg_schema_url, app=app)  # after the commit
+
+    (study,) = kit.wait(sessions, [study_id], [worker], timeout=240).values()
+    assert study.status == StudyStatus.COMPLETED, (study.error, worker.tail())
+    with sessions() as session:
+        rows = session.scalars(
+            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+        ).all()
+        got = [(tuple(r.x), r.fidelity, str(r.source)) for r in rows]
+        assert all(r.worker and r.worker.count(":") == 1 for r in rows)
+    expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
+    assert got == expected
+    assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"])
+    assert study.best_efficiency == pytest.approx(local_run["best_efficiency"])
