@@ -1,0 +1,371 @@
+"""The REST API over real HTTP: bad input gets a 4xx that says what and where, and nothing is
+ever stored twice; the ask/tell path, export, metrics and OpenAPI."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from typing import Any
+
+import httpx
+import pytest
+from sqlalchemy import Engine, text
+
+from service.client import MfboClient, MfboError
+
+pytestmark = pytest.mark.integration
+
+API = "/api/v1"
+
+
+def count(db: Engine, table: str) -> int:
+    with db.connect() as connection:
+        return connection.execute(text(f"SELECT count(*) FROM {table}")).scalar_one()
+
+
+def row(db: Engine, evaluation_id: int) -> dict[str, Any]:
+    with db.connect() as connection:
+        return dict(
+            connection.execute(
+                text("SELECT * FROM evaluations WHERE id = :id"), {"id": evaluation_id}
+            )
+            .mappings()
+            .one()
+        )
+
+
+def post(server: dict[str, str], path: str, **kwargs: Any) -> httpx.Response:
+    return httpx.post(server["url"] + API + path, timeout=60, **kwargs)
+
+
+@pytest.fixture
+def study(client: MfboClient, spec: dict[str, Any]) -> dict[str, Any]:
+    return client.submit(spec)
+
+
+# -- malformed specs --------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("body", "content_type", "path", "words"),
+    [
+        ("name: [unclosed\n", "application/yaml", "spec", "not valid YAML"),
+        ('{"name": ', "application/json", "body", "not valid JSON"),
+        ('"cases/two_turbines.yaml"', "application/json", "spec", "expected a mapping"),
+        ("name: x\n", "text/plain", "headers.content-type", "unsupported Content-Type"),
+        ("", "application/json", "body", "empty request body"),
+    ],
+)
+def test_unreadable_spec_is_422_and_stores_nothing(
+    server: dict[str, str], db: Engine, body: str, content_type: str, path: str, words: str
+) -> None:
+    before = count(db, "studies")
+    response = post(server, "/studies", content=body, headers={"Content-Type": content_type})
+    assert response.status_code == 422, response.text
+    error = response.json()
+    assert words in error["message"]
+    assert error["problems"][0]["path"] == path
+    assert count(db, "studies") == before
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "words"),
+    [
+        (lambda s: s["fidelities"][1].update(wake_model="gausss"), "fidelities[1].wake_model", ""),
+        (lambda s: s["controls"].update(yaw_bound=120.0), "controls.yaw_bound", "90"),
+        (lambda s: s["farm"].update(layout_x=[]), "farm.layout_x", ""),
+        (lambda s: s["inflow"].update(wind_speed=float("nan")), "inflow.wind_speed", "finite"),
+        (lambda s: s.update(colour="blue"), "colour", "unknown key"),
+        (lambda s: s.pop("fidelities"), "fidelities", "required"),
+    ],
+)
+def test_invalid_spec_names_the_field(
+    client: MfboClient, db: Engine, spec: dict[str, Any], change: Any, path: str, words: str
+) -> None:
+    change(spec)
+    before = count(db, "studies"), count(db, "evaluations")
+    with pytest.raises(MfboError) as info:
+        client.submit(spec)
+    assert info.value.status_code == 422
+    detail = info.value.detail
+    assert detail["error"] == "invalid_spec"
+    paths = [p["path"] for p in detail["problems"]]
+    assert f"spec.{path}" in paths, paths
+    message = next(p["message"] for p in detail["problems"] if p["path"] == f"spec.{path}")
+    assert words in message
+    assert path in info.value.message
+    assert (count(db, "studies"), count(db, "evaluations")) == before
+
+
+def test_yaml_and_json_bodies_create_the_same_study(
+    server: dict[str, str], client: MfboClient, spec: dict[str, Any]
+) -> None:
+    from service.spec import load_spec
+
+    yaml_text = load_spec(spec).to_yaml()
+    by_yaml = post(
+        server, "/studies", content=yaml_text, headers={"Content-Type": "application/yaml"}
+    )
+    by_json = post(server, "/studies", json=spec)
+    assert by_yaml.status_code == by_json.status_code == 201
+    a, b = by_yaml.json(), by_json.json()
+    assert a["id"] != b["id"]
+    assert a["spec"] == b["spec"]
+    assert a["status"] == "running"
+    # The initial design (6 gauss + 3 gch) plus the zero-yaw gch baseline, all queued.
+    counts = {f["name"]: f["queued"] for f in a["fidelities"]}
+    assert counts == {"gauss": 6, "gch": 4}
+    ev_a = [(e["fidelity"], e["x"]) for e in client.evaluations(a["id"])]
+    ev_b = [(e["fidelity"], e["x"]) for e in client.evaluations(b["id"])]
+    assert ev_a == ev_b  # same spec and seed: the same design
+    assert ("gch", [0.0]) in ev_a
+
+
+# -- unknown ids ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [
+        ("GET", "/studies/999999"),
+        ("POST", "/studies/999999/pause"),
+        ("POST", "/studies/999999/resume"),
+        ("POST", "/studies/999999/cancel"),
+        ("DELETE", "/studies/999999"),
+        ("GET", "/studies/999999/evaluations"),
+        ("GET", "/studies/999999/export?format=csv"),
+    ],
+)
+def test_unknown_study_is_404(server: dict[str, str], method: str, path: str) -> None:
+    response = httpx.request(method, server["url"] + API + path, timeout=60)
+    assert response.status_code == 404
+    assert response.json()["message"] == "study 999999 does not exist"
+    assert response.json()["error"] == "not_found"
+
+
+def test_unknown_study_claim_and_unknown_evaluation_are_404(server: dict[str, str]) -> None:
+    claim = post(server, "/studies/999999/claims", json={"fidelity": "gch", "worker": "w"})
+    assert claim.status_code == 404
+    assert "study 999999" in claim.json()["message"]
+    for path in ("/evaluations/999999/result", "/evaluations/999999/heartbeat"):
+        body = (
+            {"worker": "w", "turbine_powers": [1.0, 2.0]} if "result" in path else {"worker": "w"}
+        )
+        response = post(server, path, json=body)
+        assert response.status_code == 404
+        assert response.json()["message"] == "evaluation 999999 does not exist"
+    assert httpx.get(server["url"] + API + "/evaluations/999999").status_code == 404
+
+
+def test_non_integer_id_names_the_parameter(server: dict[str, str]) -> None:
+    response = httpx.get(server["url"] + API + "/studies/abc", timeout=60)
+    assert response.status_code == 422
+    assert response.json()["problems"][0]["path"] == "path.study_id"
+
+
+# -- the ask/tell path ------------------------------------------------------------------------
+def test_result_for_a_queued_evaluation_is_409_and_stores_nothing(
+    client: MfboClient, db: Engine, study: dict[str, Any]
+) -> None:
+    queued = client.evaluations(study["id"])[0]
+    with pytest.raises(MfboError) as info:
+        client.result(queued["id"], "w", [1.0e6, 1.0e6])
+    assert info.value.status_code == 409
+    assert f"evaluation {queued['id']}" in info.value.message
+    assert "not running" in info.value.message
+    stored = row(db, queued["id"])
+    assert stored["status"] == "queued"
+    assert stored["turbine_powers"] is None and stored["farm_power"] is None
+
+
+@pytest.mark.parametrize("bad", ["NaN", "Infinity", "-Infinity"])
+def test_non_finite_powers_are_422_and_the_lease_is_kept(
+    server: dict[str, str], client: MfboClient, db: Engine, study: dict[str, Any], bad: str
+) -> None:
+    claimed = client.claim(study["id"], "gch", "evaluator-a", lease_s=60)
+    body = f'{{"worker": "evaluator-a", "turbine_powers": [1.5e6, {bad}]}}'
+    response = post(
+        server,
+        f"/evaluations/{claimed['id']}/result",
+        content=body,
+        headers={"Content-Type": "application/json"},
+    )
+    assert response.status_code == 422
+    problem = response.json()["problems"][0]
+    assert problem["path"] == "turbine_powers"
+    assert "finite" in problem["message"] and "turbine 1" in problem["message"]
+    stored = row(db, claimed["id"])
+    assert stored["status"] == "running" and stored["worker"] == "evaluator-a"
+    assert stored["turbine_powers"] is None
+
+
+def test_a_second_result_is_refused_and_the_first_is_kept(
+    client: MfboClient, db: Engine, study: dict[str, Any]
+) -> None:
+    claimed = client.claim(study["id"], "gauss", "evaluator-a", lease_s=60)
+    assert claimed["status"] == "running" and claimed["attempts"] == 1
+    first = client.result(claimed["id"], "evaluator-a", [2.0e6, 1.0e6], wall_time=0.5)
+    assert first["status"] == "succeeded" and first["farm_power"] == 3.0e6
+    for worker in ("evaluator-a", "evaluator-b"):
+        with pytest.raises(MfboError) as info:
+            client.result(claimed["id"], worker, [9.0e6, 9.0e6])
+        assert info.value.status_code == 409
+        assert "already succeeded" in info.value.message
+    with pytest.raises(MfboError, match="already succeeded"):
+        client.heartbeat(claimed["id"], "evaluator-a")
+    stored = row(db, claimed["id"])
+    assert json.loads(stored["turbine_powers"]) == [2.0e6, 1.0e6]
+    assert stored["farm_power"] == 3.0e6 and stored["attempts"] == 1
+
+
+def test_wrong_worker_wrong_length_and_bad_bodies(
+    server: dict[str, str], client: MfboClient, db: Engine, study: dict[str, Any]
+) -> None:
+    claimed = client.claim(study["id"], "gauss", "owner", lease_s=60)
+    with pytest.raises(MfboError) as info:
+        client.result(claimed["id"], "intruder", [1.0, 2.0])
+    assert info.value.status_code == 409 and "'owner'" in info.value.message
+    with pytest.raises(MfboError) as info:
+        client.result(claimed["id"], "owner", [1.0, 2.0, 3.0])
+    assert info.value.status_code == 422 and "expected one per turbine (2)" in info.value.message
+    bad_bodies = [
+        ({"worker": "owner"}, "turbine_powers"),
+        ({"worker": "owner", "turbine_powers": []}, "turbine_powers"),
+        ({"worker": "", "turbine_powers": [1.0, 2.0]}, "worker"),
+        ({"worker": "owner", "turbine_powers": [1.0, 2.0], "wall_time": -1}, "wall_time"),
+        ({"worker": "owner", "turbine_powers": [1.0, 2.0], "farm": 3}, "farm"),
+    ]
+    for body, path in bad_bodies:
+        response = post(server, f"/evaluations/{claimed['id']}/result", json=body)
+        assert response.status_code == 422, body
+        assert response.json()["problems"][0]["path"] == path
+    assert row(db, claimed["id"])["status"] == "running"
+
+
+def test_claims_validate_fidelity_and_lease(
+    server: dict[str, str], client: MfboClient, study: dict[str, Any]
+) -> None:
+    response = post(
+        server, f"/studies/{study['id']}/claims", json={"fidelity": "les", "worker": "w"}
+    )
+    assert response.status_code == 422
+    assert "has no fidelity 'les'" in response.json()["message"]
+    assert "gauss" in response.json()["message"]
+    response = post(
+        server,
+        f"/studies/{study['id']}/claims",
+        json={"fidelity": "gch", "worker": "w", "lease_s": -5},
+    )
+    assert response.status_code == 422
+    assert response.json()["problems"][0]["path"] == "lease_s"
+
+
+def test_claims_hand_out_each_evaluation_once_then_204(
+    client: MfboClient, study: dict[str, Any]
+) -> None:
+    claimed = []
+    while (evaluation := client.claim(study["id"], "gch", "w", lease_s=60)) is not None:
+        claimed.append(evaluation["id"])
+    assert len(claimed) == len(set(claimed)) == 4  # 3 initial + baseline, none twice
+    detail = client.get(study["id"])
+    gch = next(f for f in detail["fidelities"] if f["name"] == "gch")
+    assert gch["running"] == 4 and gch["queued"] == 0
+
+
+def test_failure_requeues_with_the_error_kept(client: MfboClient, study: dict[str, Any]) -> None:
+    claimed = client.claim(study["id"], "gch", "w", lease_s=60)
+    failed = client.failure(claimed["id"], "w", "solver diverged at step 12")
+    assert failed["status"] == "queued" and failed["error"] == "solver diverged at step 12"
+    again = client.claim(study["id"], "gch", "w2", lease_s=60)
+    assert again["id"] == claimed["id"] and again["attempts"] == 2
+
+
+# -- study life cycle -------------------------------------------------------------------------
+def test_pause_stops_claims_resume_restores_them(client: MfboClient, study: dict[str, Any]) -> None:
+    assert client.pause(study["id"])["status"] == "paused"
+    with pytest.raises(MfboError) as info:
+        client.claim(study["id"], "gch", "w")
+    assert info.value.status_code == 409 and "is paused" in info.value.message
+    with pytest.raises(MfboError) as info:
+        client.pause(study["id"])
+    assert info.value.status_code == 409
+    assert client.resume(study["id"])["status"] == "running"
+    with pytest.raises(MfboError, match="only a paused study resumes"):
+        client.resume(study["id"])
+    assert client.claim(study["id"], "gch", "w") is not None
+
+
+def test_delete_needs_a_stopped_study(client: MfboClient, study: dict[str, Any]) -> None:
+    with pytest.raises(MfboError) as info:
+        client.delete(study["id"])
+    assert info.value.status_code == 409 and "cancel it first" in info.value.message
+    cancelled = client.cancel(study["id"])
+    assert cancelled["status"] == "cancelled"
+    with pytest.raises(MfboError, match="already cancelled"):
+        client.cancel(study["id"])
+    client.delete(study["id"])
+    with pytest.raises(MfboError) as info:
+        client.get(study["id"])
+    assert info.value.status_code == 404
+
+
+def test_list_filters_by_status(client: MfboClient, study: dict[str, Any]) -> None:
+    running = client.list(status="running")
+    assert study["id"] in [s["id"] for s in running]
+    assert all(s["status"] == "running" for s in running)
+    mine = next(s for s in running if s["id"] == study["id"])
+    assert mine["n_evaluations"] == 10
+    with pytest.raises(MfboError) as info:
+        client.list(status="sleeping")
+    assert info.value.status_code == 422
+
+
+# -- export, metrics, health, OpenAPI ---------------------------------------------------------
+def test_export_csv_and_json(client: MfboClient, study: dict[str, Any]) -> None:
+    claimed = client.claim(study["id"], "gch", "w", lease_s=60)
+    client.result(claimed["id"], "w", [1.25e6, 0.75e6], wall_time=0.1, core_seconds=0.1)
+    rows = list(csv.DictReader(io.StringIO(client.export(study["id"], format="csv"))))
+    assert len(rows) == 10
+    done = next(r for r in rows if r["id"] == str(claimed["id"]))
+    assert done["status"] == "succeeded"
+    assert float(done["power_0"]) == 1.25e6 and float(done["farm_power"]) == 2.0e6
+    assert float(done["yaw_0"]) == pytest.approx(claimed["x"][0])
+    document = json.loads(client.export(study["id"], format="json"))
+    assert document["study"]["id"] == study["id"]
+    assert len(document["evaluations"]) == 10
+    with pytest.raises(MfboError) as info:
+        client.export(study["id"], format="xlsx")
+    assert info.value.status_code == 422
+
+
+def test_metrics_health_and_openapi(
+    server: dict[str, str], client: MfboClient, study: dict
+) -> None:
+    metrics = client.metrics()
+    assert "# TYPE mfbo_studies gauge" in metrics
+    assert 'mfbo_studies{status="running"}' in metrics
+    assert 'mfbo_evaluations{fidelity="gauss",status="queued"}' in metrics
+    depth = next(
+        line
+        for line in metrics.splitlines()
+        if line.startswith('mfbo_queue_depth{evaluator="floris"}')
+    )
+    assert float(depth.split()[-1]) >= 10
+    assert client.health() == {"status": "ok", "database": "sqlite"}
+    paths = httpx.get(server["url"] + "/openapi.json", timeout=60).json()["paths"]
+    expected = {
+        "/studies",
+        "/studies/{study_id}",
+        "/studies/{study_id}/pause",
+        "/studies/{study_id}/resume",
+        "/studies/{study_id}/cancel",
+        "/studies/{study_id}/evaluations",
+        "/studies/{study_id}/claims",
+        "/studies/{study_id}/export",
+        "/evaluations/{evaluation_id}",
+        "/evaluations/{evaluation_id}/heartbeat",
+        "/evaluations/{evaluation_id}/result",
+        "/evaluations/{evaluation_id}/failure",
+        "/healthz",
+        "/metrics",
+    }
+    assert {API + p for p in expected} <= set(paths)
+    post_studies = paths[API + "/studies"]["post"]["requestBody"]["content"]
+    assert {"application/json", "application/yaml"} <= set(post_studies)
