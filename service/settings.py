@@ -66,7 +66,7 @@ class Settings(BaseSettings):
     reconcile_interval_s: float = Field(default=15.0, gt=0)
     harvest_interval_s: float = Field(default=10.0, gt=0)
     task_time_limit_s: float = Field(default=600.0, gt=0)
-    les_command: str = "mpirun -n {ranks} {python} -m les_solver run {case} --yaw {yaw} --out {out}"
+    les_command: str = "mpirun -n {ranks} {python} -m les_solver run {case} --yaw={yaw} --out {out}"
     les_ranks: int = Field(default=1, ge=1, le=100_000)
     les_run_dir: Path = Path("var/les_runs")
     beat_schedule_path: Path = Path("var/celerybeat-schedule")

@@ -27,7 +27,7 @@ ROOT = HERE.parents[1]
 CASE = ROOT / "cases" / "two_turbines_mf.yaml"
 STAND_IN = HERE / "stand_in_les.py"
 STAND_IN_COMMAND = (
-    f"mpirun -n {{ranks}} {{python}} {STAND_IN} run {{case}} --yaw {{yaw}} --out {{out}}"
+    f"mpirun -n {{ranks}} {{python}} {STAND_IN} run {{case}} --yaw={{yaw}} --out {{out}}"
 )
 CELERY = Path(sys.executable).with_name("celery")
 
@@ -126,6 +126,19 @@ def sender_app(broker_url: str):
     return create_celery_app(Settings(broker_url=broker_url))
 
 
+def purge(app: Any) -> int:
+    """Delete every message waiting in the service's queues (what a broker loss would do)."""
+    from workers.queues import Queue
+
+    with app.connection_for_write() as connection:
+        channel = connection.default_channel
+        total = 0
+        for queue in Queue:
+            channel.queue_declare(queue.value, passive=False, durable=True, auto_delete=False)
+            total += channel.queue_purge(queue.value) or 0
+        return total
+
+
 def wait_until_final(
     sessions: sessionmaker[Session], study_ids: list[int], workers: list[Worker], timeout: float
 ) -> dict[int, Study]:
@@ -159,6 +172,7 @@ def kit() -> Any:
     return SimpleNamespace(
         tiny_spec=tiny_spec,
         app=sender_app,
+        purge=purge,
         wait=wait_until_final,
         migrated=migrated,
         stand_in_dir=HERE,

@@ -20,7 +20,7 @@ def test_study_completes_with_the_in_process_trajectory(
     broker = f"{redis_url.rsplit('/', 1)[0]}/{REDIS_DB}"
     sessions = kit.migrated(pg_schema_url)
     app = kit.app(broker)
-    app.control.purge()
+    kit.purge(app)
     worker = start_worker(pg_schema_url, broker, "floris,scheduler")
     with sessions.begin() as session:
         study = scheduler.create_study(session, kit.tiny_spec())
