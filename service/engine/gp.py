@@ -1,0 +1,571 @@
+"""Exact Gaussian-process regression in GPyTorch, with the fitting and caching the engine needs.
+
+``GPCore`` is one exact GP on already-scaled inputs and standardised targets: it fits its
+hyperparameters by maximising the exact marginal likelihood with multi-start L-BFGS-B (scipy,
+on exact torch gradients, with box bounds on the log-hyperparameters), can be re-conditioned
+on new data with its hyperparameters held fixed (used for fantasies), and predicts with a
+cached Cholesky factor, differentiably in its inputs. ``GP`` is the public single-fidelity
+surrogate: inputs are scaled from their box to the unit cube and outputs standardised.
+NARGP (``nargp.py``) stacks ``GPCore`` levels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gpytorch
+import numpy as np
+import torch
+from scipy.optimize import minimize
+
+from ._threads import single_threaded_blas
+
+DTYPE = torch.float64
+VAR_FLOOR = 1e-20  # smallest variance returned (standardised units); keeps sqrt finite
+JITTER = 1e-6  # fixed noise variance (standardised units) for deterministic evaluators
+_LOG_BOUNDS = {  # box bounds on the log of each hyperparameter kind
+    "raw_lengthscale": (math.log(1e-2), math.log(1e2)),
+    "raw_outputscale": (math.log(1e-6), math.log(1e2)),
+    "raw_noise": (math.log(1e-10), math.log(1.0)),
+}
+_LOG_INIT_RANGE = {  # where random restarts draw the log of each hyperparameter
+    "raw_outputscale": (math.log(0.05), math.log(2.0)),
+    "raw_noise": (math.log(1e-4), math.log(1e-1)),
+}
+
+
+def _log_positive() -> gpytorch.constraints.Positive:
+    # exp/log parametrisation: the optimiser works on log-hyperparameters with plain box bounds
+    return gpytorch.constraints.Positive(transform=torch.exp, inv_transform=torch.log)
+
+
+def base_kernel(kind: str, active_dims: Sequence[int]) -> gpytorch.kernels.Kernel:
+    """An ARD stationary kernel (no output scale) on the given input columns.
+
+    Args:
+        kind: ``"rbf"`` or ``"matern52"``.
+        active_dims: Input columns the kernel reads.
+    """
+    dims = tuple(int(i) for i in active_dims)
+    common = {
+        "ard_num_dims": len(dims),
+        "active_dims": dims,
+        "lengthscale_constraint": _log_positive(),
+    }
+    if kind == "rbf":
+        return gpytorch.kernels.RBFKernel(**common)
+    if kind == "matern52":
+        return gpytorch.kernels.MaternKernel(nu=2.5, **common)
+    raise ValueError(f"unknown kernel {kind!r}; expected 'rbf' or 'matern52'")
+
+
+def scaled(kernel: gpytorch.kernels.Kernel, outputscale: float = 1.0) -> gpytorch.kernels.Kernel:
+    """``kernel`` times a learned output scale (initialised to ``outputscale``)."""
+    out = gpytorch.kernels.ScaleKernel(kernel, outputscale_constraint=_log_positive())
+    out.outputscale = outputscale
+    return out
+
+
+_SQRT5 = math.sqrt(5.0)
+
+
+def dense_kernel(
+    kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor
+) -> torch.Tensor:
+    """``k(x1, x2)`` as a dense ``n x m`` tensor, computed directly in torch.
+
+    Evaluates the same GPyTorch kernel modules (their hyperparameters and ``active_dims``)
+    as ``kernel(x1, x2).to_dense()`` does, without GPyTorch's lazy-tensor machinery, whose
+    per-call overhead dominates at the sizes BO works with (a few hundred points). Supports
+    Scale, Product and Additive kernels over ARD RBF and Matern-5/2; a test checks it
+    against GPyTorch's own evaluation.
+    """
+    if isinstance(kernel, gpytorch.kernels.ScaleKernel):
+        return kernel.outputscale * dense_kernel(kernel.base_kernel, x1, x2)
+    if isinstance(kernel, gpytorch.kernels.ProductKernel):
+        out = dense_kernel(kernel.kernels[0], x1, x2)
+        for sub in kernel.kernels[1:]:
+            out = out * dense_kernel(sub, x1, x2)
+        return out
+    if isinstance(kernel, gpytorch.kernels.AdditiveKernel):
+        out = dense_kernel(kernel.kernels[0], x1, x2)
+        for sub in kernel.kernels[1:]:
+            out = out + dense_kernel(sub, x1, x2)
+        return out
+    if isinstance(kernel, gpytorch.kernels.RBFKernel | gpytorch.kernels.MaternKernel):
+        if kernel.active_dims is not None:
+            x1, x2 = x1[:, kernel.active_dims], x2[:, kernel.active_dims]
+        ls = kernel.lengthscale.reshape(1, -1)
+        a, b = x1 / ls, x2 / ls
+        sq = ((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T).clamp_min(0.0)
+        if isinstance(kernel, gpytorch.kernels.RBFKernel):
+            return torch.exp(-0.5 * sq)
+        if kernel.nu != 2.5:
+            raise NotImplementedError(f"dense_kernel: Matern nu={kernel.nu}; only 2.5 is used")
+        r = sq.clamp_min(1e-30).sqrt()
+        return (1.0 + _SQRT5 * r + (5.0 / 3.0) * sq) * torch.exp(-_SQRT5 * r)
+    raise NotImplementedError(f"dense_kernel: unsupported kernel {type(kernel).__name__}")
+
+
+def kernel_diag(kernel: gpytorch.kernels.Kernel, n: int) -> torch.Tensor:
+    """``k(x, x)`` for ``n`` points of a stationary kernel built as in ``dense_kernel``."""
+    if isinstance(kernel, gpytorch.kernels.ScaleKernel):
+        return kernel.outputscale * kernel_diag(kernel.base_kernel, n)
+    if isinstance(kernel, gpytorch.kernels.ProductKernel | gpytorch.kernels.AdditiveKernel):
+        parts = [kernel_diag(sub, n) for sub in kernel.kernels]
+        out = parts[0]
+        for part in parts[1:]:
+            out = out * part if isinstance(kernel, gpytorch.kernels.ProductKernel) else out + part
+        return out
+    return torch.ones(n, dtype=DTYPE)
+
+
+class ExactGPModel(gpytorch.models.ExactGP):
+    """Zero-mean exact GP (the paper's prior): ``f ~ GP(0, k)``."""
+
+    def __init__(
+        self,
+        train_x: torch.Tensor,
+        train_y: torch.Tensor,
+        likelihood: gpytorch.likelihoods.GaussianLikelihood,
+        covar_module: gpytorch.kernels.Kernel,
+    ) -> None:
+        super().__init__(train_x, train_y, likelihood)
+        self.mean_module = gpytorch.means.ZeroMean()
+        self.covar_module = covar_module
+
+    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
+        """Prior at ``x`` (``n x q``): a MultivariateNormal of size ``n``."""
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+class GPCore:
+    """One exact GP on scaled inputs ``z`` (``n x q``) and standardised targets ``t`` (``n``).
+
+    Args:
+        covar_module: The kernel (with its output scales).
+        noise_floor: Lower bound of the noise variance (standardised units).
+        learn_noise: Learn the noise above the floor; otherwise it is fixed at the floor.
+        default_init: Raw-parameter values of the default starting point (name -> value);
+            parameters not listed keep the kernel's initial values.
+    """
+
+    def __init__(
+        self,
+        covar_module: gpytorch.kernels.Kernel,
+        noise_floor: float = JITTER,
+        learn_noise: bool = False,
+        default_init: Mapping[str, float] | None = None,
+    ) -> None:
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            noise_constraint=gpytorch.constraints.GreaterThan(
+                noise_floor, transform=torch.exp, inv_transform=torch.log
+            )
+        )
+        empty = torch.zeros(0, 1, dtype=DTYPE)
+        self.model = ExactGPModel(empty, empty[:, 0], likelihood, covar_module).to(DTYPE)
+        self.learn_noise = learn_noise
+        self.noise_floor = noise_floor
+        raw_noise = likelihood.noise_covar.raw_noise
+        with torch.no_grad():
+            raw_noise.fill_(math.log(1e-3) if learn_noise else math.log(1e-12))
+        raw_noise.requires_grad_(learn_noise)
+        self._names = [n for n, p in self.model.named_parameters() if p.requires_grad]
+        self._params = [p for _, p in self.model.named_parameters() if p.requires_grad]
+        with torch.no_grad():
+            for name, param in zip(self._names, self._params, strict=True):
+                param.clamp_(*self._bounds_of(name))
+                if default_init and name in default_init:
+                    param.fill_(default_init[name])
+        self._default = self._vector()
+        self.z = empty
+        self.t = empty[:, 0]
+        self._chol: torch.Tensor | None = None
+        self._alpha: torch.Tensor | None = None
+
+    # -- hyperparameter vector -------------------------------------------------------------
+    @staticmethod
+    def _bounds_of(name: str) -> tuple[float, float]:
+        for key, bounds in _LOG_BOUNDS.items():
+            if name.endswith(key):
+                return bounds
+        raise KeyError(f"no bounds for hyperparameter {name}")  # pragma: no cover
+
+    def _vector(self) -> np.ndarray:
+        return np.concatenate([p.detach().reshape(-1).numpy() for p in self._params])
+
+    def _set_vector(self, vec: np.ndarray) -> None:
+        offset = 0
+        with torch.no_grad():
+            for param in self._params:
+                size = param.numel()
+                param.copy_(torch.as_tensor(vec[offset : offset + size]).reshape(param.shape))
+                offset += size
+
+    def _bounds(self) -> list[tuple[float, float]]:
+        return [
+            self._bounds_of(n)
+            for n, p in zip(self._names, self._params, strict=True)
+            for _ in range(p.numel())
+        ]
+
+    def _random_vector(self, rng: np.random.Generator) -> np.ndarray:
+        parts = []
+        for name, param in zip(self._names, self._params, strict=True):
+            if name.endswith("raw_lengthscale"):
+                # lengthscales relative to the unit cube, widened with the kernel's dimension
+                lo, hi = math.log(0.05), math.log(1.0 * math.sqrt(param.numel()))
+            else:
+                lo, hi = next(v for k, v in _LOG_INIT_RANGE.items() if name.endswith(k))
+            parts.append(rng.uniform(lo, hi, size=param.numel()))
+        return np.concatenate(parts)
+
+    def state(self) -> dict[str, list[float]]:
+        """The raw (log) hyperparameters, JSON-serialisable: name -> flat list."""
+        return {
+            n: p.detach().reshape(-1).tolist()
+            for n, p in zip(self._names, self._params, strict=True)
+        }
+
+    def load_state(self, state: Mapping[str, Sequence[float]]) -> bool:
+        """Load hyperparameters saved by ``state()``; returns False (and loads nothing) if the
+        names or sizes do not match this model."""
+        if set(state) != set(self._names):
+            return False
+        vec = []
+        for name, param in zip(self._names, self._params, strict=True):
+            values = list(state[name])
+            if len(values) != param.numel():
+                return False
+            vec.extend(values)
+        self._set_vector(np.clip(np.asarray(vec, dtype=float), *np.array(self._bounds()).T))
+        return True
+
+    # -- likelihood and fitting --------------------------------------------------------------
+    def _kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
+        noise = self.model.likelihood.noise_covar.noise.reshape(())
+        k = dense_kernel(self.model.covar_module, z, z)
+        return k + noise * torch.eye(z.shape[0], dtype=DTYPE)
+
+    def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
+        # retry with growing jitter if rounding makes K numerically indefinite
+        eye = torch.eye(k.shape[0], dtype=DTYPE)
+        for extra in (0.0, 1e-8, 1e-6, 1e-4):
+            chol, info = torch.linalg.cholesky_ex(k + extra * eye)
+            if int(info) == 0:
+                return chol
+        raise torch.linalg.LinAlgError("kernel matrix is not positive definite")
+
+    def negative_mll(self) -> torch.Tensor:
+        """Negative exact log marginal likelihood of the training data (a scalar tensor)."""
+        chol = self._cholesky(self._kernel_matrix(self.z))
+        alpha = torch.cholesky_solve(self.t[:, None], chol)[:, 0]
+        n = self.t.shape[0]
+        return (
+            0.5 * (self.t @ alpha)
+            + torch.log(torch.diagonal(chol)).sum()
+            + 0.5 * n * math.log(2 * math.pi)
+        )
+
+    def _objective(self, vec: np.ndarray) -> tuple[float, np.ndarray]:
+        self._set_vector(vec)
+        for p in self._params:
+            p.grad = None
+        try:
+            loss = self.negative_mll()
+        except torch.linalg.LinAlgError:
+            return 1e25, np.zeros_like(vec)
+        loss.backward()
+        grad = np.concatenate([p.grad.reshape(-1).numpy() for p in self._params])
+        if not np.isfinite(grad).all() or not math.isfinite(loss.item()):
+            return 1e25, np.zeros_like(vec)
+        return loss.item(), grad
+
+    def fit(
+        self,
+        z: torch.Tensor,
+        t: torch.Tensor,
+        *,
+        rng: np.random.Generator,
+        restarts: int = 3,
+        warm_start: Mapping[str, Sequence[float]] | None = None,
+        maxiter: int = 200,
+        ftol: float = 1e-7,
+        optimize: bool = True,
+    ) -> float:
+        """Set the data and fit the hyperparameters by multi-start L-BFGS-B on the exact MLL.
+
+        Starts: the warm start if given and compatible (else the default initial values),
+        plus ``restarts`` random draws from ``rng``. The best final likelihood wins. A warm
+        start from the previous fit typically converges in a handful of iterations.
+
+        Args:
+            z: ``n x q`` scaled inputs.
+            t: ``n`` standardised targets.
+            rng: Generator for the random starts.
+            restarts: Number of random starts.
+            warm_start: Hyperparameters from a previous fit (``state()``).
+            maxiter: L-BFGS-B iterations per start.
+            ftol: L-BFGS-B relative tolerance on the likelihood.
+            optimize: False to take the warm start's hyperparameters as they are (no fit).
+
+        Returns:
+            The best negative log marginal likelihood.
+        """
+        self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        starts: list[np.ndarray] = []
+        if warm_start is not None and self.load_state(warm_start):
+            if not optimize:
+                self.condition(self.z, self.t)
+                return float(self.negative_mll().detach())
+            starts.append(self._vector())
+        else:
+            starts.append(self._default)
+        starts.extend(self._random_vector(rng) for _ in range(restarts))
+        bounds = self._bounds()
+        with single_threaded_blas():
+            best_vec, best_loss = self._multistart(starts, bounds, maxiter, ftol)
+        self._set_vector(best_vec)
+        self.condition(self.z, self.t)
+        return best_loss
+
+    def _multistart(
+        self, starts: list[np.ndarray], bounds: list[tuple[float, float]], maxiter: int, ftol: float
+    ) -> tuple[np.ndarray, float]:
+        best_vec, best_loss = starts[0], math.inf
+        for start in starts:
+            start = np.clip(start, *np.array(bounds).T)
+            res = minimize(
+                self._objective,
+                start,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=bounds,
+                options={"maxiter": maxiter, "ftol": ftol},
+            )
+            if res.fun < best_loss:
+                best_vec, best_loss = res.x, float(res.fun)
+        return best_vec, best_loss
+
+    def condition(self, z: torch.Tensor, t: torch.Tensor) -> None:
+        """Use data ``(z, t)`` with the current hyperparameters (no refit): cache the factor."""
+        self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        self.model.set_train_data(self.z, self.t, strict=False)
+        with torch.no_grad():
+            self._chol = self._cholesky(self._kernel_matrix(self.z))
+            self._alpha = torch.cholesky_solve(self.t[:, None], self._chol)[:, 0]
+
+    def predict(self, zq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent posterior mean and variance at ``zq`` (``m x q``), differentiable in ``zq``.
+
+        For a fixed-jitter (deterministic) model the jitter is taken off the variance, so an
+        observed point has (numerically) zero variance.
+
+        Returns:
+            ``(mean, var)``, each of shape ``m``, in standardised units.
+        """
+        if self._chol is None or self._alpha is None:
+            raise RuntimeError("GPCore.predict called before fit() or condition()")
+        covar = self.model.covar_module
+        k_star = dense_kernel(covar, zq, self.z)
+        mean = k_star @ self._alpha
+        v = torch.linalg.solve_triangular(self._chol, k_star.T, upper=False)
+        prior_var = kernel_diag(covar, zq.shape[0])
+        var = prior_var - (v * v).sum(0)
+        if not self.learn_noise:
+            # For deterministic data the jitter is a numerical device, not uncertainty: without
+            # this, an observed point keeps a std of sqrt(jitter), which MFUCB's gamma would
+            # amplify into a spurious preference for re-evaluating known low-fidelity points.
+            var = var - self.noise_floor
+        return mean, var.clamp_min(VAR_FLOOR)
+
+
+class BoxScaler:
+    """Affine map of a box ``[lower, upper]`` to the unit cube (and back)."""
+
+    def __init__(self, lower: Sequence[float], upper: Sequence[float]) -> None:
+        self.lower = torch.as_tensor(np.asarray(lower, dtype=float), dtype=DTYPE)
+        self.span = torch.as_tensor(np.asarray(upper, dtype=float), dtype=DTYPE) - self.lower
+        if not bool((self.span > 0).all()):
+            raise ValueError(
+                f"BoxScaler: every upper bound must exceed its lower bound, got {lower}, {upper}"
+            )
+
+    @classmethod
+    def from_data(cls, xs: Sequence[np.ndarray]) -> BoxScaler:
+        """The bounding box of all points (widened where a column is constant)."""
+        allx = np.concatenate([np.asarray(x, dtype=float) for x in xs], axis=0)
+        lo, hi = allx.min(axis=0), allx.max(axis=0)
+        pad = np.where(hi > lo, 0.0, 0.5)
+        return cls(lo - pad, hi + pad)
+
+    def to_unit(self, x: torch.Tensor) -> torch.Tensor:
+        """``n x d`` points in the box -> unit cube."""
+        return (x - self.lower) / self.span
+
+
+def as_inputs(x: Any, d: int | None, where: str) -> np.ndarray:
+    """Validate an ``n x d`` input array (a 1-D array is read as ``n x 1``)."""
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise ValueError(f"{where}: expected an (n, d) array, got shape {arr.shape}")
+    if d is not None and arr.shape[1] != d:
+        raise ValueError(f"{where}: expected {d} columns, got {arr.shape[1]}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{where}: inputs must be finite")
+    return arr
+
+
+def as_targets(y: Any, n: int, where: str) -> np.ndarray:
+    """Validate an ``n`` target vector."""
+    arr = np.asarray(y, dtype=float).reshape(-1)
+    if arr.shape[0] != n:
+        raise ValueError(f"{where}: expected {n} values (one per input row), got {arr.shape[0]}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{where}: targets must be finite")
+    return arr
+
+
+class Standardizer:
+    """``y -> (y - mean) / std`` with the statistics of the data it was built from."""
+
+    def __init__(self, y: np.ndarray) -> None:
+        self.mean = float(np.mean(y))
+        std = float(np.std(y))
+        self.std = std if std > 1e-12 * max(1.0, abs(self.mean)) else 1.0
+
+    def forward(self, y: np.ndarray) -> torch.Tensor:
+        """Standardise ``y`` (numpy) into a float64 tensor."""
+        return torch.as_tensor((np.asarray(y, dtype=float) - self.mean) / self.std, dtype=DTYPE)
+
+
+def noise_floor(noise: float | None, y_std: float) -> tuple[float, bool]:
+    """Noise-variance floor (standardised units) and whether to learn the noise.
+
+    Args:
+        noise: None for a deterministic evaluator, else the noise standard deviation in ``y`` units.
+        y_std: Standard deviation used to standardise ``y``.
+    """
+    if noise is None:
+        return JITTER, False
+    return max(JITTER, (noise / y_std) ** 2), True
+
+
+class GP:
+    """Single-fidelity exact GP surrogate (ARD kernel, standardised outputs).
+
+    Args:
+        kernel: ``"matern52"`` or ``"rbf"``.
+        noise: None (deterministic; fixed jitter) or the noise standard deviation in ``y`` units
+            (floor of a learned noise).
+        bounds: ``(lower, upper)`` of the input box; None takes the data's bounding box.
+        restarts: Random restarts of the hyperparameter fit (besides the default/warm starts).
+        seed: Seed of the random restarts.
+
+    ``fit`` takes ``(X, y)`` arrays or one-element lists ``([X], [y])`` like NARGP.
+    """
+
+    n_levels = 1
+
+    def __init__(
+        self,
+        kernel: str = "matern52",
+        noise: float | None = None,
+        bounds: tuple[Sequence[float], Sequence[float]] | None = None,
+        restarts: int = 3,
+        seed: int = 0,
+    ) -> None:
+        base_kernel(kernel, [0])  # validates the name early
+        self.kernel = kernel
+        self.noise = noise
+        self.bounds = bounds
+        self.restarts = restarts
+        self.seed = seed
+        self._core: GPCore | None = None
+        self._scaler: BoxScaler | None = None
+        self._std: Standardizer | None = None
+
+    @staticmethod
+    def _single(xs: Any, ys: Any) -> tuple[Any, Any]:
+        if isinstance(xs, list | tuple):
+            if len(xs) != 1 or not isinstance(ys, list | tuple) or len(ys) != 1:
+                raise ValueError("GP.fit: expected arrays (X, y) or one-element lists ([X], [y])")
+            return xs[0], ys[0]
+        return xs, ys
+
+    def fit(
+        self,
+        xs: Any,
+        ys: Any,
+        *,
+        warm_start: Mapping[str, Any] | None = None,
+        restarts: int | None = None,
+        rng: np.random.Generator | None = None,
+        optimize: bool = True,
+    ) -> GP:
+        """Fit to ``X`` (``n x d``, any box) and ``y`` (``n``); returns self.
+
+        ``warm_start`` (a ``state_dict()``) starts the hyperparameter fit; with
+        ``optimize=False`` its hyperparameters are used as they are.
+        """
+        x, y = self._single(xs, ys)
+        x = as_inputs(x, None, "GP.fit X")
+        y = as_targets(y, x.shape[0], "GP.fit y")
+        self._scaler = (
+            BoxScaler(*self.bounds) if self.bounds is not None else BoxScaler.from_data([x])
+        )
+        self._std = Standardizer(y)
+        floor, learn = noise_floor(self.noise, self._std.std)
+        self._core = GPCore(scaled(base_kernel(self.kernel, range(x.shape[1]))), floor, learn)
+        self._core.fit(
+            self._scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)),
+            self._std.forward(y),
+            rng=rng if rng is not None else np.random.default_rng(self.seed),
+            restarts=self.restarts if restarts is None else restarts,
+            warm_start=(warm_start or {}).get("levels", [None])[0] if warm_start else None,
+            optimize=optimize,
+        )
+        return self
+
+    def condition(self, xs: Any, ys: Any) -> GP:
+        """Replace the data, keeping hyperparameters and scalings (for fantasies)."""
+        core, scaler, std = self._fitted()
+        x, y = self._single(xs, ys)
+        x = as_inputs(x, scaler.lower.numel(), "GP.condition X")
+        y = as_targets(y, x.shape[0], "GP.condition y")
+        core.condition(scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)), std.forward(y))
+        return self
+
+    def _fitted(self) -> tuple[GPCore, BoxScaler, Standardizer]:
+        if self._core is None or self._scaler is None or self._std is None:
+            raise RuntimeError("GP: call fit() before predicting")
+        return self._core, self._scaler, self._std
+
+    def posterior(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Differentiable posterior at ``x`` (``n x d`` tensor, original units).
+
+        Returns:
+            ``(mean, std)``, each ``n x 1`` (one column per level), in ``y`` units.
+        """
+        core, scaler, std = self._fitted()
+        mean, var = core.predict(scaler.to_unit(x))
+        return (mean * std.std + std.mean)[:, None], (var.sqrt() * std.std)[:, None]
+
+    def predict(self, x: Any, level: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and standard deviation (numpy ``(n,)`` each) at ``x`` (``n x d``)."""
+        if level not in (None, 0, -1):
+            raise ValueError(f"GP.predict: a GP has one level; got level={level}")
+        _, scaler, _ = self._fitted()
+        xt = torch.as_tensor(as_inputs(x, scaler.lower.numel(), "GP.predict X"), dtype=DTYPE)
+        with torch.no_grad():
+            mean, sd = self.posterior(xt)
+        return mean[:, 0].numpy(), sd[:, 0].numpy()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Fitted hyperparameters (JSON-serialisable), for warm starts."""
+        core, _, _ = self._fitted()
+        return {"levels": [core.state()]}

@@ -1,0 +1,209 @@
+"""The optimisation problem handed to the engine: design box, fidelities and BO settings.
+
+Both classes are frozen and keyword-only, and validate themselves on construction so that a
+bad setting fails where it is made, with the field name in the message.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+KERNELS = ("matern52", "rbf")
+
+
+def _finite(value: float, where: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: expected a number, got {value!r}") from exc
+    if not math.isfinite(number):
+        raise ValueError(f"{where}: expected a finite number, got {value!r}")
+    return number
+
+
+@dataclass(frozen=True, kw_only=True)
+class FidelityConfig:
+    """One fidelity (evaluator) of the study, as the engine sees it.
+
+    Attributes:
+        name: Unique name (e.g. ``"gch"``).
+        cost: Cost of one evaluation (any consistent unit, e.g. core-seconds); > 0.
+        noise: None for a deterministic evaluator (a fixed tiny jitter is used); otherwise the
+            standard deviation of the observation noise in the units of ``y`` [W], used as the
+            lower bound of a learned noise level.
+        gamma: Exploration multiplier of MFUCB, ``beta_m = gamma_m * beta``. Ignored for the
+            highest fidelity (its beta is ``Problem.beta``).
+        initial_points: Latin-hypercube points in the initial design (>= 0).
+        max_in_flight: How many evaluations of this fidelity may be pending at once (>= 1).
+        max_evaluations: Budget of evaluations of this fidelity, initial ones included; None
+            for no limit.
+    """
+
+    name: str
+    cost: float = 1.0
+    noise: float | None = None
+    gamma: float = 1.0
+    initial_points: int = 0
+    max_in_flight: int = 1
+    max_evaluations: int | None = None
+
+    def __post_init__(self) -> None:
+        where = f"FidelityConfig(name={self.name!r})"
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"{where}.name: expected a non-empty string")
+        cost = _finite(self.cost, f"{where}.cost")
+        if cost <= 0:
+            raise ValueError(f"{where}.cost: expected > 0, got {cost}")
+        object.__setattr__(self, "cost", cost)
+        if self.noise is not None:
+            noise = _finite(self.noise, f"{where}.noise")
+            if noise <= 0:
+                raise ValueError(
+                    f"{where}.noise: expected None (deterministic) or a standard deviation > 0, "
+                    f"got {noise}"
+                )
+            object.__setattr__(self, "noise", noise)
+        gamma = _finite(self.gamma, f"{where}.gamma")
+        if gamma < 0:
+            raise ValueError(f"{where}.gamma: expected >= 0, got {gamma}")
+        object.__setattr__(self, "gamma", gamma)
+        for attr, minimum in (("initial_points", 0), ("max_in_flight", 1)):
+            value = getattr(self, attr)
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{where}.{attr}: expected an integer >= {minimum}, got {value!r}")
+        if self.max_evaluations is not None and (
+            isinstance(self.max_evaluations, bool)
+            or not isinstance(self.max_evaluations, int)
+            or self.max_evaluations < 1
+        ):
+            raise ValueError(
+                f"{where}.max_evaluations: expected None or an integer >= 1, "
+                f"got {self.max_evaluations!r}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Problem:
+    """A (multi-fidelity) maximisation problem over a box of yaw angles.
+
+    Attributes:
+        lower: Lower bounds of the ``d`` design variables [deg].
+        upper: Upper bounds [deg]; each strictly above its lower bound.
+        fidelities: The fidelities, lowest first; one for single-fidelity BO.
+        beta: UCB exploration weight of the highest fidelity (``beta_M``).
+        tolerance_deg: Stopping tolerance lambda [deg] on ``||x_t - x_{t-1}|| / d``.
+        max_cost: Budget on the summed ``FidelityConfig.cost`` of all evaluations; None for none.
+        kernel: ``"matern52"`` or ``"rbf"`` (ARD in either case).
+        seed: Seed of every random choice the engine makes.
+        nested: Pick each fidelity's initial points as a subset of the next-lower one's.
+        batch_size: How many candidates a caller should ask for at once (``suggest(k=...)``).
+    """
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    fidelities: tuple[FidelityConfig, ...]
+    beta: float = 1.0
+    tolerance_deg: float = 0.5
+    max_cost: float | None = None
+    kernel: str = "matern52"
+    seed: int = 0
+    nested: bool = True
+    batch_size: int = 1
+    _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        lower = tuple(_finite(v, f"Problem.lower[{i}]") for i, v in enumerate(self.lower))
+        upper = tuple(_finite(v, f"Problem.upper[{i}]") for i, v in enumerate(self.upper))
+        if not lower:
+            raise ValueError("Problem.lower: expected at least one design variable, got none")
+        if len(lower) != len(upper):
+            raise ValueError(
+                f"Problem: lower has {len(lower)} entries but upper has {len(upper)}; "
+                "expected one bound pair per design variable"
+            )
+        for i, (lo, hi) in enumerate(zip(lower, upper, strict=True)):
+            if not lo < hi:
+                raise ValueError(f"Problem.lower[{i}]={lo} must be < Problem.upper[{i}]={hi}")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+        fidelities = tuple(self.fidelities)
+        if not fidelities:
+            raise ValueError("Problem.fidelities: expected at least one FidelityConfig, got none")
+        for i, fid in enumerate(fidelities):
+            if not isinstance(fid, FidelityConfig):
+                raise ValueError(
+                    f"Problem.fidelities[{i}]: expected a FidelityConfig, got {type(fid).__name__}"
+                )
+        names = tuple(f.name for f in fidelities)
+        if len(set(names)) != len(names):
+            raise ValueError(f"Problem.fidelities: names must be unique, got {list(names)}")
+        object.__setattr__(self, "fidelities", fidelities)
+        object.__setattr__(self, "_names", names)
+
+        beta = _finite(self.beta, "Problem.beta")
+        if beta < 0:
+            raise ValueError(f"Problem.beta: expected >= 0, got {beta}")
+        object.__setattr__(self, "beta", beta)
+        tol = _finite(self.tolerance_deg, "Problem.tolerance_deg")
+        if tol < 0:
+            raise ValueError(f"Problem.tolerance_deg: expected >= 0, got {tol}")
+        object.__setattr__(self, "tolerance_deg", tol)
+        if self.max_cost is not None:
+            max_cost = _finite(self.max_cost, "Problem.max_cost")
+            if max_cost <= 0:
+                raise ValueError(f"Problem.max_cost: expected None or > 0, got {max_cost}")
+            object.__setattr__(self, "max_cost", max_cost)
+        if self.kernel not in KERNELS:
+            raise ValueError(
+                f"Problem.kernel: expected one of {list(KERNELS)}, got {self.kernel!r}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"Problem.seed: expected an integer >= 0, got {self.seed!r}")
+        if (
+            isinstance(self.batch_size, bool)
+            or not isinstance(self.batch_size, int)
+            or self.batch_size < 1
+        ):
+            raise ValueError(
+                f"Problem.batch_size: expected an integer >= 1, got {self.batch_size!r}"
+            )
+
+    @property
+    def dim(self) -> int:
+        """Number of design variables ``d``."""
+        return len(self.lower)
+
+    @property
+    def n_fidelities(self) -> int:
+        """Number of fidelities ``M``."""
+        return len(self.fidelities)
+
+    @property
+    def highest(self) -> int:
+        """Index of the highest fidelity (``M - 1``)."""
+        return len(self.fidelities) - 1
+
+    def fidelity_index(self, name: str) -> int:
+        """Index of the fidelity called ``name``; ValueError listing the known names otherwise."""
+        try:
+            return self._names.index(name)
+        except ValueError:
+            raise ValueError(
+                f"Problem: unknown fidelity {name!r}; expected one of {list(self._names)}"
+            ) from None
+
+    def betas(self) -> tuple[float, ...]:
+        """MFUCB exploration weights per fidelity: ``gamma_m * beta`` and ``beta`` for the top."""
+        return tuple(
+            self.beta if m == self.highest else f.gamma * self.beta
+            for m, f in enumerate(self.fidelities)
+        )
+
+    def check_point(self, x: Sequence[float], where: str) -> tuple[float, ...]:
+        """Validate a design point: ``d`` finite numbers. Returns it as a tuple of floats."""
+        if len(x) != self.dim:
+            raise ValueError(f"{where}: expected {self.dim} coordinates, got {len(x)}")
+        return tuple(_finite(v, f"{where}[{i}]") for i, v in enumerate(x))

@@ -1,0 +1,74 @@
+"""Plain records exchanged with the engine: observations, candidates and stop decisions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+SOURCES = ("initial", "baseline", "acquisition")
+
+
+def _check(x: tuple[float, ...], fidelity: int, source: str, where: str) -> tuple[float, ...]:
+    point = tuple(float(v) for v in x)
+    if not point or not all(math.isfinite(v) for v in point):
+        raise ValueError(f"{where}.x: expected a non-empty tuple of finite numbers, got {x!r}")
+    if isinstance(fidelity, bool) or not isinstance(fidelity, int) or fidelity < 0:
+        raise ValueError(f"{where}.fidelity: expected an index >= 0, got {fidelity!r}")
+    if source not in SOURCES:
+        raise ValueError(f"{where}.source: expected one of {list(SOURCES)}, got {source!r}")
+    return point
+
+
+@dataclass(frozen=True, kw_only=True)
+class Observation:
+    """A finished evaluation.
+
+    Attributes:
+        x: The design point, ``d`` yaw angles of the controlled turbines [deg].
+        fidelity: Fidelity index, 0 = lowest.
+        y: The objective to maximise (farm power [W]).
+        source: ``"initial"``, ``"baseline"`` or ``"acquisition"``: why it was evaluated.
+    """
+
+    x: tuple[float, ...]
+    fidelity: int
+    y: float
+    source: str = "acquisition"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "x", _check(self.x, self.fidelity, self.source, "Observation"))
+        y = float(self.y)
+        if not math.isfinite(y):
+            raise ValueError(f"Observation.y: expected a finite number, got {self.y!r}")
+        object.__setattr__(self, "y", y)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Candidate:
+    """A point the engine asks to evaluate (or one in flight, when passed back as pending).
+
+    Attributes:
+        x: The design point [deg].
+        fidelity: Fidelity index, 0 = lowest.
+        source: ``"initial"``, ``"baseline"`` or ``"acquisition"``.
+        acquisition: The acquisition value that chose it (units of ``y``); None for designs.
+    """
+
+    x: tuple[float, ...]
+    fidelity: int
+    source: str = "acquisition"
+    acquisition: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "x", _check(self.x, self.fidelity, self.source, "Candidate"))
+        if self.acquisition is not None:
+            object.__setattr__(self, "acquisition", float(self.acquisition))
+
+
+@dataclass(frozen=True)
+class StopDecision:
+    """Whether to stop, whether that is convergence (not a spent budget), and why in words."""
+
+    stop: bool
+    converged: bool
+    reason: str

@@ -1,0 +1,379 @@
+"""The BO engine: initial design, proposals with pending points, stopping, best point.
+
+One ``Engine`` serves single-fidelity BO (a GP with UCB) and multi-fidelity BO (NARGP with
+MFUCB). It is pure and deterministic: the proposals depend only on the problem, the
+observations (in creation order), the pending candidates and the warm-start state.
+Warm starts (``state_dict``) only change where the hyperparameter fit starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import stopping
+from .acquisition import MFUCB, UCB
+from .design import initial_points
+from .gp import GP
+from .nargp import NARGP
+from .optimize import maximize
+from .problem import Problem
+from .records import Candidate, Observation, StopDecision
+
+__all__ = ["Candidate", "Engine", "Observation", "StopDecision"]
+
+STATE_VERSION = 1
+_DUPLICATE_TOL = 1e-3  # two points closer than this (unit-cube distance) count as the same
+
+
+class Engine:
+    """Bayesian-optimisation engine for one study (maximisation).
+
+    Args:
+        problem: The study's problem.
+        restarts: Random restarts of a full hyperparameter fit.
+        refit_every: A full multi-start fit happens on the first fit, and whenever the number
+            of observations is a multiple of this; otherwise the fit is warm-started from the
+            previous hyperparameters alone (fast: a few L-BFGS-B iterations).
+        quadrature: Gauss-Hermite nodes of NARGP.
+        n_raw: Sobol points scored before the acquisition's multi-start L-BFGS-B.
+        n_starts: Sobol starts of that L-BFGS-B (plus the three best observed points).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        *,
+        restarts: int = 3,
+        refit_every: int = 10,
+        quadrature: int = 20,
+        n_raw: int = 512,
+        n_starts: int = 8,
+    ) -> None:
+        self.problem = problem
+        self.restarts = restarts
+        self.refit_every = max(1, refit_every)
+        self.quadrature = quadrature
+        self.n_raw = n_raw
+        self.n_starts = n_starts
+        self._model_state: dict[str, Any] | None = None
+        self._data_key: str | None = None  # the observations _model_state was fitted to
+        self._model: GP | NARGP | None = None
+        self._lower = np.asarray(problem.lower)
+        self._span = np.asarray(problem.upper) - self._lower
+
+    # -- designs and records -----------------------------------------------------------------
+    def initial_design(self) -> list[Candidate]:
+        """Latin hypercube per fidelity (seeded, optionally nested), lowest first, then the
+        zero-yaw baseline at the highest fidelity (when 0 lies inside the bounds)."""
+        out = [
+            Candidate(x=tuple(float(v) for v in row), fidelity=m, source="initial")
+            for m, pts in enumerate(initial_points(self.problem))
+            for row in pts
+        ]
+        if all(
+            lo <= 0.0 <= hi for lo, hi in zip(self.problem.lower, self.problem.upper, strict=True)
+        ):
+            zero = (0.0,) * self.problem.dim
+            out.append(Candidate(x=zero, fidelity=self.problem.highest, source="baseline"))
+        return out
+
+    def _check(self, items: Sequence[Observation | Candidate], where: str) -> None:
+        for i, item in enumerate(items):
+            if not 0 <= item.fidelity < self.problem.n_fidelities:
+                raise ValueError(
+                    f"{where}[{i}].fidelity = {item.fidelity}: expected 0..{self.problem.highest}"
+                )
+            self.problem.check_point(item.x, f"{where}[{i}].x")
+
+    def _rng(self, n_obs: int, n_pending: int, purpose: int) -> np.random.Generator:
+        return np.random.default_rng([self.problem.seed, n_obs, n_pending, purpose])
+
+    def _datasets(
+        self, observations: Sequence[Observation]
+    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        d, levels = self.problem.dim, self.problem.n_fidelities
+        xs = [
+            np.array([o.x for o in observations if o.fidelity == m]).reshape(-1, d)
+            for m in range(levels)
+        ]
+        ys = [
+            np.array([o.y for o in observations if o.fidelity == m], dtype=float)
+            for m in range(levels)
+        ]
+        return xs, ys
+
+    # -- surrogate ---------------------------------------------------------------------------
+    def _new_model(self) -> GP | NARGP:
+        p = self.problem
+        bounds = (p.lower, p.upper)
+        if p.n_fidelities == 1:
+            return GP(kernel=p.kernel, noise=p.fidelities[0].noise, bounds=bounds, seed=p.seed)
+        return NARGP(
+            seed=p.seed,
+            kernel=p.kernel,
+            noise=[f.noise for f in p.fidelities],
+            bounds=bounds,
+            quadrature=self.quadrature,
+        )
+
+    def fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
+        """Fit the surrogate to ``observations`` (warm-started); None if a fidelity has none."""
+        self._check(observations, "observations")
+        xs, ys = self._datasets(observations)
+        if any(x.shape[0] == 0 for x in xs):
+            return None
+        n = len(observations)
+        key = _data_key(observations)
+        # Same data as the last fit: reuse its hyperparameters unchanged, so that repeated
+        # calls (e.g. with other pending points) see the same model whatever came between.
+        same = key == self._data_key and self._model_state is not None
+        full = self._model_state is None or n % self.refit_every == 0
+        model = self._new_model()
+        model.fit(
+            xs if self.problem.n_fidelities > 1 else xs[0],
+            ys if self.problem.n_fidelities > 1 else ys[0],
+            warm_start=self._model_state,
+            restarts=self.restarts if full else 0,
+            rng=self._rng(n, 0, 0),
+            optimize=not same,
+        )
+        self._model = model
+        self._model_state = model.state_dict()
+        self._data_key = key
+        return model
+
+    @staticmethod
+    def _condition(model: GP | NARGP, xs: list[np.ndarray], ys: list[np.ndarray]) -> None:
+        if isinstance(model, GP):
+            model.condition(xs[0], ys[0])
+        else:
+            model.condition(xs, ys)
+
+    # -- proposals -----------------------------------------------------------------------------
+    def suggest(
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate] = (),
+        k: int = 1,
+    ) -> list[Candidate]:
+        """Up to ``k`` new candidates ``(x, fidelity)``.
+
+        The surrogate is fitted to the observations, then conditioned on every pending
+        evaluation with its own level's posterior mean as a fantasy observation (kriging
+        believer), so proposals steer away from work in flight; each proposal of the batch
+        is fantasised in turn before the next is chosen. The fidelity is the argmax of MFUCB
+        among the fidelities with room left (``max_in_flight``, ``max_evaluations``,
+        ``max_cost``); a point equal to a pending one at the same fidelity is never returned.
+
+        Args:
+            observations: Finished evaluations, in the order their candidates were created.
+            pending: Candidates still in flight.
+            k: Maximum number of candidates.
+
+        Returns:
+            Between 0 and ``k`` candidates; none while some fidelity has no observation yet
+            (wait for the initial design) or when no fidelity has room.
+        """
+        self._check(observations, "observations")
+        self._check(pending, "pending")
+        if k < 1:
+            return []
+        pending = list(pending)
+        if not stopping.available_fidelities(self.problem, observations, pending):
+            return []
+        model = self.fit(observations)
+        if model is None:
+            return []
+        xs, ys = self._datasets(observations)
+        real = ([x.copy() for x in xs], [y.copy() for y in ys])
+        if pending:
+            for cand in pending:
+                self._add_fantasy(model, xs, ys, cand)
+            self._condition(model, xs, ys)
+
+        out: list[Candidate] = []
+        for i in range(k):
+            allowed = stopping.available_fidelities(self.problem, observations, pending + out)
+            if not allowed:
+                break
+            rng = self._rng(len(observations), len(pending), 1 + i)
+            cand = self._propose(model, observations, pending + out, allowed, rng)
+            if cand is None:
+                break
+            out.append(cand)
+            if i + 1 < k:
+                self._add_fantasy(model, xs, ys, cand)
+                self._condition(model, xs, ys)
+        if pending or len(out) > 1:
+            self._condition(model, *real)  # leave the model on the real data for predict()
+        return out
+
+    @staticmethod
+    def _add_fantasy(
+        model: GP | NARGP, xs: list[np.ndarray], ys: list[np.ndarray], cand: Candidate
+    ) -> None:
+        x = np.asarray(cand.x, dtype=float)[None, :]
+        level = cand.fidelity if isinstance(model, NARGP) else None
+        mean, _ = model.predict(x, level=level)
+        xs[cand.fidelity] = np.concatenate([xs[cand.fidelity], x], axis=0)
+        ys[cand.fidelity] = np.concatenate([ys[cand.fidelity], mean])
+
+    def _propose(
+        self,
+        model: GP | NARGP,
+        observations: Sequence[Observation],
+        taken: Sequence[Candidate],
+        allowed: Sequence[int],
+        rng: np.random.Generator,
+    ) -> Candidate | None:
+        """The argmax over ``(x, m)`` of MFUCB (UCB for one fidelity), skipping duplicates.
+
+        Each allowed fidelity's term is maximised on its own (a smooth problem); all the
+        points found are then scored on every allowed term. Terms within a tiny tolerance of
+        the best are treated as ties and go to the highest fidelity: at a point already known
+        at a low fidelity, that fidelity's term reduces to the common mean and must not win
+        by rounding.
+        """
+        top = self.problem.highest
+        hf = sorted((o for o in observations if o.fidelity == top), key=lambda o: o.y, reverse=True)
+        extra = np.array([o.x for o in hf[:3]]).reshape(-1, self.problem.dim)
+        if self.problem.n_fidelities == 1:
+            ucb = UCB(model, self.problem.beta)
+
+            def score(x: torch.Tensor) -> torch.Tensor:
+                return ucb.forward(x)[:, None]
+
+            levels = [0]
+        else:
+            mfucb = MFUCB(model, self.problem.betas())
+            score = mfucb.forward
+            levels = list(allowed)
+        pool = []
+        for m in levels:
+            points, _ = maximize(
+                _column(score, m),
+                self.problem.lower,
+                self.problem.upper,
+                rng=rng,
+                n_raw=self.n_raw,
+                n_starts=self.n_starts,
+                extra_starts=extra,
+            )
+            pool.append(points)
+        points = np.concatenate(pool, axis=0)
+        with torch.no_grad():
+            terms = score(torch.as_tensor(points, dtype=torch.float64)).numpy()
+        ys = np.array([o.y for o in hf], dtype=float)
+        tol = 1e-6 * (float(np.std(ys)) if ys.size > 1 and np.std(ys) > 0 else 1.0)
+        entries = [(terms[i, m], m, i) for m in levels for i in range(points.shape[0])]
+        entries.sort(key=lambda e: -e[0])
+        while entries:
+            best_value = entries[0][0]
+            ties = [e for e in entries if e[0] >= best_value - tol]
+            value, m, i = max(ties, key=lambda e: (e[1], e[0]))
+            if not self._duplicate(points[i], m, taken):
+                return Candidate(
+                    x=tuple(float(v) for v in points[i]),
+                    fidelity=m,
+                    source="acquisition",
+                    acquisition=float(value),
+                )
+            entries.remove((value, m, i))
+        return None
+
+    def _duplicate(self, x: np.ndarray, fidelity: int, taken: Sequence[Candidate]) -> bool:
+        u = (x - self._lower) / self._span
+        for c in taken:
+            if c.fidelity == fidelity:
+                v = (np.asarray(c.x) - self._lower) / self._span
+                if np.linalg.norm(u - v) < _DUPLICATE_TOL:
+                    return True
+        return False
+
+    # -- stopping and results --------------------------------------------------------------
+    def should_stop(
+        self, observations: Sequence[Observation], pending: Sequence[Candidate] = ()
+    ) -> StopDecision:
+        """Lambda criterion on consecutive highest-fidelity acquisition points, and budgets."""
+        self._check(observations, "observations")
+        self._check(pending, "pending")
+        return stopping.should_stop(self.problem, observations, pending)
+
+    def best(self, observations: Sequence[Observation]) -> Observation | None:
+        """The highest-fidelity observation with the largest ``y`` (first one on ties)."""
+        top = [o for o in observations if o.fidelity == self.problem.highest]
+        return max(top, key=lambda o: o.y) if top else None
+
+    def predict(
+        self,
+        x: Any,
+        level: int | None = None,
+        observations: Sequence[Observation] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Surrogate mean and std at ``x`` (``n x d`` [deg]) for ``level`` (None = highest).
+
+        Uses the model of the last ``suggest``/``fit``, or fits one to ``observations``.
+        """
+        model = self.fit(observations) if observations is not None else self._model
+        if model is None:
+            raise RuntimeError(
+                "Engine.predict: no fitted surrogate; pass observations with every fidelity "
+                "observed at least once, or call suggest() first"
+            )
+        if isinstance(model, GP):
+            return model.predict(x)
+        return model.predict(x, level=level)
+
+    # -- warm-start state --------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """JSON-serialisable warm-start state (fitted hyperparameters)."""
+        return {
+            "version": STATE_VERSION,
+            "n_fidelities": self.problem.n_fidelities,
+            "kernel": self.problem.kernel,
+            "model": self._model_state,
+            "data_key": self._data_key,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Load a ``state_dict()``; a state for a different problem shape is refused."""
+        if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
+            raise ValueError(
+                f"Engine.load_state_dict: expected a dict with version {STATE_VERSION}, "
+                f"got {state.get('version') if isinstance(state, dict) else type(state).__name__}"
+            )
+        if (
+            state.get("n_fidelities") != self.problem.n_fidelities
+            or state.get("kernel") != self.problem.kernel
+        ):
+            raise ValueError(
+                "Engine.load_state_dict: the state is for "
+                f"{state.get('n_fidelities')} fidelities / kernel {state.get('kernel')!r}, this "
+                f"problem has {self.problem.n_fidelities} / {self.problem.kernel!r}"
+            )
+        self._model_state = state.get("model")
+        self._data_key = state.get("data_key") if self._model_state is not None else None
+
+
+def _data_key(observations: Sequence[Observation]) -> str:
+    """A digest of the observations (order included) that a fit depends on."""
+    digest = hashlib.sha256()
+    for o in observations:
+        digest.update(repr((o.fidelity, o.x, o.y)).encode())
+    return digest.hexdigest()
+
+
+def _column(
+    score: Callable[[torch.Tensor], torch.Tensor], m: int
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Column ``m`` of an ``n x M`` acquisition as a function ``n x d -> n``."""
+
+    def fn(x: torch.Tensor) -> torch.Tensor:
+        return score(x)[:, m]
+
+    return fn

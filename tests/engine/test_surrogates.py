@@ -1,0 +1,136 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from service.engine.gp import GP, base_kernel, dense_kernel, kernel_diag, scaled
+from service.engine.nargp import NARGP
+
+pytestmark = pytest.mark.unit
+
+
+def perdikaris(n_low: int = 50, n_high: int = 14, seed: int = 0):
+    """Perdikaris et al. (2017) pair: f_l = sin(8 pi x), f_h = (x - sqrt 2) f_l^2, nested."""
+    rng = np.random.default_rng(seed)
+    x_lo = rng.uniform(0.0, 1.0, (n_low, 1))
+    x_hi = x_lo[rng.permutation(n_low)[:n_high]]
+
+    def f_low(x):
+        return np.sin(8 * np.pi * x[:, 0])
+
+    def f_high(x):
+        return (x[:, 0] - np.sqrt(2.0)) * f_low(x) ** 2
+
+    return x_lo, x_hi, f_low, f_high
+
+
+def rel_l2(pred, truth):
+    return float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
+
+
+@pytest.mark.parametrize("kind", ["rbf", "matern52"])
+def test_dense_kernel_matches_gpytorch(kind):
+    torch.manual_seed(0)
+    kernel = scaled(base_kernel(kind, range(3)) * base_kernel(kind, [3]), 1.7) + scaled(
+        base_kernel(kind, range(3)), 0.2
+    )
+    kernel = kernel.double()
+    for module in kernel.modules():
+        if hasattr(module, "raw_lengthscale"):
+            module.raw_lengthscale.data = torch.randn_like(module.raw_lengthscale)
+    x1 = torch.rand(9, 4, dtype=torch.float64)
+    x2 = torch.rand(6, 4, dtype=torch.float64)
+    expected = kernel(x1, x2).to_dense()
+    assert torch.allclose(dense_kernel(kernel, x1, x2), expected, atol=1e-12)
+    assert torch.allclose(kernel_diag(kernel, 9), kernel(x1, diag=True), atol=1e-12)
+
+
+def test_gp_interpolates_and_is_uncertain_away_from_data():
+    x = np.linspace(-40, 40, 9)[:, None]
+    y = 5e6 + 1e5 * np.sin(x[:, 0] / 10.0)  # W-scale outputs: standardisation matters
+    gp = GP(kernel="matern52", bounds=((-40.0,), (40.0,))).fit(x, y)
+    mean, std = gp.predict(x)
+    assert np.allclose(mean, y, rtol=0, atol=1e-3 * 1e5)
+    assert (std < 1e-3 * 1e5).all()
+    _, std_mid = gp.predict(np.array([[-35.0]]))
+    assert std_mid[0] > 10 * std.max()
+    # one-element lists are accepted too (the NARGP call shape)
+    mean2, _ = GP(kernel="matern52", bounds=((-40.0,), (40.0,))).fit([x], [y]).predict(x)
+    assert np.allclose(mean, mean2)
+
+
+def test_gp_learns_noise_when_told_the_evaluator_is_noisy():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 1, (40, 1))
+    y = np.sin(6 * x[:, 0]) + 0.1 * rng.standard_normal(40)
+    gp = GP(noise=0.01).fit(x, y)
+    noise_var = float(gp._core.model.likelihood.noise.item()) * gp._std.std**2
+    assert 0.003 < noise_var < 0.03  # the true noise variance is 0.01
+    mean, _ = gp.predict(x)
+    assert np.abs(mean - y).max() > 0.05  # smooths instead of interpolating the noise
+
+
+def test_warm_start_state_roundtrip():
+    x = np.linspace(0, 1, 12)[:, None]
+    y = np.cos(5 * x[:, 0])
+    gp = GP(kernel="rbf").fit(x, y)
+    state = gp.state_dict()
+    warm = GP(kernel="rbf").fit(x, y, warm_start=state, restarts=0)
+    for name, value in state["levels"][0].items():
+        assert np.allclose(warm.state_dict()["levels"][0][name], value, atol=1e-3)
+
+
+def test_nargp_beats_high_fidelity_gp_on_perdikaris_pair():
+    x_lo, x_hi, f_low, f_high = perdikaris()
+    x_test = np.linspace(0, 1, 1000)[:, None]
+    model = NARGP(seed=0).fit([x_lo, x_hi], [f_low(x_lo), f_high(x_hi)])
+    mean, std = model.predict(x_test)
+    err_mf = rel_l2(mean, f_high(x_test))
+    err_hf = rel_l2(GP(kernel="rbf").fit(x_hi, f_high(x_hi)).predict(x_test)[0], f_high(x_test))
+    assert err_mf < 0.1, err_mf
+    assert err_hf > 0.3, err_hf
+    assert err_mf < 0.25 * err_hf
+    mean_lo, _ = model.predict(x_test, level=0)
+    assert rel_l2(mean_lo, f_low(x_test)) < 0.01
+    assert std.shape == (1000,) and (std >= 0).all()
+    with pytest.raises(ValueError, match="level must be in 0..1"):
+        model.predict(x_test, level=2)
+
+
+def test_nargp_three_levels_and_exact_gradients():
+    rng = np.random.default_rng(2)
+    xs = [rng.uniform(-2, 2, (n, 2)) for n in (40, 20, 8)]
+    funcs = [
+        lambda x: np.sin(x[:, 0]) + x[:, 1],
+        lambda x: np.sin(x[:, 0]) ** 2 + x[:, 1],
+        lambda x: np.sin(x[:, 0]) ** 2 + 1.2 * x[:, 1] + 0.1 * x[:, 0],
+    ]
+    model = NARGP(seed=0, kernel="matern52", restarts=1).fit(
+        xs, [f(x) for f, x in zip(funcs, xs, strict=True)]
+    )
+    assert model.n_levels == 3
+    x0 = torch.tensor([[0.3, -0.7], [1.1, 0.4]], dtype=torch.float64, requires_grad=True)
+    mean, std = model.posterior(x0)
+    assert mean.shape == (2, 3) and std.shape == (2, 3)
+    objective = (mean[:, -1] + 2.0 * std[:, 0]).sum()
+    (grad,) = torch.autograd.grad(objective, x0)
+    eps = 1e-4  # central differences; smaller steps drown in rounding
+    for i in range(2):
+        for j in range(2):
+            bump = torch.zeros_like(x0)
+            bump[i, j] = eps
+            with torch.no_grad():
+                up = model.posterior(x0 + bump)
+                dn = model.posterior(x0 - bump)
+            fd = (
+                (up[0][:, -1] + 2 * up[1][:, 0]).sum() - (dn[0][:, -1] + 2 * dn[1][:, 0]).sum()
+            ) / (2 * eps)
+            assert abs(grad[i, j].item() - fd.item()) < 1e-5 * max(1.0, abs(fd.item()))
+
+
+def test_nargp_rejects_mismatched_data():
+    with pytest.raises(ValueError, match="expected the same number"):
+        NARGP().fit([np.zeros((3, 1))], [np.zeros(3), np.zeros(2)])
+    with pytest.raises(ValueError, match=r"y_0: expected 3 values"):
+        NARGP().fit([np.zeros((3, 1)), np.ones((2, 1))], [np.zeros(4), np.zeros(2)])
