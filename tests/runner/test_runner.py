@@ -92,3 +92,16 @@ def test_max_iterations_caps_the_loop():
     summary = run_local(tiny_spec(), max_iterations=1)
     assert summary["iterations"] == 1 and summary["stop_reason"] == "max_iterations"
     assert summary["converged"] is False
+
+
+def test_seed_argument_overrides_the_spec_seed():
+    """The initial design depends on the seed; seed=None uses the spec's own (0)."""
+    designs = {
+        seed: [
+            (r["fidelity"], r["x"])
+            for r in run_local(tiny_spec(), seed=seed, max_iterations=0)["history"]
+        ]
+        for seed in (None, 0, 1)
+    }
+    assert designs[None] == designs[0] != designs[1]
+    assert len(designs[1]) == 6 + 3 + 1  # LHS per fidelity plus the zero-yaw baseline
