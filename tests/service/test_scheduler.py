@@ -15,7 +15,6 @@ from service import scheduler
 from service.db import get_sessionmaker, upgrade_database
 from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, SurrogateSnapshot
-from service.runner import run_local
 from service.settings import get_settings
 from service.spec import load_spec
 
@@ -50,50 +49,37 @@ def evaluate_queued(sessions, study_id: int) -> int:
     return done
 
 
-def run_study(sessions, spec, max_steps: int = 60) -> int:
+def test_async_mode_fills_free_slots_with_pending_points(pg_schema_url):
+    # one backend only: each proposal fits the surrogate (seconds on a busy machine)
+    upgrade_database(pg_schema_url)
+    sessions = get_sessionmaker(pg_schema_url)
+    spec = tiny_spec(mode="async")
+    data = spec.model_dump()
+    data["fidelities"][0]["max_in_flight"] = 2  # gauss: two at once; gch: one
+    spec = load_spec(data)
     with sessions.begin() as session:
         study = scheduler.create_study(session, spec)
         scheduler.start_study(session, study)
         study_id = study.id
-    for _ in range(max_steps):
-        evaluate_queued(sessions, study_id)
-        with sessions.begin() as session:
-            scheduler.advance(session, study_id)
-            if session.get(Study, study_id).status != StudyStatus.RUNNING:
-                return study_id
-    raise AssertionError(f"study did not finish in {max_steps} steps")
-
-
-def history(sessions, study_id: int) -> list[tuple[tuple[float, ...], str, str]]:
+    with sessions.begin() as session:  # nothing before the initial design is in
+        assert scheduler.advance(session, study_id) == []
+    evaluate_queued(sessions, study_id)
     with sessions.begin() as session:
-        rows = session.scalars(
-            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
-        ).all()
-        return [(tuple(r.x), r.fidelity, str(r.source)) for r in rows]
-
-
-@pytest.fixture(scope="module")
-def local_run():
-    return run_local(tiny_spec())
-
-
-def test_sequential_mode_reproduces_run_local(pg_schema_url, local_run):
-    # PostgreSQL here; the embedded SQLite path is compared with run_local in tests/workers.
-    upgrade_database(pg_schema_url)
-    sessions = get_sessionmaker(pg_schema_url)
-    study_id = run_study(sessions, tiny_spec())
-    expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
-    assert history(sessions, study_id) == expected
-    with sessions.begin() as session:
-        study = session.get(Study, study_id)
-        assert study.status == StudyStatus.COMPLETED
-        assert study.stop_reason == local_run["stop_reason"]
-        assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"])
-        assert study.best_efficiency == pytest.approx(local_run["best_efficiency"])
+        first = scheduler.advance(session, study_id)
+        assert 1 <= len(first) <= 3
+    with sessions.begin() as session:  # every proposal is pending: no slot is free twice
+        rows = [session.get(Evaluation, i) for i in first]
+        in_flight = {f.name: sum(r.fidelity == f.name for r in rows) for f in spec.fidelities}
+        assert in_flight["gauss"] <= 2 and in_flight["gch"] <= 1
+        again = scheduler.advance(session, study_id)
+        assert len(first) + len(again) <= 3
+        xs = [tuple(r.x) for r in rows] + [tuple(session.get(Evaluation, i).x) for i in again]
+        assert len(set(xs)) == len(xs)  # pending points are not proposed again
         snapshots = session.scalars(
             select(SurrogateSnapshot).where(SurrogateSnapshot.study_id == study_id)
         ).all()
-        assert [s.iteration for s in snapshots] == list(range(1, local_run["iterations"] + 1))
+        assert snapshots[0].iteration == 1 and snapshots[0].counts == {"gauss": 6, "gch": 4}
+        assert snapshots[0].state["model"] is not None  # the engine's warm-start state
 
 
 def test_one_proposal_per_event_under_concurrent_advance(sessions):
