@@ -295,11 +295,17 @@ def _load(path: str, cache: Path | None) -> CaseConfig:
     return _with_cache(CaseConfig.from_yaml(Path(path)), cache)
 
 
+def _check_device(device: str) -> None:
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UsageError(f"--device {device}: no CUDA device is available here")
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise UsageError(f"--device {device!r}: expected cpu or cuda[:k]")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     config = _load(args.case, args.cache)
     yaw_sets = parse_yaw_sets(args.yaw, config)
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UsageError(f"--device {args.device}: no CUDA device is available here")
+    _check_device(args.device)
     result = run_case(
         config,
         yaw_sets,
@@ -323,12 +329,17 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
             f"{args.case}: inflow.kind is {config.inflow.kind!r}; only cases with "
             "inflow.kind: precursor have a precursor to compute"
         )
-    from les_solver.precursor import ensure_precursor
+    from les_solver.precursor import ensure_precursor, precursor_path
 
+    _check_device(args.device)
     start = time.perf_counter()
-    record = ensure_precursor(config)
-    where = getattr(record, "path", None) or config.inflow.precursor.cache_dir
-    _log(f"precursor ready in {time.perf_counter() - start:.1f} s: {where}")
+    path = precursor_path(config)
+    cached = path.is_file()
+    record = ensure_precursor(config, device=args.device, dtype=DTYPES[args.dtype])
+    _log(
+        f"precursor {'found in the cache' if cached else 'computed'} in "
+        f"{time.perf_counter() - start:.1f} s: {path} ({len(record.times)} inflow planes)"
+    )
     return EXIT_OK
 
 
@@ -342,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     pre = commands.add_parser("precursor", help="compute (or find cached) the ABL precursor")
     pre.add_argument("case", help="case file (YAML)")
     pre.add_argument("--cache", type=Path, default=None, help="precursor cache directory")
+    pre.add_argument("--device", default="cpu", help="torch device: cpu or cuda[:k]")
+    pre.add_argument("--dtype", choices=sorted(DTYPES), default="float64")
     pre.set_defaults(func=_cmd_precursor)
     run = commands.add_parser("run", help="run a case and write result.json into --out")
     run.add_argument("case", help="case file (YAML)")

@@ -22,15 +22,18 @@ C_T' (the thrust coefficient based on the disc velocity) follows from the free-s
 coefficient C_T by 1-D momentum theory: ``a = (1 - sqrt(1 - C_T)) / 2``,
 ``C_T' = C_T / (1 - a)^2`` (C_T = 0.75 gives a = 1/4 and C_T' = 4/3).
 
-Smoothing kernel. ``K(s, r) ~ exp(-s^2 / (2 sigma^2)) * exp(-ln 2 (r / R)^p)`` with ``s`` the
+Smoothing kernel. ``K(s, r) ~ exp(-s^2 / (2 sigma^2)) * exp(-(r / r_s)^p)`` with ``s`` the
 distance along n from the disc plane and ``r`` the distance from the rotor axis:
 
-* normal direction: a Gaussian of standard deviation ``sigma`` (default ``sigma = h``, one grid
-  spacing ``h = max(dx, dy, dz)``; a narrower Gaussian is not resolved by the pseudo-spectral
-  x and y directions and rings);
-* radial direction: a super-Gaussian equal to 1/2 at r = R whose exponent
+* normal direction: a Gaussian of standard deviation ``sigma`` (default ``sigma = 1.5 h`` with
+  ``h = max(dx, dy, dz)``: its spectrum at the grid's Nyquist wavenumber is 1.5e-5 of its
+  mean, so the pseudo-spectral x and y directions see a force without grid-scale content; at
+  ``sigma = h`` it is 7e-3, and the laminar disc's C_P then drifts further from theory);
+* radial direction: a super-Gaussian ``exp(-(r / r_s)^p)`` whose exponent
   ``p = 2 R / (ln 2 sqrt(2 pi) sigma)`` gives the disc edge the same slope as a sharp disc
-  convolved with a Gaussian of the same ``sigma``.
+  convolved with a Gaussian of the same ``sigma``, and whose scale
+  ``r_s = R / sqrt(Gamma(1 + 2 / p))`` makes its area exactly the rotor area ``pi R^2`` (as
+  for the blurred disc; a profile equal to 1/2 at r = R would be 4-10 % larger at D/8-D/6).
 
 The kernel is normalised on the grid so that it sums to one (times the cell volume), and is
 truncated (and evaluated only) in a box of half-width ``R + 5 sigma`` around each hub.
@@ -38,14 +41,18 @@ truncated (and evaluated only) in a box of half-width ``R + 5 sigma`` around eac
 Smoothing correction (Shapiro, Gayme & Meneveau 2019, "Filtered actuator disks"). A smoothed
 disc sheds its vorticity over a finite width, induces less, and measures a disc velocity
 ``u_d^f`` larger than momentum theory's ``u_d``; the power of an uncorrected filtered disc comes
-out high by ~10 % at LES resolutions. Their correction is ``u_d = M u_d^f`` with
+out high (in our laminar runs +31 % at Delta/D = 0.58, see bench/les_disc_validation.py).
+Their correction is ``u_d = M u_d^f`` with
 
-    M = (1 + C_T' Delta / (2 sqrt(3 pi) D))^-1,
+    M = (1 + (a / (1 - a)) 2 Delta / (sqrt(3 pi) D))^-1,   a / (1 - a) = C_T' / 4,
 
 for a disc filtered by a Gaussian of width ``Delta`` (variance ``Delta^2 / 12``). Our kernel is
-close to such a disc with ``Delta = sqrt(12) sigma``, so we use that ``Delta``. Thrust and power
-use the corrected ``u_d``: in terms of the velocity the disc actually measures, the applied
-thrust coefficient is ``C_T' M^2``.
+close to such a disc with ``Delta = sqrt(12) sigma``, so we use that ``Delta``. The correction
+is proportional to the induced velocity relative to u_d, ``a / (1 - a)``; for a yawed disc
+momentum theory gives ``a = C_T' cos^2(yaw) / (4 + C_T' cos^2(yaw))`` (Heck, Johlas & Howland
+2023), so we use ``a / (1 - a) = C_T' cos^2(yaw) / 4``: the same formula with C_T' replaced by
+``C_T' cos^2(yaw)``. Thrust and power use the corrected ``u_d``: in terms of the velocity the
+disc actually measures, the applied thrust coefficient is ``C_T' M^2``.
 
 Batching: the forcing holds yaw angles ``(B, N)`` for B yaw sets and N turbines and evaluates
 all of them with tensor operations (gather from the boxes, scatter-add the forces).
@@ -69,6 +76,9 @@ AIR_DENSITY = 1.225
 
 DEFAULT_TIME_CONSTANT = 5.0
 """Default time constant [s] of the exponential filter on u_d."""
+
+DEFAULT_SIGMA_CELLS = 1.5
+"""Default kernel width normal to the disc, in grid spacings ``max(dx, dy, dz)``."""
 
 TRUNCATION_SIGMAS = 5.0
 """The kernel box reaches ``R + 5 sigma`` from the hub (Gaussian tail exp(-12.5) ~ 4e-6)."""
@@ -138,24 +148,51 @@ def ct_prime_from_ct(ct: float) -> float:
     return ct / (1.0 - a) ** 2
 
 
-def filter_correction(ct_prime: float, filter_width: float, diameter: float) -> float:
+def filter_correction(
+    ct_prime: Tensor | float,
+    filter_width: float,
+    diameter: Tensor | float,
+    yaw_deg: Tensor | float = 0.0,
+) -> Tensor:
     """Shapiro et al. (2019) correction ``M`` of the disc velocity of a filtered disc.
 
     Args:
-        ct_prime: disc-velocity thrust coefficient C_T'.
+        ct_prime: disc-velocity thrust coefficient C_T', broadcastable with ``yaw_deg``.
         filter_width: width ``Delta`` [m] of the Gaussian filter (variance Delta^2 / 12).
-        diameter: rotor diameter [m].
+        diameter: rotor diameter [m], broadcastable with ``ct_prime``.
+        yaw_deg: yaw [deg]; the yawed disc's induction scales with ``C_T' cos^2(yaw)``.
 
     Returns:
-        ``M = (1 + C_T' Delta / (2 sqrt(3 pi) D))^-1`` (1 for an unfiltered disc).
+        ``M = (1 + C_T' cos^2(yaw) Delta / (2 sqrt(3 pi) D))^-1`` (1 for an unfiltered disc).
     """
-    return 1.0 / (1.0 + ct_prime * filter_width / (2.0 * math.sqrt(3.0 * math.pi) * diameter))
+    loading = torch.as_tensor(ct_prime) * torch.cos(torch.deg2rad(torch.as_tensor(yaw_deg))) ** 2
+    return 1.0 / (
+        1.0 + loading * filter_width / (2.0 * math.sqrt(3.0 * math.pi) * torch.as_tensor(diameter))
+    )
 
 
 def momentum_theory_power_coefficient(ct_prime: float) -> float:
     """C_P of an ideal disc with local thrust coefficient C_T': ``C_T' (1 - a)^3``, a = C_T'/(4+C_T')."""
     a = ct_prime / (4.0 + ct_prime)
     return ct_prime * (1.0 - a) ** 3
+
+
+def radial_profile(r: Tensor, radius: Tensor | float, sigma: float) -> Tensor:
+    """Super-Gaussian disc profile ``exp(-(r / r_s)^p)`` (1 on the axis, 0 far outside).
+
+    The exponent ``p = 2 R / (ln 2 sqrt(2 pi) sigma)`` gives the edge the slope of a sharp disc
+    blurred by a Gaussian of standard deviation ``sigma``; ``r_s = R / sqrt(Gamma(1 + 2 / p))``
+    makes the profile's area exactly ``pi R^2``, as blurring a disc keeps its area.
+
+    Args:
+        r: distances from the rotor axis [m], any shape.
+        radius: rotor radius R [m], broadcastable with ``r``.
+        sigma: edge width [m].
+    """
+    radius = torch.as_tensor(radius, dtype=r.dtype, device=r.device)
+    exponent = 2.0 * radius / (math.log(2.0) * math.sqrt(2.0 * math.pi) * sigma)
+    scale = radius / torch.exp(0.5 * torch.lgamma(1.0 + 2.0 / exponent))
+    return torch.exp(-((r / scale) ** exponent))
 
 
 def _resolve_ct_prime(turbine: TurbineLike, index: int) -> float:
@@ -182,9 +219,10 @@ class ActuatorDiscs:
         yaw_deg: yaw angles [deg], (B, N) or (N,) (B = 1); default: the turbines' own.
         rho: air density [kg/m^3] (forces are reported in N, powers in W).
         time_constant: time constant tau [s] of the exponential filter on u_d; 0 disables it.
-        sigma: Gaussian width [m] of the kernel normal to the disc (default: one grid spacing
+        sigma: Gaussian width [m] of the kernel normal to the disc (default: 1.5 grid spacings
             ``max(dx, dy, dz)``).
-        correct_filtering: apply the Shapiro et al. (2019) correction M (default True).
+        correct_filtering: apply the Shapiro et al. (2019) correction M (default True);
+            `correction` holds M, (B, N).
 
     After each call, `disc_velocity`, `thrust` and `power` hold (B, N) tensors for that call.
     """
@@ -209,7 +247,11 @@ class ActuatorDiscs:
         self.grid = grid
         self.rho = float(rho)
         self.time_constant = float(time_constant)
-        self.sigma = float(sigma) if sigma is not None else max(grid.dx, grid.dy, grid.dz)
+        self.sigma = (
+            float(sigma)
+            if sigma is not None
+            else DEFAULT_SIGMA_CELLS * max(grid.dx, grid.dy, grid.dz)
+        )
         if not self.sigma > 0:
             raise ValueError(f"kernel width sigma must be > 0 [m], got {sigma}")
         opts = {"device": grid.device, "dtype": grid.dtype}
@@ -228,15 +270,7 @@ class ActuatorDiscs:
             [_resolve_ct_prime(t, i) for i, t in enumerate(turbines)], **opts
         )
         self.filter_width = math.sqrt(12.0) * self.sigma
-        self.correction = torch.tensor(
-            [
-                filter_correction(float(c), self.filter_width, float(d))
-                if correct_filtering
-                else 1.0
-                for c, d in zip(self.ct_prime, self.diameters, strict=True)
-            ],
-            **opts,
-        )
+        self.correct_filtering = correct_filtering
         self.area = math.pi * self.diameters**2 / 4.0
         if yaw_deg is None:
             yaw_deg = [[float(t.yaw_deg) for t in turbines]]
@@ -291,6 +325,12 @@ class ActuatorDiscs:
         self.normal_x = torch.cos(rad)  # (B, N)
         self.normal_y = torch.sin(rad)
         self.kernel = self._kernel()
+        if self.correct_filtering:
+            self.correction = filter_correction(
+                self.ct_prime[None, :], self.filter_width, self.diameters[None, :], yaw
+            )
+        else:
+            self.correction = torch.ones_like(yaw)
         self._filtered: Tensor | None = None
         self._t_filtered = -math.inf
         self.disc_velocity = torch.zeros_like(yaw)
@@ -309,8 +349,7 @@ class ActuatorDiscs:
         s = self._dx * nx + self._dy * ny
         r2 = self._dx**2 + self._dy**2 + self._dz**2 - s**2
         radius = (self.diameters / 2.0)[None, :, None, None, None]
-        exponent = 2.0 * radius / (math.log(2.0) * math.sqrt(2.0 * math.pi) * self.sigma)
-        radial = torch.exp(-math.log(2.0) * (r2.clamp(min=0.0).sqrt() / radius) ** exponent)
+        radial = radial_profile(r2.clamp(min=0.0).sqrt(), radius, self.sigma)
         normal = torch.exp(-0.5 * (s / self.sigma) ** 2)
         kernel = normal * radial * self._z_valid[None, :, None, None, :]
         total = kernel.sum(dim=(2, 3, 4), keepdim=True) * self.grid.cell_volume
@@ -358,7 +397,7 @@ class ActuatorDiscs:
         `power` [W], each (B, N).
         """
         u_f = self._filter(self.measure(state.u, state.v), t)
-        u_d = self.correction[None, :] * u_f
+        u_d = self.correction * u_f
         force = 0.5 * self.rho * self.area[None, :] * self.ct_prime[None, :] * u_d * u_d.abs()
         self.disc_velocity = u_d
         self.thrust = force

@@ -16,6 +16,7 @@ from les_solver.physics.turbines import (
     filter_correction,
     induction_from_ct,
     momentum_theory_power_coefficient,
+    radial_profile,
 )
 
 pytestmark = pytest.mark.unit
@@ -50,14 +51,22 @@ def test_momentum_theory_relations():
 
 
 def test_filter_correction_values():
-    assert filter_correction(4 / 3, 0.0, D) == 1.0
+    assert float(filter_correction(4 / 3, 0.0, D)) == 1.0
     # Delta = D / 2 at C_T' = 4/3: M = 1 / (1 + (4/3) / (4 sqrt(3 pi)))
-    assert filter_correction(4 / 3, D / 2, D) == pytest.approx(
+    assert float(filter_correction(4 / 3, D / 2, D)) == pytest.approx(
         1 / (1 + 1 / (3 * math.sqrt(3 * math.pi)))
     )
-    # an ideal filtered disc measuring u_d^f = u_d / M is brought back to momentum theory
-    m = filter_correction(4 / 3, 0.3 * D, D)
-    assert 0.9 < m < 1.0
+    assert 0.9 < float(filter_correction(4 / 3, 0.3 * D, D)) < 1.0
+    # yawed: the loading C_T' cos^2(yaw) sets the correction (C_T' = 4/3 at 60 deg acts as 1/3)
+    assert float(filter_correction(4 / 3, D / 2, D, 60.0)) == pytest.approx(
+        float(filter_correction(1 / 3, D / 2, D))
+    )
+    g = grid()
+    discs = ActuatorDiscs([Disc(x=300.0, y=200.0)], g, yaw_deg=[[0.0], [30.0]])
+    assert discs.correction.shape == (2, 1)
+    assert float(discs.correction[0, 0]) < float(discs.correction[1, 0]) < 1.0
+    plain = ActuatorDiscs([Disc(x=300.0, y=200.0)], g, correct_filtering=False)
+    assert float(plain.correction) == 1.0
 
 
 def test_is_a_forcing_term():
@@ -84,7 +93,7 @@ def test_total_force_is_thrust_along_normal_and_power_is_f_ud(yaw):
     discs = ActuatorDiscs([disc], g, rho=1.225)
     fx, fy, fz = discs(uniform_state(g, 8.0), 0.0)
     rad = math.radians(yaw)
-    u_d = discs.correction[0].item() * 8.0 * math.cos(rad)
+    u_d = discs.correction.item() * 8.0 * math.cos(rad)
     thrust = 0.5 * 1.225 * math.pi * D**2 / 4 * (4 / 3) * u_d**2
     assert float(discs.thrust) == pytest.approx(thrust, rel=1e-12)
     assert float(discs.power) == pytest.approx(thrust * u_d, rel=1e-12)
@@ -110,7 +119,7 @@ def test_kernel_is_thin_along_the_rotated_normal(yaw):
     # variance along n: the Gaussian's sigma^2; across: a sharp disc's R^2 / 4, widened by the
     # edge smoothing to about R^2 / 4 + sigma^2 (the super-Gaussian mimics a Gaussian-blurred edge)
     assert float(evals[0]) == pytest.approx(discs.sigma**2, rel=0.05)
-    assert float(evals[1]) == pytest.approx((D / 2) ** 2 / 4 + discs.sigma**2, rel=0.02)
+    assert float(evals[1]) == pytest.approx((D / 2) ** 2 / 4 + discs.sigma**2, rel=0.06)
 
 
 def test_kernel_footprint_is_the_disc_area():
@@ -124,7 +133,7 @@ def test_kernel_footprint_is_the_disc_area():
     z = g.zc[None, :] - 150.0
     r = torch.sqrt(y**2 + z**2)
     inside = footprint[r < 0.3 * D].mean() * area
-    outside = footprint[r > 0.5 * D + 3 * discs.sigma].max() * area
+    outside = footprint[r > 0.5 * D + 4 * discs.sigma].max() * area
     assert float(inside) == pytest.approx(1.0, rel=0.03)
     assert float(outside) < 1e-5
 
@@ -212,3 +221,15 @@ def test_bad_inputs_are_refused_with_a_message():
         ActuatorDiscs([Disc(x=1.0, y=1.0, ct=1.5)], g)
     with pytest.raises(ValueError, match="within"):
         ActuatorDiscs([Disc(x=1.0, y=1.0)], g, yaw_deg=[95.0])
+
+
+@pytest.mark.parametrize("sigma", [D / 5, D / 8, 1.5 * D / 10])
+def test_radial_profile_has_the_rotor_area(sigma):
+    r = torch.linspace(0.0, 4 * D, 200001, dtype=torch.float64)
+    profile = radial_profile(r, D / 2, sigma)
+    area = torch.trapezoid(profile * 2 * math.pi * r, r)
+    assert float(area) == pytest.approx(math.pi * D**2 / 4, rel=1e-8)
+    assert float(profile[0]) == 1.0
+    # like a disc blurred by a Gaussian, whose curved edge crosses 1/2 at R - sigma^2 / (2 R)
+    half = float(r[torch.argmin((profile - 0.5).abs())])
+    assert half == pytest.approx(D / 2 - sigma**2 / D, rel=0.02)
