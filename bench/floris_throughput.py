@@ -3,7 +3,8 @@
 For N random yaw sets (N = 1, 10, 100, 500) it times the project's FLORIS evaluator in its
 batched form (all N sets in one ``set``/``run``, one findex per set) against the baseline of
 one evaluator call per set, on the same model, in the same run, and reports yaw sets per
-second (median of repeats) and the single-call overhead [ms].
+second (median of repeats), the time of a one-set call [ms], and the fixed and per-set parts of a
+batched call's time (a straight-line fit of time against N).
 
     .venv/bin/python bench/floris_throughput.py [--wake-model gch] [--repeats 3] [--json OUT]
 """
@@ -19,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _common import add_json_arg, format_row, limit_threads, median_time, report  # noqa: E402
+from _common import add_json_arg, limit_threads, median_time, report  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -60,18 +61,20 @@ def main(argv: list[str] | None = None) -> dict:
             "speedup": t_single / t_batch,
         }
         print(
-            format_row(
-                f"N={n:4d} yaw sets/s (batched vs 1 call/set)",
-                rows[n]["batched_sets_per_s"],
-                rows[n]["one_by_one_sets_per_s"],
-            )
+            f"N={n:4d}: batched {rows[n]['batched_sets_per_s']:9.1f} sets/s   one call per set "
+            f"{rows[n]['one_by_one_sets_per_s']:7.1f} sets/s   speedup {rows[n]['speedup']:6.1f}x"
         )
     one = np.zeros((1, spec.n_turbines))
     overhead = median_time(lambda: ev.evaluate(spec, fidelity, one), repeats=max(args.repeats, 5))
+    sizes = np.array(list(rows), dtype=float)
+    times = np.array([r["batched_s"] for r in rows.values()])
+    per_set, fixed = np.polyfit(sizes, times, 1) if len(sizes) > 1 else (np.nan, np.nan)
     results = {
         "case": "horns_rev_row",
         "wake_model": args.wake_model,
-        "single_call_overhead_ms": 1e3 * overhead,
+        "single_call_ms": 1e3 * overhead,
+        "fixed_overhead_ms_fit": 1e3 * float(fixed),
+        "marginal_ms_per_set_fit": 1e3 * float(per_set),
         "by_n": {str(k): v for k, v in rows.items()},
     }
     report(results, args.json, title="FLORIS evaluator throughput (Horns Rev row)")
