@@ -120,3 +120,24 @@ def test_cfl_violation_exits_3_without_a_result(tmp_path):
     assert proc.returncode == 3, proc.stderr
     assert "CFL" in proc.stderr
     assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_precursor_is_computed_once_and_reused_by_run(tmp_path, capsys):
+    case = yaml.safe_load(TINY.read_text())
+    case["physics"] = {"sgs": "smagorinsky"}  # log-law wall, pressure-gradient driven ABL
+    case["inflow"] = {"kind": "precursor", "precursor": {"spinup": 10.0}}
+    path = tmp_path / "abl.yaml"
+    path.write_text(yaml.safe_dump(case))
+    cache = tmp_path / "cache"
+    assert main(["precursor", str(path), "--cache", str(cache)]) == 0
+    assert "computed" in capsys.readouterr().err
+    (record,) = cache.glob("*.pt")
+    stamp = record.stat().st_mtime_ns
+    assert main(["precursor", str(path), "--cache", str(cache)]) == 0
+    assert "found in the cache" in capsys.readouterr().err
+    out = tmp_path / "o"
+    assert main(["run", str(path), "--yaw", "0,0", "--out", str(out), "--cache", str(cache)]) == 0
+    assert "precursor: t =" not in capsys.readouterr().err  # loaded, not recomputed
+    assert record.stat().st_mtime_ns == stamp and len(list(cache.glob("*.pt"))) == 1
+    result = json.loads((out / "result.json").read_text())
+    assert all(t["power"] > 0 for t in result["turbines"])

@@ -1,0 +1,187 @@
+"""Turbine wakes in the neutral ABL: Gaussian wake growth rate k* and P2/P1 at 7D.
+
+Runs the coarse two-turbine case (`les_solver/examples/two_turbines_coarse.yaml`, D/5, dt 1 s)
+behind its cached ABL precursor, through the same `run_case` as the CLI:
+
+1. a single turbine (the first of the case): the mean hub-height deficit
+   ``U_inf(z_hub) - u(x, y)`` is fitted at each x with a Gaussian in y; a straight-line fit of
+   its width, ``sigma / D = k* x / D + eps`` over 4 <= x/D <= 10, gives k* (target 0.02 - 0.05;
+   at TI 8.6 % the Gaussian wake model's k* is about 0.03 - 0.04);
+2. both turbines 7D apart at zero yaw: P2 / P1 (target 0.35 - 0.7).
+
+``U_inf(z_hub)`` is the mean of the precursor's recorded inflow planes at hub height.
+
+    nice -n 10 .venv/bin/python bench/les_wake_validation.py --json var/wake.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.optimize import curve_fit
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import add_json_arg, limit_threads, report  # noqa: E402
+
+from les_solver.cli import run_case  # noqa: E402
+from les_solver.config import CaseConfig  # noqa: E402
+from les_solver.precursor import ensure_precursor, precursor_path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "les_solver" / "examples" / "two_turbines_coarse.yaml"
+K_BAND = (0.02, 0.05)
+RATIO_BAND = (0.35, 0.7)
+
+
+def gaussian(y: np.ndarray, amplitude: float, centre: float, sigma: float) -> np.ndarray:
+    return amplitude * np.exp(-0.5 * ((y - centre) / sigma) ** 2)
+
+
+def wake_widths(
+    x: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray,
+    u_inf: float,
+    x_turbine: float,
+    diameter: float,
+    y_turbine: float,
+    ly: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaussian fits of the deficit at each x behind the turbine.
+
+    Args:
+        x, y: slice coordinates [m], (nx,), (ny,).
+        u: mean streamwise velocity on the hub-height slice [m/s], (nx, ny).
+        u_inf: free-stream hub-height speed [m/s].
+        x_turbine, y_turbine: the turbine position [m].
+        diameter: rotor diameter [m].
+        ly: spanwise period [m] (the deficit is centred on the turbine before fitting).
+
+    Returns:
+        (x/D behind the turbine, sigma/D, amplitude/u_inf), one entry per fitted x.
+    """
+    shifted = (y - y_turbine + ly / 2) % ly - ly / 2  # turbine at 0, periodic
+    order = np.argsort(shifted)
+    ys = shifted[order]
+    out = []
+    for i, xi in enumerate(x):
+        distance = (xi - x_turbine) / diameter
+        if distance <= 0.5:
+            continue
+        deficit = u_inf - u[i, order]
+        guess = (max(float(deficit.max()), 1e-3), 0.0, 0.5 * diameter)
+        try:
+            params, _ = curve_fit(gaussian, ys, deficit, p0=guess, maxfev=5000)
+        except RuntimeError:
+            continue
+        out.append((distance, abs(params[2]) / diameter, params[0] / u_inf))
+    arr = np.asarray(out)
+    return arr[:, 0], arr[:, 1], arr[:, 2]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", type=Path, default=CASE)
+    parser.add_argument("--spinup", type=float, default=None, help="override time.spinup [s]")
+    parser.add_argument("--average", type=float, default=None, help="override time.average [s]")
+    parser.add_argument(
+        "--precursor-spinup", type=float, default=None, help="override the precursor spin-up [s]"
+    )
+    parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
+    parser.add_argument("--out", type=Path, default=ROOT / "var" / "wake_validation")
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    add_json_arg(parser)
+    args = parser.parse_args(argv)
+    limit_threads(1)
+    dtype = getattr(torch, args.dtype)
+    config = CaseConfig.from_yaml(args.case)
+    time_cfg = dataclasses.replace(
+        config.time,
+        spinup=config.time.spinup if args.spinup is None else args.spinup,
+        average=config.time.average if args.average is None else args.average,
+    )
+    precursor = dataclasses.replace(
+        config.inflow.precursor,
+        cache_dir=str(args.cache),
+        spinup=config.inflow.precursor.spinup
+        if args.precursor_spinup is None
+        else args.precursor_spinup,
+    )
+    config = config.replace(
+        time=time_cfg, inflow=dataclasses.replace(config.inflow, precursor=precursor)
+    )
+    if len(config.turbines) < 2:
+        raise SystemExit(f"{args.case}: needs two turbines (the second 7D behind the first)")
+    first, second = config.turbines[0], config.turbines[1]
+    diameter = first.diameter
+
+    start = time.perf_counter()
+    record = ensure_precursor(config, dtype=dtype)
+    precursor_s = time.perf_counter() - start
+    zc = (np.arange(config.grid.nz) + 0.5) * config.domain.lz / config.grid.nz
+    planes_u = record.planes[:, 0].double().numpy()  # (T, ny, nz)
+    profile = planes_u.mean(axis=(0, 1))
+    u_inf = float(np.interp(first.hub_height, zc, profile))
+    hub_ti = float(np.interp(first.hub_height, zc, planes_u.std(axis=(0, 1))) / u_inf)
+
+    single = run_case(config.replace(turbines=(first,)), [[0.0]], args.out / "single", dtype=dtype)
+    with np.load(args.out / "single" / "hub_slice.npz") as data:
+        x, y, u = data["x"], data["y"], data["u"][0]
+    distance, sigma, amplitude = wake_widths(
+        x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly
+    )
+    window = (distance >= 4.0) & (distance <= 10.0)
+    if window.sum() < 3:
+        raise SystemExit(
+            f"only {int(window.sum())} fitted wake stations in 4 <= x/D <= 10; "
+            "the domain is too short behind the first turbine"
+        )
+    k_star, epsilon = np.polyfit(distance[window], sigma[window], 1)
+
+    two = run_case(config, [[0.0, 0.0]], args.out / "two", dtype=dtype)
+    p1, p2 = (t["power"] for t in two["turbines"])
+    spacing = (second.x - first.x) / diameter
+    results = {
+        "case": str(args.case.relative_to(ROOT) if args.case.is_relative_to(ROOT) else args.case),
+        "grid": f"{config.grid.nx} x {config.grid.ny} x {config.grid.nz}",
+        "dt_s": config.time.dt,
+        "spinup_s": config.time.spinup,
+        "average_s": config.time.average,
+        "precursor_spinup_s": config.inflow.precursor.spinup,
+        "precursor_cache": str(precursor_path(config)),
+        "precursor_wall_s": precursor_s,
+        "inflow_hub_speed": u_inf,
+        "inflow_hub_ti": hub_ti,
+        "k_star": float(k_star),
+        "k_star_target": list(K_BAND),
+        "k_star_in_band": bool(K_BAND[0] <= k_star <= K_BAND[1]),
+        "epsilon_sigma0_over_D": float(epsilon),
+        "wake_fit": {
+            "x_over_D": [round(float(v), 3) for v in distance[window]],
+            "sigma_over_D": [round(float(v), 4) for v in sigma[window]],
+            "deficit_over_U": [round(float(v), 4) for v in amplitude[window]],
+        },
+        "spacing_D": spacing,
+        "p1_W": p1,
+        "p2_W": p2,
+        "p2_over_p1": p2 / p1,
+        "p2_over_p1_target": list(RATIO_BAND),
+        "p2_over_p1_in_band": bool(RATIO_BAND[0] <= p2 / p1 <= RATIO_BAND[1]),
+        "single_turbine_power_W": single["turbines"][0]["power"],
+        "run_wall_s": {"single": single["wall_time"], "two": two["wall_time"]},
+        "cells": two["cells"],
+        "steps": two["steps"],
+    }
+    report(results, args.json, title="turbine wakes in the neutral ABL (coarse case)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
