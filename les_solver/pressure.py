@@ -39,17 +39,23 @@ class PressureProjection:
         null_mode[torch.argmin(eigenvalues.abs())] = True
         singular = (spectral.k2 == 0) & null_mode.view(1, 1, 1, -1)
         keep = (spectral.mask > 0) & ~singular
-        self._inverse = torch.where(keep, 1.0 / torch.where(keep, denominator, 1.0), 0.0)
+        inverse = torch.where(keep, 1.0 / torch.where(keep, denominator, 1.0), 0.0)
+        self._inverse = inverse.movedim(-1, -3).contiguous().movedim(-3, -1)  # z-outer
 
     def divergence(self, uh: Tensor, vh: Tensor, wh: Tensor) -> Tensor:
         """Discrete divergence at the centres of transformed velocities, (B, nx, nyh, nz)."""
         sp = self.spectral
-        return sp.ddx(uh) + sp.ddy(vh) + ddz_f2c(wh, self.grid.dz)
+        return ddz_f2c(wh, self.grid.dz).addcmul_(sp.ikx, uh).addcmul_(sp.iky, vh)
 
     def solve(self, rhs: Tensor) -> Tensor:
         """Solve the discrete Poisson equation for transformed right-hand side (B, nx, nyh, nz)."""
-        modal = rhs @ self._v  # coefficients of each vertical eigenmode
-        return (modal * self._inverse) @ self._vt
+        # z-outer: (B, nz, nx * nyh) matrices, so each vertical transform is one matrix product
+        lead, nx, nyh, nz = rhs.shape[:-3], rhs.shape[-3], rhs.shape[-2], rhs.shape[-1]
+        columns = rhs.movedim(-1, -3).reshape(*lead, nz, nx * nyh)
+        modal = torch.matmul(self._vt, columns).view(*lead, nz, nx, nyh).movedim(-3, -1)
+        modal = modal * self._inverse
+        columns = modal.movedim(-1, -3).reshape(*lead, nz, nx * nyh)
+        return torch.matmul(self._v, columns).view(*lead, nz, nx, nyh).movedim(-3, -1)
 
     def project(self, uh: Tensor, vh: Tensor, wh: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Return the divergence-free, dealiased part of (uh, vh, wh).
@@ -60,7 +66,7 @@ class PressureProjection:
         """
         sp = self.spectral
         phi = self.solve(self.divergence(uh, vh, wh))
-        uh = sp.dealias(uh - sp.ddx(phi))
-        vh = sp.dealias(vh - sp.ddy(phi))
-        wh = sp.dealias(wh - ddz_c2f(phi, self.grid.dz))
+        uh = torch.addcmul(uh, sp.ikx, phi, value=-1).mul_(sp.mask)
+        vh = torch.addcmul(vh, sp.iky, phi, value=-1).mul_(sp.mask)
+        wh = torch.sub(wh, ddz_c2f(phi, self.grid.dz)).mul_(sp.mask)
         return uh, vh, wh

@@ -165,7 +165,9 @@ class Simulation:
 
     def _velocity(self) -> tuple[Tensor, Tensor, Tensor]:
         if self._physical is None:
-            stacked = self.spectral.inverse(torch.stack((self._uh, self._vh, self._wh)))
+            stacked = self.spectral.inverse(
+                self.spectral.stack((self._uh, self._vh, self._wh), spectral=True)
+            )
             self._physical = (stacked[0], stacked[1], stacked[2])
         return self._physical
 
@@ -181,73 +183,73 @@ class Simulation:
     def _rhs(
         self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor, t: float
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """Momentum tendencies (transforms) from the velocity (transforms and physical) at t."""
+        """Momentum tendencies (transforms, not yet dealiased) from the velocity at time t.
+
+        The nine physical-space terms (six momentum fluxes, three body forces) are written into
+        one z-outer buffer and transformed together; fluxes and stresses are accumulated in
+        place to keep the number of passes over memory low.
+        """
         sp, dz = self.spectral, self.grid.dz
-        uf, vf, wc = c2f(u), c2f(v), f2c(w)
-        flux_uu, flux_uv, flux_vv = u * u, u * v, v * v
-        flux_uw, flux_vw, flux_ww = uf * w, vf * w, wc * wc
-        stresses = self._stresses(hat, u, v, w)
-        if stresses is not None:
-            t11, t22, t12, t33, t13, t23 = stresses
-            flux_uu, flux_vv, flux_uv = flux_uu + t11, flux_vv + t22, flux_uv + t12
-            flux_ww, flux_uw, flux_vw = flux_ww + t33, flux_uw + t13, flux_vw + t23
-        else:  # inviscid: only the wall stress (w = 0 makes the advective wall flux zero)
-            flux_uw[..., 0], flux_vw[..., 0] = self.wall(u[..., 0], v[..., 0])
+        physical = sp.empty(9, u.shape, spectral=False)
+        f_uu, f_uv, f_vv, f_uw, f_vw, f_ww, f_x, f_y, f_z = physical.unbind(0)
+        torch.mul(u, u, out=f_uu)
+        torch.mul(u, v, out=f_uv)
+        torch.mul(v, v, out=f_vv)
+        torch.mul(c2f(u), w, out=f_uw)
+        torch.mul(c2f(v), w, out=f_vw)
+        w_centre = f2c(w)
+        torch.mul(w_centre, w_centre, out=f_ww)
+        viscosity = self._eddy_viscosity(hat, u, v, w)
+        if viscosity is not None:
+            nu_c, nu_f, (s11, s22, s12, s33, s13, s23) = viscosity
+            f_uu.addcmul_(nu_c, s11, value=-2.0)
+            f_vv.addcmul_(nu_c, s22, value=-2.0)
+            f_uv.addcmul_(nu_c, s12, value=-2.0)
+            f_ww.addcmul_(nu_c, s33, value=-2.0)
+            f_uw.addcmul_(nu_f, s13, value=-2.0)
+            f_vw.addcmul_(nu_f, s23, value=-2.0)
+        # the wall face carries the wall model's stress (w = 0 there: no advective flux)
+        f_uw[..., 0], f_vw[..., 0] = self.wall(u[..., 0], v[..., 0])
         fx, fy, fz = self._forcing(u, v, w, t)
-        shape = u.shape
-        physical = torch.stack(
-            (
-                flux_uu,
-                flux_uv,
-                flux_vv,
-                flux_uw,
-                flux_vw,
-                flux_ww,
-                fx.expand(shape),
-                fy.expand(shape),
-                fz.expand(shape),
-            )
-        )
-        uu, uv, vv, uw, vw, ww, fxh, fyh, fzh = sp.forward(physical).unbind(0)
-        nu_h = fxh - sp.ddx(uu) - sp.ddy(uv) - ddz_f2c(uw, dz)
-        nv_h = fyh - sp.ddx(uv) - sp.ddy(vv) - ddz_f2c(vw, dz)
-        nw_h = fzh - sp.ddx(uw) - sp.ddy(vw) - ddz_c2f(ww, dz)
-        nw_h[..., 0] = 0.0  # w stays zero at the wall
-        return sp.dealias(nu_h), sp.dealias(nv_h), sp.dealias(nw_h)
+        f_x.copy_(fx)
+        f_y.copy_(fy)
+        f_z.copy_(fz)
+        uu, uv, vv, uw, vw, ww, n_u, n_v, n_w = sp.forward(physical).unbind(0)
+        n_u.sub_(ddz_f2c(uw, dz)).addcmul_(sp.ikx, uu, value=-1).addcmul_(sp.iky, uv, value=-1)
+        n_v.sub_(ddz_f2c(vw, dz)).addcmul_(sp.ikx, uv, value=-1).addcmul_(sp.iky, vv, value=-1)
+        n_w.sub_(ddz_c2f(ww, dz)).addcmul_(sp.ikx, uw, value=-1).addcmul_(sp.iky, vw, value=-1)
+        n_w[..., 0] = 0.0  # w stays zero at the wall
+        return n_u, n_v, n_w
 
-    def _stresses(
+    def _eddy_viscosity(
         self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
-    ) -> tuple[Tensor, ...] | None:
-        """SGS + viscous stresses tau_ij = -2 (nu + nu_t) S_ij [m^2/s^2], or None if inviscid.
+    ) -> tuple[Tensor, Tensor, tuple[Tensor, ...]] | None:
+        """Total viscosity nu + nu_t [m^2/s] at centres and faces and the strain rates.
 
-        Returns (t11, t22, t12, t33) at the centres and (t13, t23) at the faces, each
-        (B, nx, ny, nz); the wall face of t13, t23 holds the wall model's stress.
+        Returns None for an inviscid case without SGS model, else (nu_c, nu_f, strain) with
+        nu_c (B, nx, ny, nz) at the centres (or (1, 1, 1, 1) when uniform), nu_f at the faces,
+        and strain = (S11, S22, S12, S33, S13, S23) from `_strain`. The stress is
+        tau_ij = -2 nu S_ij.
         """
         if self.sgs is None and self.nu == 0:
             return None
-        s11, s22, s12, s33, s13, s23 = self._strain(hat, u, v, w)
-        nu_c: Tensor | float = self.nu
-        if self.sgs is not None:
-            # the wall face has no resolved gradient: |S| there takes the first face's shear
-            s13_0 = torch.cat((s13[..., 1:2], s13[..., 1:]), dim=-1)
-            s23_0 = torch.cat((s23[..., 1:2], s23[..., 1:]), dim=-1)
-            shear = f2c(s13_0 * s13_0 + s23_0 * s23_0)
-            magnitude = torch.sqrt(
-                2.0 * (s11 * s11 + s22 * s22 + s33 * s33) + 4.0 * (s12 * s12 + shear)
-            )
-            nu_c = self.sgs(magnitude) + self.nu
-        nu_f = c2f(nu_c) if isinstance(nu_c, Tensor) else nu_c
-        t13 = -2.0 * nu_f * s13
-        t23 = -2.0 * nu_f * s23
-        t13[..., 0], t23[..., 0] = self.wall(u[..., 0], v[..., 0])
-        return (
-            -2.0 * nu_c * s11,
-            -2.0 * nu_c * s22,
-            -2.0 * nu_c * s12,
-            -2.0 * nu_c * s33,
-            t13,
-            t23,
-        )
+        strain = self._strain(hat, u, v, w)
+        s11, s22, s12, s33, s13, s23 = strain
+        if self.sgs is None:
+            nu = torch.full((1, 1, 1, 1), self.nu, dtype=u.dtype, device=u.device)
+            return nu, nu, strain
+        # |S|^2 = 2 S_ij S_ij; the shear terms live on faces: square there, average to centres;
+        # the wall face has no resolved gradient, it takes the first face's value
+        shear = s13 * s13
+        shear.addcmul_(s23, s23)
+        shear[..., 0] = shear[..., 1]
+        magnitude = s11 * s11
+        magnitude.addcmul_(s22, s22).addcmul_(s33, s33).mul_(2.0)
+        magnitude.addcmul_(s12, s12, value=4.0).add_(f2c(shear), alpha=4.0).sqrt_()
+        nu_c = self.sgs(magnitude)
+        if self.nu:
+            nu_c.add_(self.nu)
+        return nu_c, c2f(nu_c), strain
 
     def _strain(
         self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
@@ -256,8 +258,9 @@ class Simulation:
         sp, dz = self.spectral, self.grid.dz
         uh, vh, wh = hat
         grads = sp.inverse(
-            torch.stack(
-                (sp.ddx(uh), sp.ddy(vh), 0.5 * (sp.ddy(uh) + sp.ddx(vh)), sp.ddx(wh), sp.ddy(wh))
+            sp.stack(
+                (sp.ddx(uh), sp.ddy(vh), 0.5 * (sp.ddy(uh) + sp.ddx(vh)), sp.ddx(wh), sp.ddy(wh)),
+                spectral=True,
             )
         )
         s11, s22, s12, dwdx, dwdy = grads.unbind(0)
@@ -273,10 +276,12 @@ class Simulation:
         zeros where the case is inviscid (then only the wall face is non-zero).
         """
         u, v, w = self._velocity()
-        stresses = self._stresses((self._uh, self._vh, self._wh), u, v, w)
-        if stresses is not None:
-            return stresses[4], stresses[5]
-        t13, t23 = torch.zeros_like(u), torch.zeros_like(v)
+        viscosity = self._eddy_viscosity((self._uh, self._vh, self._wh), u, v, w)
+        if viscosity is None:
+            t13, t23 = torch.zeros_like(u), torch.zeros_like(v)
+        else:
+            nu_f, strain = viscosity[1], viscosity[2]
+            t13, t23 = -2.0 * nu_f * strain[4], -2.0 * nu_f * strain[5]
         t13[..., 0], t23[..., 0] = self.wall(u[..., 0], v[..., 0])
         return t13, t23
 
@@ -324,16 +329,15 @@ class Simulation:
         t0 = self.t
         for gamma, zeta, c in zip(self.scheme.gamma, self.scheme.zeta, self.scheme.c, strict=True):
             rhs = self._rhs((uh, vh, wh), u, v, w, t0 + c * dt)
-            if previous is None:
-                uh, vh, wh = (x + (dt * gamma) * r for x, r in zip((uh, vh, wh), rhs, strict=True))
-            else:
-                uh, vh, wh = (
-                    x + (dt * gamma) * r + (dt * zeta) * p
-                    for x, r, p in zip((uh, vh, wh), rhs, previous, strict=True)
-                )
+            uh, vh, wh = (
+                torch.add(x, r, alpha=dt * gamma) for x, r in zip((uh, vh, wh), rhs, strict=True)
+            )
+            if previous is not None:
+                for x, p in zip((uh, vh, wh), previous, strict=True):
+                    x.add_(p, alpha=dt * zeta)
             uh, vh, wh = self.projection.project(uh, vh, wh)
             previous = rhs
-            stacked = sp.inverse(torch.stack((uh, vh, wh)))
+            stacked = sp.inverse(sp.stack((uh, vh, wh), spectral=True))
             u, v, w = stacked.unbind(0)
         self._uh, self._vh, self._wh = uh, vh, wh
         self._physical = (u, v, w)

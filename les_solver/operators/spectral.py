@@ -3,6 +3,11 @@
 Fields are real (B, nx, ny, nz); their horizontal transforms are complex
 (B, nx, ny // 2 + 1, nz): a full FFT in x and a real FFT in y. The vertical axis stays last
 and untouched, so that vertical finite differences apply to transforms and fields alike.
+
+Memory layout: torch's FFTs return their transform dimensions innermost, so transforms and
+the fields they produce are stored with z outermost ("z-outer": strides (.., ny, 1, nx*ny) for a
+(.., nx, ny, nz) field). The solver keeps every field in that layout (see `stack`), so that
+FFTs and elementwise operations never convert layouts.
 """
 
 from __future__ import annotations
@@ -63,6 +68,29 @@ class HorizontalSpectral:
     def inverse(self, fh: Tensor) -> Tensor:
         """Inverse horizontal transform (..., nx, nyh, nz) -> real (..., nx, ny, nz)."""
         return torch.fft.irfft2(fh, s=(self.grid.nx, self.grid.ny), dim=(-3, -2))
+
+    def stack(self, fields: list[Tensor] | tuple[Tensor, ...], *, spectral: bool) -> Tensor:
+        """Stack fields (each broadcastable to the first's shape) into one z-outer tensor.
+
+        Args:
+            fields: physical (..., nx, ny, nz) or transformed (..., nx, nyh, nz) fields; the
+                first one sets the shape, the others are broadcast to it (e.g. forcings that
+                are uniform in x and y).
+            spectral: whether the fields are transforms (complex).
+
+        Returns:
+            (len(fields), ..., n1, n2, nz) with z outermost in memory.
+        """
+        out = self.empty(len(fields), fields[0].shape, spectral=spectral)
+        for i, field in enumerate(fields):
+            out[i].copy_(field)
+        return out
+
+    def empty(self, count: int, shape: torch.Size | tuple[int, ...], *, spectral: bool) -> Tensor:
+        """An uninitialised z-outer stack (count, *shape) of physical or transformed fields."""
+        dtype = self.complex_dtype if spectral else self.grid.dtype
+        memory = (count, *shape[:-3], shape[-1], shape[-3], shape[-2])
+        return torch.empty(memory, dtype=dtype, device=self.grid.device).movedim(-3, -1)
 
     def ddx(self, fh: Tensor) -> Tensor:
         """x-derivative of a transform."""

@@ -3,6 +3,8 @@
 Centre values live at zc = (k + 1/2) dz, face values at zf = k dz (k = 0..nz-1); the top face
 z = lz is not stored, its value is passed as `top`. Every function is linear and acts on the
 last axis only, so it applies to physical fields and to their horizontal transforms alike.
+Outputs keep the memory layout of their input (the solver stores z outermost in memory, see
+`les_solver.operators.spectral`), which avoids layout conversions between operations.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ def c2f(c: Tensor) -> Tensor:
         c: (..., nz) values at the centres.
 
     Returns:
-        (..., nz) values at the faces k = 0..nz-1.
+        (..., nz) values at the faces k = 0..nz-1, in the memory layout of `c`.
     """
-    return torch.cat((c[..., :1], 0.5 * (c[..., 1:] + c[..., :-1])), dim=-1)
+    out = torch.empty_like(c)
+    torch.add(c[..., 1:], c[..., :-1], out=out[..., 1:]).mul_(0.5)
+    out[..., 0] = c[..., 0]
+    return out
 
 
 def f2c(f: Tensor, top: float = 0.0) -> Tensor:
@@ -31,10 +36,12 @@ def f2c(f: Tensor, top: float = 0.0) -> Tensor:
         top: value at the unstored top face.
 
     Returns:
-        (..., nz) values at the centres.
+        (..., nz) values at the centres, in the memory layout of `f`.
     """
-    upper = torch.cat((f[..., 1:], torch.full_like(f[..., :1], top)), dim=-1)
-    return 0.5 * (f + upper)
+    out = torch.empty_like(f)
+    torch.add(f[..., :-1], f[..., 1:], out=out[..., :-1]).mul_(0.5)
+    torch.add(f[..., -1], top, out=out[..., -1]).mul_(0.5)
+    return out
 
 
 def ddz_c2f(c: Tensor, dz: float) -> Tensor:
@@ -47,7 +54,10 @@ def ddz_c2f(c: Tensor, dz: float) -> Tensor:
     Returns:
         (..., nz) derivative at the faces (face 0 is 0: the caller supplies wall values).
     """
-    return torch.cat((torch.zeros_like(c[..., :1]), torch.diff(c, dim=-1) / dz), dim=-1)
+    out = torch.empty_like(c)
+    torch.sub(c[..., 1:], c[..., :-1], out=out[..., 1:]).mul_(1.0 / dz)
+    out[..., 0] = 0.0
+    return out
 
 
 def ddz_f2c(f: Tensor, dz: float, top: float = 0.0) -> Tensor:
@@ -61,8 +71,10 @@ def ddz_f2c(f: Tensor, dz: float, top: float = 0.0) -> Tensor:
     Returns:
         (..., nz) derivative at the centres.
     """
-    upper = torch.cat((f[..., 1:], torch.full_like(f[..., :1], top)), dim=-1)
-    return (upper - f) / dz
+    out = torch.empty_like(f)
+    torch.sub(f[..., 1:], f[..., :-1], out=out[..., :-1]).mul_(1.0 / dz)
+    torch.sub(top, f[..., -1], out=out[..., -1]).mul_(1.0 / dz)
+    return out
 
 
 def vertical_laplacian_matrix(
