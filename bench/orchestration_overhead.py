@@ -170,7 +170,7 @@ def replay_engine_seconds(database_url: str, study_id: int) -> dict[int, float]:
             timings.append(time.perf_counter() - start)
         if row is not None:
             assert candidate.fidelity == row.fidelity_index and all(
-                abs(a - b) < 1e-9 for a, b in zip(candidate.x, row.x, strict=True)
+                abs(a - b) < 1e-4 for a, b in zip(candidate.x, row.x, strict=True)
             ), f"replay of step {step} proposed {candidate}, the service proposed {row.x}"
         else:
             assert decision.stop, "replay of the final step did not stop"

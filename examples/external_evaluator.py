@@ -60,7 +60,9 @@ def compute_with_command(template: str, evaluation: dict[str, Any], case: str | 
     }
 
 
-def compute_with_floris(spec: dict[str, Any], wake_model: str, yaw_deg: list[float]) -> dict:
+def compute_with_floris(
+    spec: dict[str, Any], fidelity_name: str, wake_model: str, yaw_deg: list[float]
+) -> dict:
     """A FLORIS stand-in for an LES run (the same evaluator the floris workers use)."""
     import numpy as np
 
@@ -68,7 +70,7 @@ def compute_with_floris(spec: dict[str, Any], wake_model: str, yaw_deg: list[flo
     from service.spec import load_spec
 
     study_spec = load_spec(spec)
-    fidelity = study_spec.highest.model_copy(
+    fidelity = study_spec.fidelity(fidelity_name).model_copy(
         update={"evaluator": "floris", "wake_model": wake_model}
     )
     (result,) = get_evaluator("floris").evaluate(study_spec, fidelity, np.array([yaw_deg]))
@@ -115,7 +117,9 @@ def run_one(client: MfboClient, args: argparse.Namespace, spec: dict[str, Any]) 
         if args.command:
             result = compute_with_command(args.command, evaluation, fidelity.get("case"))
         else:
-            result = compute_with_floris(spec, args.wake_model, evaluation["yaw_deg"])
+            result = compute_with_floris(
+                spec, args.fidelity, args.wake_model, evaluation["yaw_deg"]
+            )
     except Exception as exc:  # report any failure of the run, then keep serving
         beat.stopped.set()
         client.failure(evaluation["id"], args.worker, f"{type(exc).__name__}: {exc}")

@@ -230,8 +230,14 @@ def cmd_worker(args: argparse.Namespace) -> int:
     return 0
 
 
+def _raise_keyboard_interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     cluster = Cluster(args.host, args.port)
+    # `kill PID` stops the children as cleanly as Ctrl-C does.
+    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     try:
         cluster.start()
         print(f"mfbo is up at {cluster.url} (API docs at {cluster.url}/docs); Ctrl-C stops it")
@@ -313,17 +319,25 @@ def _run_local(spec_path: str | Path, seed: int | None) -> dict[str, Any]:
 
 def _print_local_summary(summary: dict[str, Any]) -> None:
     yaw = ", ".join(f"{v:.2f}" for v in summary["best_yaw_deg"])
-    print(f"best yaw [deg]: [{yaw}]")
-    print(f"best efficiency: {summary['best_efficiency']:.5f}")
-    print(f"gain: {summary['gain_percent']:+.3f} %")
-    print(f"evaluations: {summary['evaluations']}, converged: {summary['converged']}")
+    print(f"  best yaw [deg]: [{yaw}]")
+    print(f"  best efficiency: {summary['best_efficiency']:.5f}")
+    print(f"  gain: {summary['gain_percent']:+.3f} %")
+    print(f"  evaluations: {summary['evaluations']}, converged: {summary['converged']}")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from concurrent.futures import ThreadPoolExecutor
+
+    import yaml
+
+    from service.runner import run_local
+
     spec_path = Path(args.spec)
     if not spec_path.is_file():
         print(f"demo spec {spec_path} not found (run from the repository root)", file=sys.stderr)
         return 2
+    spec = yaml.safe_load(spec_path.read_text())
+    spec.setdefault("optimizer", {})["mode"] = "sequential"  # the paper's loop
     state = DEMO_DIR
     shutil.rmtree(state, ignore_errors=True)
     state.mkdir(parents=True)
@@ -337,20 +351,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
     port = args.port or free_port(host)
     started = time.monotonic()
     print(f"starting server and workers on {host}:{port} (state and logs in {state}/)")
-    with Cluster(host, port, env=env, log_dir=state / "logs") as cluster:
-        with MfboClient(cluster.url) as client:
-            study = client.submit(spec_path)
-            print(f"submitted {spec_path} as study {study['id']}")
-            study = _wait_with_progress(client, study["id"], args.timeout)
-            evaluations = client.evaluations(study["id"])
-    _print_summary(study)
-    print(f"service run took {time.monotonic() - started:.1f} s")
-    if study["status"] != "completed":
-        print(f"demo failed: study ended {study['status']}", file=sys.stderr)
-        return 1
-    seed = study.get("seed")
-    print(f"now the same spec in-process: mfbo run-local {spec_path} --seed {seed}")
-    local = _run_local(spec_path, seed)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        with Cluster(host, port, env=env, log_dir=state / "logs") as cluster:
+            with MfboClient(cluster.url) as client:
+                study = client.submit(spec)
+                seed = study["seed"]
+                print(
+                    f"submitted {spec_path} as study {study['id']} (sequential, seed {seed}); "
+                    f"meanwhile the same spec runs in-process (mfbo run-local {spec_path} "
+                    f"--seed {seed})"
+                )
+                # The service is mostly waiting on messages: use the idle CPU for run-local.
+                local_future = pool.submit(run_local, spec, seed)
+                study = _wait_with_progress(client, study["id"], args.timeout)
+                evaluations = client.evaluations(study["id"])
+        print(f"service run took {time.monotonic() - started:.1f} s")
+        _print_summary(study)
+        if study["status"] != "completed":
+            print(f"demo failed: study ended {study['status']}", file=sys.stderr)
+            return 1
+        local = local_future.result()
+    print(f"run-local (in-process, seed {seed}):")
     _print_local_summary(local)
     diff = compare_with_local(study, evaluations, local)
     if diff["identical"]:
