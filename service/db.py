@@ -6,7 +6,9 @@ Everything below it (``service.evaluations``, ``service.scheduler``) only flushe
 
 On SQLite (the embedded default) every transaction starts with ``BEGIN IMMEDIATE``, so that
 concurrent processes serialise on the write lock instead of failing half-way with
-"database is locked"; WAL mode and a busy timeout let them wait for each other.
+"database is locked"; WAL mode and a busy timeout let them wait for each other. Sessions that
+only read can ask for ``read_only=True`` (``BEGIN DEFERRED``): in WAL mode they neither wait
+for the writer nor block it.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from service.settings import get_settings
 
 MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+READ_ONLY_OPTION = "mfbo_read_only"
 
 
 def _prepare_sqlite(engine: Engine) -> None:
@@ -40,7 +43,8 @@ def _prepare_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(connection: Any) -> None:
-        connection.exec_driver_sql("BEGIN IMMEDIATE")
+        read_only = connection.get_execution_options().get(READ_ONLY_OPTION, False)
+        connection.exec_driver_sql("BEGIN DEFERRED" if read_only else "BEGIN IMMEDIATE")
 
 
 _engines: dict[str, Engine] = {}
@@ -75,22 +79,35 @@ def _create_engine(url: str, echo: bool) -> Engine:
     return create_engine(url, echo=echo, pool_pre_ping=True)
 
 
-@lru_cache(maxsize=32)
-def get_sessionmaker(url: str | None = None) -> sessionmaker[Session]:
-    """A session factory bound to :func:`get_engine` (``expire_on_commit=False``)."""
-    return sessionmaker(bind=get_engine(url), expire_on_commit=False)
+@lru_cache(maxsize=64)
+def get_sessionmaker(url: str | None = None, *, read_only: bool = False) -> sessionmaker[Session]:
+    """A session factory bound to :func:`get_engine` (``expire_on_commit=False``).
+
+    Args:
+        url: database URL; default ``Settings.database_url``.
+        read_only: for sessions that only read (API GETs, planning a scheduler step): on
+            SQLite they begin ``DEFERRED`` and, in WAL mode, neither wait for nor block the
+            writers; a write in them fails. No effect on PostgreSQL.
+    """
+    engine = get_engine(url)
+    bind = engine.execution_options(**{READ_ONLY_OPTION: True}) if read_only else engine
+    return sessionmaker(bind=bind, expire_on_commit=False)
 
 
 @contextmanager
-def session_scope(url: str | None = None) -> Iterator[Session]:
+def session_scope(url: str | None = None, *, read_only: bool = False) -> Iterator[Session]:
     """One unit of work: commit when the block succeeds, roll back when it raises.
+
+    Args:
+        url: database URL; default ``Settings.database_url``.
+        read_only: see :func:`get_sessionmaker`.
 
     Example:
         >>> with session_scope() as session:  # doctest: +SKIP
         ...     ids = scheduler.advance(session, study_id)
         >>> send_evaluations(ids)  # only after the commit  # doctest: +SKIP
     """
-    session = get_sessionmaker(url)()
+    session = get_sessionmaker(url, read_only=read_only)()
     try:
         yield session
         session.commit()

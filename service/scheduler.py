@@ -5,21 +5,25 @@ the commit, sends the returned evaluation ids to their queues (``workers.dispatc
 database is the source of truth, so a lost message only delays a study until
 :func:`reconcile` re-sends it.
 
-Concurrency (several API and worker processes): :func:`advance` locks the study row
-(``SELECT ... FOR UPDATE`` on PostgreSQL; on SQLite every transaction is ``BEGIN IMMEDIATE``),
-and the study's ``version`` column makes a concurrent writer that slipped past the lock fail
-at flush. So one event yields one proposal; a second ``advance`` on the same state sees the
-first one's new rows as pending and proposes nothing more.
+Concurrency (several API and worker processes): a step is planned (:func:`plan_step`, which
+fits the surrogate) and applied (:func:`apply_step`) under the study's row lock
+(``SELECT ... FOR UPDATE`` on PostgreSQL; on SQLite writing transactions are
+``BEGIN IMMEDIATE``). Applying checks a fingerprint of what the plan was computed from (the
+study's ``version`` column, every evaluation's status), so a step planned in a read-only
+transaction and applied in a second one is written only if nothing changed meanwhile. So one
+event yields one proposal; a second step on the same state sees the first one's new rows as
+pending and proposes nothing more.
 """
 
 from __future__ import annotations
 
 import json
 from collections import Counter
+from dataclasses import dataclass
 from datetime import timedelta
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -134,6 +138,13 @@ def start_study(session: Session, study: Study) -> list[int]:
     return _add(session, rows)
 
 
+def _get(session: Session, study_id: int) -> Study:
+    study = session.get(Study, study_id, populate_existing=True)
+    if study is None:
+        raise StudyNotFound(study_id)
+    return study
+
+
 def _lock(session: Session, study_id: int) -> Study:
     study = session.scalars(
         select(Study)
@@ -159,9 +170,10 @@ def _pending(row: Evaluation) -> Candidate:
     )
 
 
-def _update_best(
-    study: Study, spec: StudySpec, engine: Engine, rows: list[Evaluation], obs: list[Observation]
-) -> Observation | None:
+def _best(
+    spec: StudySpec, engine: Engine, rows: list[Evaluation], obs: list[Observation]
+) -> tuple[dict[str, Any], Observation | None]:
+    """Best highest-fidelity observation so far, its yaw and eta (over the zero-yaw baseline)."""
     top = len(spec.fidelities) - 1
     baseline = next(
         (
@@ -174,11 +186,11 @@ def _update_best(
         None,
     )
     best = engine.best(obs)
-    study.baseline_power = baseline
+    values: dict[str, Any] = {"baseline_power": baseline, "best_yaw": None, "best_efficiency": None}
     if best is not None:
-        study.best_yaw = [float(v) for v in spec.full_yaw(best.x)]
-        study.best_efficiency = best.y / baseline if baseline else None
-    return best
+        values["best_yaw"] = [float(v) for v in spec.full_yaw(best.x)]
+        values["best_efficiency"] = best.y / baseline if baseline else None
+    return values, best
 
 
 def _counts(spec: StudySpec, rows: list[Evaluation]) -> dict[str, int]:
@@ -191,25 +203,68 @@ def _free_slots(spec: StudySpec, pending: list[Candidate]) -> int:
     return sum(max(f.max_in_flight - in_flight[m], 0) for m, f in enumerate(spec.fidelities))
 
 
-def advance(session: Session, study_id: int) -> list[int]:
-    """Take one scheduling step for a study: stop it, or propose new evaluations.
+class StepOutdated(RuntimeError):
+    """The study changed between planning a step and applying it: plan again."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """What one scheduling step does to a study, computed from one consistent read of it.
+
+    Attributes:
+        study_id: the study.
+        fingerprint: what it was computed from (study status and version, every evaluation's
+            id and status, the last snapshot); :func:`apply_step` refuses a stale step.
+        status: the study's new status (completed or failed), or None to keep it running.
+        candidates: new evaluations to create (in this order).
+        best: ``best_yaw``, ``best_efficiency``, ``baseline_power`` to store (None: keep).
+        snapshot: the ``SurrogateSnapshot`` columns to store with the candidates.
+    """
+
+    study_id: int
+    fingerprint: tuple[Any, ...]
+    status: StudyStatus | None = None
+    stop_reason: str | None = None
+    converged: bool | None = None
+    error: str | None = None
+    candidates: tuple[Candidate, ...] = ()
+    best: dict[str, Any] | None = None
+    snapshot: dict[str, Any] | None = None
+
+
+def _fingerprint(session: Session, study: Study) -> tuple[Any, ...]:
+    rows = session.execute(
+        select(Evaluation.id, Evaluation.status)
+        .where(Evaluation.study_id == study.id)
+        .order_by(Evaluation.id)
+    ).all()
+    last = session.scalar(
+        select(func.max(SurrogateSnapshot.iteration)).where(SurrogateSnapshot.study_id == study.id)
+    )
+    return (str(study.status), study.version, tuple((i, str(st)) for i, st in rows), last)
+
+
+def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
+    """Decide one scheduling step for a study, writing nothing.
 
     Observations are the succeeded evaluations in id (creation) order; pending are the queued
     and running ones. ``sequential`` studies wait until nothing is pending and then propose one
     candidate (the paper's loop, the same sequence as ``service.runner.run_local``); ``async``
     studies wait for the initial design, then fill each fidelity's free ``max_in_flight``
     slots with pending points passed to the engine. A permanently failed evaluation fails the
-    study (its error is kept). Paused, finished or cancelled studies are left as they are.
+    study (its error is kept). Paused, finished or cancelled studies get an empty step.
 
-    Returns:
-        The new evaluation ids (possibly none), to send after the commit.
+    Args:
+        lock: lock the study row first (PostgreSQL); False to plan in a read-only
+            transaction (the surrogate fit then blocks nobody) and apply in a second one.
 
     Raises:
         StudyNotFound: no study has this id.
     """
-    study = _lock(session, study_id)
+    study = _lock(session, study_id) if lock else _get(session, study_id)
+    fingerprint = _fingerprint(session, study)
     if study.status != StudyStatus.RUNNING:
-        return []
+        return Step(study_id, fingerprint)
     rows = list(
         session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
@@ -217,15 +272,19 @@ def advance(session: Session, study_id: int) -> list[int]:
     )
     failed = [r for r in rows if r.status == EvaluationStatus.FAILED]
     if failed:
-        study.status = StudyStatus.FAILED
-        study.stop_reason = "evaluation failed"
-        study.error = f"evaluation {failed[0].id} ({failed[0].fidelity}) failed: {failed[0].error}"
-        return []
+        error = f"evaluation {failed[0].id} ({failed[0].fidelity}) failed: {failed[0].error}"
+        return Step(
+            study_id,
+            fingerprint,
+            status=StudyStatus.FAILED,
+            stop_reason="evaluation failed",
+            error=error,
+        )
     pending_rows = [r for r in rows if r.status in PENDING]
     sequential = study.mode == StudyMode.SEQUENTIAL
     initial_pending = any(r.source != EvaluationSource.ACQUISITION for r in pending_rows)
     if (sequential and pending_rows) or initial_pending:
-        return []
+        return Step(study_id, fingerprint)
 
     spec = study_spec(study)
     engine = _engine(spec, study)
@@ -237,33 +296,81 @@ def advance(session: Session, study_id: int) -> list[int]:
     observations = [_observation(r) for r in rows if r.status == EvaluationStatus.SUCCEEDED]
     pending = [_pending(r) for r in pending_rows]
     decision = engine.should_stop(observations, pending)
+    best, best_obs = _best(spec, engine, rows, observations)
     if decision.stop:
-        if not pending:
-            _update_best(study, spec, engine, rows, observations)
-            study.status = StudyStatus.COMPLETED
-            study.stop_reason = decision.reason
-            study.converged = decision.converged
-        return []
-    k = 1 if sequential else _free_slots(spec, pending)
-    candidates = engine.suggest(observations, pending, k=k) if k > 0 else []
-    best = _update_best(study, spec, engine, rows, observations)
-    if not candidates:
-        study.updated_at = utcnow()  # bump the version: this step happened once
-        return []
-    new_ids = _add(session, [_new_evaluation(study, spec, c) for c in candidates])
-    session.add(
-        SurrogateSnapshot(
-            study_id=study.id,
-            iteration=(last.iteration if last is not None else 0) + 1,
-            state=json.loads(json.dumps(engine.state_dict(), default=float)),
-            best_yaw=study.best_yaw,
-            best_power=best.y if best is not None else None,
-            best_efficiency=study.best_efficiency,
-            counts=_counts(spec, rows),
+        if pending:  # stop once what is in flight is in
+            return Step(study_id, fingerprint)
+        return Step(
+            study_id,
+            fingerprint,
+            status=StudyStatus.COMPLETED,
+            stop_reason=decision.reason,
+            converged=decision.converged,
+            best=best,
         )
-    )
+    k = 1 if sequential else _free_slots(spec, pending)
+    candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
+    if not candidates:
+        return Step(study_id, fingerprint)
+    snapshot = {
+        "iteration": (last.iteration if last is not None else 0) + 1,
+        "state": json.loads(json.dumps(engine.state_dict(), default=float)),
+        "best_yaw": best["best_yaw"],
+        "best_power": best_obs.y if best_obs is not None else None,
+        "best_efficiency": best["best_efficiency"],
+        "counts": _counts(spec, rows),
+    }
+    return Step(study_id, fingerprint, candidates=candidates, best=best, snapshot=snapshot)
+
+
+def apply_step(session: Session, step: Step) -> list[int]:
+    """Write a planned step, under the study's row lock, if the study has not changed since.
+
+    Returns:
+        The new evaluation ids, to send after the commit.
+
+    Raises:
+        StepOutdated: the study changed since the step was planned (nothing written).
+        StudyNotFound: the study was deleted.
+    """
+    study = _lock(session, step.study_id)
+    if _fingerprint(session, study) != step.fingerprint:
+        raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
+    if step.status is None and not step.candidates:
+        return []
+    for name, value in (step.best or {}).items():
+        setattr(study, name, value)
+    if step.status is not None:
+        study.status = step.status
+        study.stop_reason = step.stop_reason
+        study.converged = step.converged
+        study.error = step.error
+    if not step.candidates:
+        session.flush()
+        return []
+    spec = study_spec(study)
+    new_ids = _add(session, [_new_evaluation(study, spec, c) for c in step.candidates])
+    assert step.snapshot is not None
+    session.add(SurrogateSnapshot(study_id=study.id, **step.snapshot))
+    study.updated_at = utcnow()  # bumps the version: this step happened once
     session.flush()
     return new_ids
+
+
+def advance(session: Session, study_id: int) -> list[int]:
+    """Take one scheduling step in the caller's transaction (:func:`plan_step` under the
+    study's lock, then :func:`apply_step`).
+
+    The surrogate is fitted while the lock is held; ``workers.scheduler.tasks.advance``
+    instead plans in a read-only transaction and applies in a short second one.
+
+    Returns:
+        The new evaluation ids (possibly none), to send after the commit.
+
+    Raises:
+        StudyNotFound: no study has this id.
+    """
+    return apply_step(session, plan_step(session, study_id, lock=True))
 
 
 def _last_snapshot(session: Session, study_id: int) -> SurrogateSnapshot | None:
@@ -338,10 +445,14 @@ def pause_study(session: Session, study_id: int) -> Study:
 
 
 def resume_study(session: Session, study_id: int) -> list[int]:
-    """Resume a paused study: its queued evaluations are re-sent, then one :func:`advance`.
+    """Resume a paused study where it stopped; nothing was lost while it was paused.
+
+    No surrogate is fitted here (this runs inside API requests): the caller sends the
+    returned evaluations *and* a ``study.advance`` after the commit (``workers.dispatch``);
+    the reconcile pass would also advance a study left with nothing in flight.
 
     Returns:
-        Evaluation ids to send after the commit (the queued ones and any new proposals).
+        The ids of its queued evaluations, to send again after the commit.
     """
     study = _lock(session, study_id)
     if study.status != StudyStatus.PAUSED:
@@ -355,7 +466,7 @@ def resume_study(session: Session, study_id: int) -> list[int]:
         .returning(Evaluation.id)
         .execution_options(synchronize_session=False)
     ).all()
-    return sorted(set(queued) | set(advance(session, study_id)))
+    return sorted(queued)
 
 
 def cancel_study(session: Session, study_id: int) -> Study:

@@ -63,10 +63,10 @@ def test_concurrent_claims_have_exactly_one_winner(sessions, add_study, add_eval
 def test_expired_lease_is_taken_over_and_old_holder_refused(sessions, add_study, add_evaluation):
     (eid,) = _queued(sessions, add_study, add_evaluation)
     with sessions.begin() as session:
-        assert ev.claim(session, eid, "slow", lease_s=0.05) is not None
+        assert ev.claim(session, eid, "slow", lease_s=1.5) is not None
     with sessions.begin() as session:
         assert ev.claim(session, eid, "fast", lease_s=60) is None  # lease still live
-    time.sleep(0.1)
+    time.sleep(1.6)
     with sessions.begin() as session:
         row = ev.claim(session, eid, "fast", lease_s=60)
         assert row is not None and row.attempts == 2

@@ -150,7 +150,7 @@ def test_pause_resume_loses_nothing_and_cancel_stops(sessions):
 
 
 def test_reconcile_resends_old_messages_and_expired_leases(sessions, monkeypatch):
-    monkeypatch.setenv("MFBO_REQUEUE_AFTER_S", "0.2")
+    monkeypatch.setenv("MFBO_REQUEUE_AFTER_S", "2")
     get_settings.cache_clear()
     try:
         with sessions.begin() as session:
@@ -158,8 +158,8 @@ def test_reconcile_resends_old_messages_and_expired_leases(sessions, monkeypatch
             ids = scheduler.start_study(session, study)
         with sessions.begin() as session:
             assert scheduler.reconcile(session) == []  # messages are fresh
-            ev.claim(session, ids[0], "lost-worker", lease_s=0.05)
-        time.sleep(0.3)
+            ev.claim(session, ids[0], "lost-worker", lease_s=0.5)
+        time.sleep(2.1)
         with sessions.begin() as session:
             assert scheduler.reconcile(session) == ids  # one expired lease + old messages
         with sessions.begin() as session:
@@ -182,3 +182,21 @@ def test_a_failed_evaluation_fails_the_study(sessions):
         scheduler.advance(session, study_id)
         study = session.get(Study, study_id)
         assert study.status == StudyStatus.FAILED and "FLORIS exploded" in study.error
+
+
+def test_a_step_planned_on_stale_data_is_refused(sessions):
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, tiny_spec())
+        ids = scheduler.start_study(session, study)
+        study_id = study.id
+    read_only = get_sessionmaker(str(sessions.kw["bind"].url), read_only=True)
+    with read_only() as session:
+        step = scheduler.plan_step(session, study_id, lock=False)
+    with sessions.begin() as session:  # an event happens while the step is planned
+        ev.claim(session, ids[0], "w", lease_s=60)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)
+    with read_only() as session:
+        fresh = scheduler.plan_step(session, study_id, lock=False)
+    with sessions.begin() as session:
+        assert scheduler.apply_step(session, fresh) == []  # still waiting for the design

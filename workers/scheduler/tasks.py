@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import logging
 
-from sqlalchemy.orm.exc import StaleDataError
-
 from service import scheduler
 from service.db import session_scope
 from workers.base import TRANSIENT_ERRORS
@@ -14,6 +12,9 @@ from workers.dispatch import send_advance, send_evaluations
 from workers.queues import Task
 
 log = logging.getLogger(__name__)
+
+#: plans of one ``study.advance`` before it leaves the study to the next event
+MAX_PLANS = 5
 
 
 @celery_app.task(
@@ -24,20 +25,30 @@ log = logging.getLogger(__name__)
     max_retries=5,
 )
 def advance(study_id: int) -> list[int]:
-    """One ``scheduler.advance`` step; its new evaluations are sent after the commit.
+    """One scheduling step; its new evaluations are sent after the commit.
+
+    The step is planned (the surrogate fitted) in a read-only transaction, so that a fit that
+    takes seconds blocks no request and no worker, then applied in a short locked one; if the
+    study changed in between, it is planned again.
 
     Returns:
         The new evaluation ids.
     """
-    try:
-        with session_scope() as session:
-            ids = scheduler.advance(session, study_id)
-    except scheduler.StudyNotFound:
-        log.info("study %s no longer exists; nothing to advance", study_id)
-        return []
-    except StaleDataError:
-        # Another process advanced the same study first (version check): its step stands.
-        log.info("study %s was advanced concurrently; this step is dropped", study_id)
+    for _ in range(MAX_PLANS):
+        try:
+            with session_scope(read_only=True) as session:
+                step = scheduler.plan_step(session, study_id, lock=False)
+            with session_scope() as session:
+                ids = scheduler.apply_step(session, step)
+            break
+        except scheduler.StudyNotFound:
+            log.info("study %s no longer exists; nothing to advance", study_id)
+            return []
+        except scheduler.StepOutdated as exc:
+            log.info("%s; planning again", exc)
+    else:
+        # Results keep arriving faster than a step is planned: the next event steps again.
+        log.warning("study %s: no step applied after %d plans", study_id, MAX_PLANS)
         return []
     send_evaluations(ids)
     return ids
