@@ -86,7 +86,7 @@ class Worker:
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGQUIT)  # cold shutdown: the test is over
             try:
-                self.process.wait(timeout=20)
+                self.process.wait(timeout=3)
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout=10)
