@@ -12,7 +12,7 @@ NARGP (``nargp.py``) stacks ``GPCore`` levels.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gpytorch
@@ -24,6 +24,7 @@ from ._threads import single_threaded_blas
 
 DTYPE = torch.float64
 VAR_FLOOR = 1e-20  # smallest variance returned (standardised units); keeps sqrt finite
+SCREEN_FACTOR = 8  # random hyperparameter draws screened per L-BFGS-B restart
 JITTER = 1e-6  # fixed noise variance (standardised units) for deterministic evaluators
 _LOG_BOUNDS = {  # box bounds on the log of each hyperparameter kind
     "raw_lengthscale": (math.log(1e-2), math.log(1e2)),
@@ -69,57 +70,79 @@ def scaled(kernel: gpytorch.kernels.Kernel, outputscale: float = 1.0) -> gpytorc
 
 
 _SQRT5 = math.sqrt(5.0)
+KernelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+DiagFn = Callable[[int], torch.Tensor]
 
 
-def dense_kernel(
-    kernel: gpytorch.kernels.Kernel, x1: torch.Tensor, x2: torch.Tensor
-) -> torch.Tensor:
-    """``k(x1, x2)`` as a dense ``n x m`` tensor, computed directly in torch.
+def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, DiagFn]:
+    """Direct torch evaluators of a GPyTorch kernel: ``k(x1, x2)`` (dense ``n x m``) and
+    ``diag(n)`` (``k(x, x)`` for ``n`` points; the kernels here are stationary).
 
-    Evaluates the same GPyTorch kernel modules (their hyperparameters and ``active_dims``)
-    as ``kernel(x1, x2).to_dense()`` does, without GPyTorch's lazy-tensor machinery, whose
-    per-call overhead dominates at the sizes BO works with (a few hundred points). Supports
-    Scale, Product and Additive kernels over ARD RBF and Matern-5/2; a test checks it
-    against GPyTorch's own evaluation.
+    They read the kernel modules' own raw hyperparameters through their constraints at every
+    call, so they follow the fit; they skip GPyTorch's lazy-tensor and module-attribute
+    machinery, whose per-call overhead dominates at the sizes BO works with (a few hundred
+    points, thousands of likelihood evaluations). Supports Scale, Product and Additive kernels
+    over ARD RBF and Matern-5/2; a test checks them against GPyTorch's own evaluation.
     """
     if isinstance(kernel, gpytorch.kernels.ScaleKernel):
-        return kernel.outputscale * dense_kernel(kernel.base_kernel, x1, x2)
-    if isinstance(kernel, gpytorch.kernels.ProductKernel):
-        out = dense_kernel(kernel.kernels[0], x1, x2)
-        for sub in kernel.kernels[1:]:
-            out = out * dense_kernel(sub, x1, x2)
-        return out
-    if isinstance(kernel, gpytorch.kernels.AdditiveKernel):
-        out = dense_kernel(kernel.kernels[0], x1, x2)
-        for sub in kernel.kernels[1:]:
-            out = out + dense_kernel(sub, x1, x2)
-        return out
-    if isinstance(kernel, gpytorch.kernels.RBFKernel | gpytorch.kernels.MaternKernel):
-        if kernel.active_dims is not None:
-            x1, x2 = x1[:, kernel.active_dims], x2[:, kernel.active_dims]
-        ls = kernel.lengthscale.reshape(1, -1)
-        a, b = x1 / ls, x2 / ls
-        sq = ((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T).clamp_min(0.0)
-        if isinstance(kernel, gpytorch.kernels.RBFKernel):
-            return torch.exp(-0.5 * sq)
-        if kernel.nu != 2.5:
-            raise NotImplementedError(f"dense_kernel: Matern nu={kernel.nu}; only 2.5 is used")
-        r = sq.clamp_min(1e-30).sqrt()
-        return (1.0 + _SQRT5 * r + (5.0 / 3.0) * sq) * torch.exp(-_SQRT5 * r)
-    raise NotImplementedError(f"dense_kernel: unsupported kernel {type(kernel).__name__}")
+        base, base_diag = compile_kernel(kernel.base_kernel)
+        raw, constraint = kernel.raw_outputscale, kernel.raw_outputscale_constraint
 
+        def scale_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            return constraint.transform(raw) * base(x1, x2)
 
-def kernel_diag(kernel: gpytorch.kernels.Kernel, n: int) -> torch.Tensor:
-    """``k(x, x)`` for ``n`` points of a stationary kernel built as in ``dense_kernel``."""
-    if isinstance(kernel, gpytorch.kernels.ScaleKernel):
-        return kernel.outputscale * kernel_diag(kernel.base_kernel, n)
+        def scale_diag(n: int) -> torch.Tensor:
+            return constraint.transform(raw) * base_diag(n)
+
+        return scale_k, scale_diag
     if isinstance(kernel, gpytorch.kernels.ProductKernel | gpytorch.kernels.AdditiveKernel):
-        parts = [kernel_diag(sub, n) for sub in kernel.kernels]
-        out = parts[0]
-        for part in parts[1:]:
-            out = out * part if isinstance(kernel, gpytorch.kernels.ProductKernel) else out + part
-        return out
-    return torch.ones(n, dtype=DTYPE)
+        parts = [compile_kernel(sub) for sub in kernel.kernels]
+        product = isinstance(kernel, gpytorch.kernels.ProductKernel)
+
+        def combine(values: list[torch.Tensor]) -> torch.Tensor:
+            out = values[0]
+            for value in values[1:]:
+                out = out * value if product else out + value
+            return out
+
+        def combo_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            return combine([k(x1, x2) for k, _ in parts])
+
+        def combo_diag(n: int) -> torch.Tensor:
+            return combine([diag(n) for _, diag in parts])
+
+        return combo_k, combo_diag
+    if isinstance(kernel, gpytorch.kernels.RBFKernel | gpytorch.kernels.MaternKernel):
+        matern = isinstance(kernel, gpytorch.kernels.MaternKernel)
+        if matern and kernel.nu != 2.5:
+            raise NotImplementedError(f"compile_kernel: Matern nu={kernel.nu}; only 2.5 is used")
+        raw, constraint = kernel.raw_lengthscale, kernel.raw_lengthscale_constraint
+        columns = _columns(kernel.active_dims)
+
+        def stationary_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            ls = constraint.transform(raw).reshape(1, -1)
+            a, b = x1[:, columns] / ls, x2[:, columns] / ls
+            sq = ((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T).clamp_min(0.0)
+            if not matern:
+                return torch.exp(-0.5 * sq)
+            r = sq.clamp_min(1e-30).sqrt()
+            return (1.0 + _SQRT5 * r + (5.0 / 3.0) * sq) * torch.exp(-_SQRT5 * r)
+
+        def unit_diag(n: int) -> torch.Tensor:
+            return torch.ones(n, dtype=DTYPE)
+
+        return stationary_k, unit_diag
+    raise NotImplementedError(f"compile_kernel: unsupported kernel {type(kernel).__name__}")
+
+
+def _columns(active_dims: torch.Tensor | None) -> slice | list[int]:
+    """A slice for contiguous ``active_dims`` (cheaper than fancy indexing), else a list."""
+    if active_dims is None:
+        return slice(None)
+    dims = [int(i) for i in active_dims]
+    if dims == list(range(dims[0], dims[0] + len(dims))):
+        return slice(dims[0], dims[0] + len(dims))
+    return dims
 
 
 class ExactGPModel(gpytorch.models.ExactGP):
@@ -180,6 +203,9 @@ class GPCore:
                 if default_init and name in default_init:
                     param.fill_(default_init[name])
         self._default = self._vector()
+        self._k, self._diag = compile_kernel(self.model.covar_module)
+        noise_covar = likelihood.noise_covar
+        self._noise = lambda: noise_covar.raw_noise_constraint.transform(noise_covar.raw_noise)
         self.z = empty
         self.t = empty[:, 0]
         self._chol: torch.Tensor | None = None
@@ -245,9 +271,8 @@ class GPCore:
 
     # -- likelihood and fitting --------------------------------------------------------------
     def _kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
-        noise = self.model.likelihood.noise_covar.noise.reshape(())
-        k = dense_kernel(self.model.covar_module, z, z)
-        return k + noise * torch.eye(z.shape[0], dtype=DTYPE)
+        k = self._k(z, z)
+        return k + self._noise().reshape(()) * torch.eye(z.shape[0], dtype=DTYPE)
 
     def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
         # retry with growing jitter if rounding makes K numerically indefinite
@@ -298,7 +323,8 @@ class GPCore:
         """Set the data and fit the hyperparameters by multi-start L-BFGS-B on the exact MLL.
 
         Starts: the warm start if given and compatible (else the default initial values),
-        plus ``restarts`` random draws from ``rng``. The best final likelihood wins. A warm
+        plus the ``restarts`` most likely of ``SCREEN_FACTOR * restarts`` random draws from
+        ``rng``. The best final likelihood wins. A warm
         start from the previous fit typically converges in a handful of iterations.
 
         Args:
@@ -323,13 +349,33 @@ class GPCore:
             starts.append(self._vector())
         else:
             starts.append(self._default)
-        starts.extend(self._random_vector(rng) for _ in range(restarts))
         bounds = self._bounds()
+        if restarts > 0:
+            starts.extend(self._screened_starts(rng, restarts, bounds))
         with single_threaded_blas():
             best_vec, best_loss = self._multistart(starts, bounds, maxiter, ftol)
         self._set_vector(best_vec)
         self.condition(self.z, self.t)
         return best_loss
+
+    def _screened_starts(
+        self, rng: np.random.Generator, restarts: int, bounds: list[tuple[float, float]]
+    ) -> list[np.ndarray]:
+        """The ``restarts`` best of ``SCREEN_FACTOR * restarts`` random hyperparameter draws,
+        ranked by the likelihood alone (no gradients: cheap), so that the L-BFGS-B runs start
+        in good basins rather than wherever a single draw lands."""
+        lo, hi = np.array(bounds).T
+        draws = [np.clip(self._random_vector(rng), lo, hi) for _ in range(SCREEN_FACTOR * restarts)]
+        scores = []
+        with torch.no_grad():
+            for vec in draws:
+                self._set_vector(vec)
+                try:
+                    scores.append(float(self.negative_mll()))
+                except torch.linalg.LinAlgError:
+                    scores.append(math.inf)
+        order = np.argsort(scores, kind="stable")[:restarts]
+        return [draws[i] for i in order]
 
     def _multistart(
         self, starts: list[np.ndarray], bounds: list[tuple[float, float]], maxiter: int, ftol: float
@@ -368,11 +414,10 @@ class GPCore:
         """
         if self._chol is None or self._alpha is None:
             raise RuntimeError("GPCore.predict called before fit() or condition()")
-        covar = self.model.covar_module
-        k_star = dense_kernel(covar, zq, self.z)
+        k_star = self._k(zq, self.z)
         mean = k_star @ self._alpha
         v = torch.linalg.solve_triangular(self._chol, k_star.T, upper=False)
-        prior_var = kernel_diag(covar, zq.shape[0])
+        prior_var = self._diag(zq.shape[0])
         var = prior_var - (v * v).sum(0)
         if not self.learn_noise:
             # For deterministic data the jitter is a numerical device, not uncertainty: without

@@ -9,7 +9,8 @@ Warm starts (``state_dict``) only change where the hyperparameter fit starts.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -36,9 +37,11 @@ class Engine:
     Args:
         problem: The study's problem.
         restarts: Random restarts of a full hyperparameter fit.
-        refit_every: A full multi-start fit happens on the first fit, and whenever the number
-            of observations is a multiple of this; otherwise the fit is warm-started from the
-            previous hyperparameters alone (fast: a few L-BFGS-B iterations).
+        refit_growth: A full multi-start fit happens on the first fit and whenever the number
+            of observations ``n`` crosses a power of this factor (every ~20 % more data by
+            default: often early, rarely late); otherwise the fit is warm-started from the
+            previous hyperparameters alone (fast: a few L-BFGS-B iterations). The rule
+            depends on ``n`` only, so it keeps the engine deterministic.
         quadrature: Gauss-Hermite nodes of NARGP.
         n_raw: Sobol points scored before the acquisition's multi-start L-BFGS-B.
         n_starts: Sobol starts of that L-BFGS-B (plus the three best observed points).
@@ -48,15 +51,17 @@ class Engine:
         self,
         problem: Problem,
         *,
-        restarts: int = 3,
-        refit_every: int = 10,
+        restarts: int = 2,
+        refit_growth: float = 1.2,
         quadrature: int = 20,
         n_raw: int = 512,
         n_starts: int = 8,
     ) -> None:
         self.problem = problem
         self.restarts = restarts
-        self.refit_every = max(1, refit_every)
+        if refit_growth <= 1.0:
+            raise ValueError(f"Engine: refit_growth must be > 1, got {refit_growth}")
+        self.refit_growth = refit_growth
         self.quadrature = quadrature
         self.n_raw = n_raw
         self.n_starts = n_starts
@@ -132,7 +137,7 @@ class Engine:
         # Same data as the last fit: reuse its hyperparameters unchanged, so that repeated
         # calls (e.g. with other pending points) see the same model whatever came between.
         same = key == self._data_key and self._model_state is not None
-        full = self._model_state is None or n % self.refit_every == 0
+        full = self._model_state is None or _crosses_power(n, self.refit_growth)
         model = self._new_model()
         model.fit(
             xs if self.problem.n_fidelities > 1 else xs[0],
@@ -233,8 +238,8 @@ class Engine:
     ) -> Candidate | None:
         """The argmax over ``(x, m)`` of MFUCB (UCB for one fidelity), skipping duplicates.
 
-        Each allowed fidelity's term is maximised on its own (a smooth problem); all the
-        points found are then scored on every allowed term. Terms within a tiny tolerance of
+        Each allowed fidelity's term is maximised on its own (a smooth problem; all in one
+        batched L-BFGS-B run); all the points found are then scored on every allowed term. Terms within a tiny tolerance of
         the best are treated as ties and go to the highest fidelity: at a point already known
         at a low fidelity, that fidelity's term reduces to the common mean and must not win
         by rounding.
@@ -253,21 +258,16 @@ class Engine:
             mfucb = MFUCB(model, self.problem.betas())
             score = mfucb.forward
             levels = list(allowed)
-        pool = []
-        for m in levels:
-            points, _ = maximize(
-                _column(score, m),
-                self.problem.lower,
-                self.problem.upper,
-                rng=rng,
-                n_raw=self.n_raw,
-                n_starts=self.n_starts,
-                extra_starts=extra,
-            )
-            pool.append(points)
-        points = np.concatenate(pool, axis=0)
-        with torch.no_grad():
-            terms = score(torch.as_tensor(points, dtype=torch.float64)).numpy()
+        points, terms = maximize(
+            score,
+            self.problem.lower,
+            self.problem.upper,
+            columns=levels,
+            rng=rng,
+            n_raw=self.n_raw,
+            n_starts=self.n_starts,
+            extra_starts=extra,
+        )
         ys = np.array([o.y for o in hf], dtype=float)
         tol = 1e-6 * (float(np.std(ys)) if ys.size > 1 and np.std(ys) > 0 else 1.0)
         entries = [(terms[i, m], m, i) for m in levels for i in range(points.shape[0])]
@@ -360,20 +360,16 @@ class Engine:
         self._data_key = state.get("data_key") if self._model_state is not None else None
 
 
+def _crosses_power(n: int, base: float) -> bool:
+    """True when ``n`` reaches the next integer power of ``base`` (``n >= 2``)."""
+    if n < 2:
+        return True
+    return math.floor(math.log(n) / math.log(base)) > math.floor(math.log(n - 1) / math.log(base))
+
+
 def _data_key(observations: Sequence[Observation]) -> str:
     """A digest of the observations (order included) that a fit depends on."""
     digest = hashlib.sha256()
     for o in observations:
         digest.update(repr((o.fidelity, o.x, o.y)).encode())
     return digest.hexdigest()
-
-
-def _column(
-    score: Callable[[torch.Tensor], torch.Tensor], m: int
-) -> Callable[[torch.Tensor], torch.Tensor]:
-    """Column ``m`` of an ``n x M`` acquisition as a function ``n x d -> n``."""
-
-    def fn(x: torch.Tensor) -> torch.Tensor:
-        return score(x)[:, m]
-
-    return fn

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from service.engine.gp import GP, base_kernel, dense_kernel, kernel_diag, scaled
+from service.engine.gp import GP, base_kernel, compile_kernel, scaled
 from service.engine.nargp import NARGP
 
 pytestmark = pytest.mark.unit
@@ -30,7 +30,7 @@ def rel_l2(pred, truth):
 
 
 @pytest.mark.parametrize("kind", ["rbf", "matern52"])
-def test_dense_kernel_matches_gpytorch(kind):
+def test_compiled_kernel_matches_gpytorch(kind):
     torch.manual_seed(0)
     kernel = scaled(base_kernel(kind, range(3)) * base_kernel(kind, [3]), 1.7) + scaled(
         base_kernel(kind, range(3)), 0.2
@@ -41,9 +41,14 @@ def test_dense_kernel_matches_gpytorch(kind):
             module.raw_lengthscale.data = torch.randn_like(module.raw_lengthscale)
     x1 = torch.rand(9, 4, dtype=torch.float64)
     x2 = torch.rand(6, 4, dtype=torch.float64)
-    expected = kernel(x1, x2).to_dense()
-    assert torch.allclose(dense_kernel(kernel, x1, x2), expected, atol=1e-12)
-    assert torch.allclose(kernel_diag(kernel, 9), kernel(x1, diag=True), atol=1e-12)
+    k, diag = compile_kernel(kernel)
+    assert torch.allclose(k(x1, x2), kernel(x1, x2).to_dense(), atol=1e-12)
+    assert torch.allclose(k(x1, x1), kernel(x1, x1).to_dense(), atol=1e-12)
+    assert torch.allclose(diag(9), kernel(x1, diag=True), atol=1e-12)
+    # non-contiguous active dims take the fancy-indexing path
+    odd = scaled(base_kernel(kind, [0, 2]), 0.7).double()
+    k_odd, _ = compile_kernel(odd)
+    assert torch.allclose(k_odd(x1, x2), odd(x1, x2).to_dense(), atol=1e-12)
 
 
 def test_gp_interpolates_and_is_uncertain_away_from_data():
