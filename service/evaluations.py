@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from datetime import timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, or_, select, update
+from sqlalchemy import ColumnElement, and_, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
@@ -132,6 +132,7 @@ def claim(
     lease_s: float | None = None,
     *,
     external: bool = False,
+    max_running: int | None = None,
 ) -> Evaluation | None:
     """Lease one evaluation for ``worker``.
 
@@ -141,13 +142,40 @@ def claim(
         worker: who claims it (a Celery worker's hostname, an external evaluator's name).
         lease_s: lease length [s]; default ``Settings.lease_s``.
         external: whether the claimant is an external evaluator (REST ask/tell).
+        max_running: the fidelity's concurrency (``max_in_flight``): refuse the claim while
+            this many evaluations of the same study and fidelity run. The study row is locked
+            while counting, so concurrent claimants cannot both pass.
 
     Returns:
         The evaluation, now running for ``worker``, or None when it is not claimable: it does
-        not exist, is running under a live lease, is finished, or its study is not running.
+        not exist, is running under a live lease, is finished, its study is not running, or
+        its fidelity is at ``max_running``.
     """
+    if max_running is not None and _at_capacity(session, evaluation_id, max_running):
+        return None
     rows = _claim_ids(session, [evaluation_id], worker, lease_s, external)
     return rows[0] if rows else None
+
+
+def _at_capacity(session: Session, evaluation_id: int, max_running: int) -> bool:
+    target = session.execute(
+        select(Evaluation.study_id, Evaluation.fidelity).where(Evaluation.id == evaluation_id)
+    ).first()
+    if target is None:
+        return True
+    session.execute(select(Study.id).where(Study.id == target.study_id).with_for_update())
+    running = session.scalar(
+        select(func.count())
+        .select_from(Evaluation)
+        .where(
+            Evaluation.study_id == target.study_id,
+            Evaluation.fidelity == target.fidelity,
+            Evaluation.status == EvaluationStatus.RUNNING,
+            Evaluation.id != evaluation_id,
+            Evaluation.lease_expires_at >= utcnow(),
+        )
+    )
+    return (running or 0) >= max_running
 
 
 def _claimable_ids(session: Session, study_id: int, fidelity: str, limit: int) -> list[int]:

@@ -206,3 +206,30 @@ def test_release_expired_requeues_then_fails(sessions, add_study, add_evaluation
         assert ev.release_expired(session, max_attempts=2) == []
         row = session.get(Evaluation, a)
         assert row.status == EvaluationStatus.FAILED and "2 attempts" in row.error
+
+
+def test_max_running_caps_a_fidelity_even_under_concurrent_claims(
+    sessions, add_study, add_evaluation
+):
+    ids = _queued(sessions, add_study, add_evaluation, n=4)
+    barrier = threading.Barrier(len(ids))
+    winners: list[int] = []
+
+    def race(eid: int) -> None:
+        barrier.wait(timeout=10)
+        with sessions.begin() as session:
+            if ev.claim(session, eid, f"w{eid}", lease_s=60, max_running=1) is not None:
+                winners.append(eid)
+
+    threads = [threading.Thread(target=race, args=(eid,)) for eid in ids]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=30)
+    assert len(winners) == 1
+    (first,) = winners
+    with sessions.begin() as session:
+        ev.record_result(session, first, f"w{first}", [1.0, 1.0])
+    with sessions.begin() as session:  # the slot is free again
+        other = next(i for i in ids if i != first)
+        assert ev.claim(session, other, "w", lease_s=60, max_running=1) is not None

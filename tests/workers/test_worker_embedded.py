@@ -86,6 +86,14 @@ def test_two_studies_lost_messages_and_les_launcher(kit, tmp_path, start_worker,
         assert row.handle["command"].startswith("mpirun -n 1 ")
         assert (run_dir / "result.json").is_file() and (run_dir / "exit_code").read_text() == "0\n"
         assert row.extra["run_dir"] == str(run_dir) and row.farm_power > 0
+    # max_in_flight = 1: the runs never overlapped (launch time -> result written)
+    spans = sorted(
+        (row.handle["started"], (Path(row.handle["run_dir"]) / "result.json").stat().st_mtime)
+        for row in les_rows
+    )
+    assert all(
+        end <= next_start for (_, end), (next_start, _) in zip(spans, spans[1:], strict=False)
+    )
     assert studies[les_id].baseline_power == pytest.approx(
         next(r.farm_power for r in les_rows if str(r.source) == "baseline")
     )

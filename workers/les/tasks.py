@@ -38,18 +38,31 @@ log = logging.getLogger(__name__)
 def launch(evaluation_id: int) -> dict[str, Any] | None:
     """Claim an LES evaluation and start its run in a fresh folder; return at once.
 
+    At most the fidelity's ``max_in_flight`` runs of a study run at once; a launch beyond
+    that leaves its evaluation queued, and the harvest of a finished run sends it again.
+
     Returns:
         The run's handle (``run_dir``, ``pid``, ``host``, ``command``), or None when the
-        evaluation was not claimable (already taken, finished, or its study not running).
+        evaluation was not claimable (already taken, finished, its study not running, or
+        its fidelity at ``max_in_flight``).
     """
     settings = get_settings()
     worker = worker_name()
     with session_scope() as session:
-        row = evaluations.claim(session, evaluation_id, worker, lease_s=settings.les_lease_s)
+        queued = session.get(Evaluation, evaluation_id)
+        if queued is None:
+            return None
+        spec = study_spec(queued.study)
+        fidelity = spec.fidelity(queued.fidelity)
+        row = evaluations.claim(
+            session,
+            evaluation_id,
+            worker,
+            lease_s=settings.les_lease_s,
+            max_running=fidelity.max_in_flight,  # the rest waits; harvest sends it later
+        )
         if row is None:
             return None
-        spec = study_spec(row.study)
-        fidelity = spec.fidelity(row.fidelity)
         yaw = list(row.yaw)
         study_id = row.study_id
         run_dir = (
@@ -139,4 +152,20 @@ def harvest() -> dict[str, str]:
             outcome[str(row.id)] = _harvest_one(row.id, row.study_id, row.worker, row.handle)
         except evaluations.EvaluationError as exc:  # finished or taken over meanwhile
             log.info("harvest: %s", exc)
+    finished = {row.study_id for row in rows if outcome.get(str(row.id)) == "succeeded"}
+    for study_id in sorted(finished):
+        _send_waiting(study_id)
     return outcome
+
+
+def _send_waiting(study_id: int) -> None:
+    """A run slot came free: send the study's LES evaluations that wait for one."""
+    with session_scope(read_only=True) as session:
+        waiting = session.scalars(
+            select(Evaluation.id).where(
+                Evaluation.study_id == study_id,
+                Evaluation.evaluator == "les",
+                Evaluation.status == EvaluationStatus.QUEUED,
+            )
+        ).all()
+    send_evaluations(list(waiting))
