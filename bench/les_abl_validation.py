@@ -51,16 +51,16 @@ def interpolate(z: torch.Tensor, values: torch.Tensor, at: float) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--nx", type=int, default=48)
-    parser.add_argument("--ny", type=int, default=24)
-    parser.add_argument("--nz", type=int, default=32)
+    parser.add_argument("--nx", type=int, default=32)
+    parser.add_argument("--ny", type=int, default=16)
+    parser.add_argument("--nz", type=int, default=24)
     parser.add_argument("--lx", type=float, default=2016.0)
     parser.add_argument("--ly", type=float, default=1008.0)
     parser.add_argument("--cfl", type=float, default=0.4)
-    parser.add_argument("--spinup", type=float, default=20000.0, help="simulated seconds")
-    parser.add_argument("--average", type=float, default=10000.0, help="simulated seconds")
+    parser.add_argument("--spinup", type=float, default=30000.0, help="simulated seconds")
+    parser.add_argument("--average", type=float, default=15000.0, help="simulated seconds")
     parser.add_argument("--sample-every", type=int, default=5, help="steps between samples")
-    parser.add_argument("--dtype", choices=("float32", "float64"), default="float64")
+    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
@@ -78,9 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         if now - last[0] > 30:
             last[0] = now
             u = s.state.u
+            wall_stress = -float(s.sgs_shear_stress()[0][..., 0].mean()) / USTAR**2
             print(
                 f"t = {s.t:8.0f} s  steps {s.steps}  dt {s.dt:.2f} s  U(top) "
-                f"{float(u[..., -1].mean()):.2f} m/s  wall {now - started:.0f} s",
+                f"{float(u[..., -1].mean()):.2f} m/s  wall stress {wall_stress:.2f} u*^2  "
+                f"rms w {float(s.state.w.std()):.3f} m/s  wall {now - started:.0f} s",
                 file=sys.stderr,
                 flush=True,
             )

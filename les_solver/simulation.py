@@ -412,12 +412,15 @@ class Simulation:
 
 
 def log_law_initial(
-    grid: Grid, physics: Any, *, seed: int, batch: int = 1, amplitude: float = 1.0
+    grid: Grid, physics: Any, *, seed: int, batch: int = 1, amplitude: float = 6.0
 ) -> tuple[Tensor, Tensor, Tensor]:
     """A log-law mean profile with seeded random perturbations in the lower half.
 
-    Returns physical (u, v, w), each (batch, nx, ny, nz); perturbations of rms `amplitude`
-    times u* (before dealiasing and projection), tapered to zero above z = delta/2.
+    Returns physical (u, v, w), each (batch, nx, ny, nz); white-noise perturbations of rms
+    `amplitude` times u*, tapered to zero at z = delta/2. Dealiasing and the projection remove
+    more than half of that noise and the SGS model damps the grid scales at once, so the
+    default is large: with 1 u* the resolved turbulence of a coarse ABL dies out and the flow
+    relaminarises; with 6 u* it survives and develops (bench/les_abl_validation.py).
     """
     generator = torch.Generator(device="cpu").manual_seed(seed)
     zc = grid.zc.cpu().to(torch.float64)

@@ -79,7 +79,7 @@ class PlaneSequence:
 
     def __call__(self, t: float) -> tuple[Tensor, Tensor, Tensor]:
         times = self.times
-        if self.period > 0:
+        if self.period > 0 and t > float(times[-1]):
             t = float(times[0]) + (t - float(times[0])) % self.period
         i = int(torch.searchsorted(times, torch.tensor(t, dtype=torch.float64), right=True)) - 1
         i = min(max(i, 0), len(times) - 2) if len(times) > 1 else 0
