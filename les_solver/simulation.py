@@ -103,6 +103,7 @@ class Simulation:
         self.wall = make_wall(grid, physics)
         self.nu = physics.nu
         self.forcings: list[ForcingTerm] = list(forcings)
+        self._caller_forcings = len(self.forcings)
         if config.pressure_gradient:
             self.forcings.append(MeanPressureGradient(physics))
         self.precursor_initial: tuple[Tensor, Tensor, Tensor] | None = None
@@ -371,6 +372,11 @@ class Simulation:
             "uh": self._uh.cpu(),
             "vh": self._vh.cpu(),
             "wh": self._wh.cpu(),
+            # forcings with state of their own (e.g. the turbines' u_d filter) save it too
+            "forcings": [
+                f.state_dict() if hasattr(f, "state_dict") else None
+                for f in self.forcings[: self._caller_forcings]
+            ],
         }
         tmp = path.with_suffix(path.suffix + ".tmp")
         torch.save(payload, tmp)
@@ -388,7 +394,11 @@ class Simulation:
         comm: Any = None,
         inflow_target: InflowTarget | None = None,
     ) -> Simulation:
-        """Continue a run from `checkpoint(path)` (same config; forcings are passed again)."""
+        """Continue a run from `checkpoint(path)`.
+
+        The config comes from the checkpoint; `forcings` must be the same kinds, in the same
+        order, as the checkpointed run's: those with `load_state_dict` get their saved state.
+        """
         payload = torch.load(Path(path), map_location="cpu", weights_only=True)
         config = CaseConfig.from_dict(payload["config"])
         saved_dtype = getattr(torch, payload["dtype"].removeprefix("torch."))
@@ -408,6 +418,15 @@ class Simulation:
         )
         sim._physical = None
         sim.t, sim.steps, sim.dt = payload["t"], payload["steps"], payload["dt"]
+        saved = payload.get("forcings", [])
+        if len(saved) != len(forcings):
+            raise ValueError(
+                f"checkpoint {path} was written with {len(saved)} caller forcings, "
+                f"restart got {len(forcings)}; pass the same forcings in the same order"
+            )
+        for forcing, state in zip(forcings, saved, strict=True):
+            if state is not None:
+                forcing.load_state_dict(state)  # type: ignore[attr-defined]
         return sim
 
 

@@ -135,3 +135,35 @@ def test_les_solver_never_imports_service_or_workers():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+@pytest.mark.unit
+def test_restart_restores_stateful_forcings_bitwise(tmp_path):
+    """The actuator discs' u_d time filter is part of the checkpoint."""
+    from les_solver.physics.turbines import ActuatorDiscs
+
+    case = abl_case(
+        inflow={"kind": "uniform", "speed": 8.0},
+        turbines=[{"x": 300.0, "y": 250.0, "hub_height": 150.0, "diameter": 126.0}],
+    )
+
+    def discs():
+        return ActuatorDiscs(case.turbines, Simulation(case).grid)
+
+    reference_discs = discs()
+    reference = Simulation(case, [reference_discs])
+    for _ in range(6):
+        reference.step()
+    first_discs = discs()
+    first = Simulation(case, [first_discs])
+    for _ in range(3):
+        first.step()
+    path = first.checkpoint(tmp_path / "run.pt")
+    restarted_discs = discs()
+    restarted = Simulation.restart(path, [restarted_discs])
+    for _ in range(3):
+        restarted.step()
+    assert torch.equal(restarted.spectral_state()[0], reference.spectral_state()[0])
+    assert torch.equal(restarted_discs.power, reference_discs.power)
+    with pytest.raises(ValueError, match="same forcings"):
+        Simulation.restart(path)
