@@ -6,12 +6,15 @@ one session (see ``service.api.deps``), and wakes workers through the broker aft
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import FastAPI
 
 from service.api import API_PREFIX, api_router
 from service.api.errors import install_error_handlers
 from service.db import get_sessionmaker
 from service.settings import Settings, get_settings
+from service.spec import StudySpec
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -37,8 +40,30 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(api_router)
     install_error_handlers(app)
 
+    _document_study_spec(app)
+
     @app.get("/", include_in_schema=False)
     def root() -> dict[str, str]:
         return {"api": API_PREFIX, "openapi": "/openapi.json", "docs": "/docs"}
 
     return app
+
+
+def _document_study_spec(app: FastAPI) -> None:
+    """Put ``StudySpec`` and its parts into the OpenAPI components.
+
+    ``POST /studies`` reads its body itself (JSON or YAML), so FastAPI does not see the model;
+    the request body refers to ``#/components/schemas/StudySpec``, added here.
+    """
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            spec = StudySpec.model_json_schema(ref_template="#/components/schemas/{model}")
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            components.update(spec.pop("$defs", {}))
+            components["StudySpec"] = spec
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

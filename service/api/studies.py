@@ -112,7 +112,7 @@ def _detail(session: SessionDep, study: Study) -> StudyDetail:
             "required": True,
             "description": "the study spec (see service/spec.py), as JSON or YAML",
             "content": {
-                "application/json": {"schema": StudySpec.model_json_schema()},
+                "application/json": {"schema": {"$ref": "#/components/schemas/StudySpec"}},
                 "application/yaml": {"schema": {"type": "string"}},
             },
         }

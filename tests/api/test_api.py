@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 from typing import Any
 
 import httpx
@@ -349,7 +350,12 @@ def test_metrics_health_and_openapi(
     )
     assert float(depth.split()[-1]) >= 10
     assert client.health() == {"status": "ok", "database": "sqlite"}
-    paths = httpx.get(server["url"] + "/openapi.json", timeout=60).json()["paths"]
+    document = httpx.get(server["url"] + "/openapi.json", timeout=60).json()
+    paths = document["paths"]
+    # Every reference resolves (the study spec's parts included).
+    refs = set(re.findall(r"#/components/schemas/(\w+)", json.dumps(document)))
+    assert refs <= set(document["components"]["schemas"])
+    assert {"StudySpec", "FidelitySpec", "ErrorBody", "ResultRequest"} <= refs
     expected = {
         "/studies",
         "/studies/{study_id}",
