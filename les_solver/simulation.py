@@ -126,7 +126,7 @@ class Simulation:
             return UniformTarget(self.grid, inflow.speed)
         from les_solver.precursor import ensure_precursor
 
-        record = ensure_precursor(self.config)
+        record = ensure_precursor(self.config, device=self.grid.device, dtype=self.grid.dtype)
         self.precursor_initial = record.initial_field(self.grid)
         return PlaneSequence(record.times, record.planes, self.grid)
 
@@ -186,13 +186,17 @@ class Simulation:
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Momentum tendencies (transforms, not yet dealiased) from the velocity at time t.
 
-        The nine physical-space terms (six momentum fluxes, three body forces) are written into
-        one z-outer buffer and transformed together; fluxes and stresses are accumulated in
-        place to keep the number of passes over memory low.
+        The physical-space terms (six momentum fluxes and, unless they are uniform in x and y,
+        three body forces) are written into one z-outer buffer and transformed together;
+        fluxes and stresses are accumulated in place to keep the passes over memory few.
         """
         sp, dz = self.spectral, self.grid.dz
-        physical = sp.empty(9, u.shape, spectral=False)
-        f_uu, f_uv, f_vv, f_uw, f_vw, f_ww, f_x, f_y, f_z = physical.unbind(0)
+        fx, fy, fz = self._forcing(u, v, w, t)
+        # forces uniform in x and y (the pressure gradient alone, as in a precursor) only
+        # touch the mean mode: add them there instead of transforming them
+        uniform = all(f.shape[-3] == 1 and f.shape[-2] == 1 for f in (fx, fy, fz))
+        physical = sp.empty(6 if uniform else 9, u.shape, spectral=False)
+        f_uu, f_uv, f_vv, f_uw, f_vw, f_ww = physical[:6].unbind(0)
         torch.mul(u, u, out=f_uu)
         torch.mul(u, v, out=f_uv)
         torch.mul(v, v, out=f_vv)
@@ -211,14 +215,27 @@ class Simulation:
             f_vw.addcmul_(nu_f, s23, value=-2.0)
         # the wall face carries the wall model's stress (w = 0 there: no advective flux)
         f_uw[..., 0], f_vw[..., 0] = self.wall(u[..., 0], v[..., 0])
-        fx, fy, fz = self._forcing(u, v, w, t)
-        f_x.copy_(fx)
-        f_y.copy_(fy)
-        f_z.copy_(fz)
-        uu, uv, vv, uw, vw, ww, n_u, n_v, n_w = sp.forward(physical).unbind(0)
-        n_u.sub_(ddz_f2c(uw, dz)).addcmul_(sp.ikx, uu, value=-1).addcmul_(sp.iky, uv, value=-1)
-        n_v.sub_(ddz_f2c(vw, dz)).addcmul_(sp.ikx, uv, value=-1).addcmul_(sp.iky, vv, value=-1)
-        n_w.sub_(ddz_c2f(ww, dz)).addcmul_(sp.ikx, uw, value=-1).addcmul_(sp.iky, vw, value=-1)
+        if not uniform:
+            for target, force in zip(physical[6:].unbind(0), (fx, fy, fz), strict=True):
+                target.copy_(force)
+        hats = sp.forward(physical).unbind(0)
+        uu, uv, vv, uw, vw, ww = hats[:6]
+        if uniform:
+            n_u, n_v, n_w = ddz_f2c(uw, dz).neg_(), ddz_f2c(vw, dz).neg_(), ddz_c2f(ww, dz).neg_()
+            modes = self.grid.nx * self.grid.ny  # the unnormalised transform of a constant
+            for n, force in zip((n_u, n_v, n_w), (fx, fy, fz), strict=True):
+                n[..., 0, 0, :] += modes * force[..., 0, 0, :]
+            n_u.addcmul_(sp.ikx, uu, value=-1).addcmul_(sp.iky, uv, value=-1)
+            n_v.addcmul_(sp.ikx, uv, value=-1).addcmul_(sp.iky, vv, value=-1)
+            n_w.addcmul_(sp.ikx, uw, value=-1).addcmul_(sp.iky, vw, value=-1)
+        else:
+            n_u, n_v, n_w = hats[6:]
+            n_u.sub_(ddz_f2c(uw, dz)).addcmul_(sp.ikx, uu, value=-1)
+            n_u.addcmul_(sp.iky, uv, value=-1)
+            n_v.sub_(ddz_f2c(vw, dz)).addcmul_(sp.ikx, uv, value=-1)
+            n_v.addcmul_(sp.iky, vv, value=-1)
+            n_w.sub_(ddz_c2f(ww, dz)).addcmul_(sp.ikx, uw, value=-1)
+            n_w.addcmul_(sp.iky, vw, value=-1)
         n_w[..., 0] = 0.0  # w stays zero at the wall
         return n_u, n_v, n_w
 

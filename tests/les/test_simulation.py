@@ -167,3 +167,31 @@ def test_restart_restores_stateful_forcings_bitwise(tmp_path):
     assert torch.equal(restarted_discs.power, reference_discs.power)
     with pytest.raises(ValueError, match="same forcings"):
         Simulation.restart(path)
+
+
+@pytest.mark.unit
+def test_uniform_and_full_shaped_forcings_give_the_same_flow():
+    """Forces uniform in x, y are added to the mean mode without transforms: same result."""
+    case = abl_case()
+
+    class Profile:
+        def __init__(self, full: bool):
+            self.full = full
+
+        def __call__(self, state, t):
+            g = state.grid
+            fx = 1e-3 * torch.cos(g.zc / g.lz).view(1, 1, 1, -1)
+            fy = 2e-4 * torch.ones(1, 1, 1, 1, dtype=g.dtype)
+            fz = torch.zeros(1, 1, 1, 1, dtype=g.dtype)
+            if self.full:
+                shape = state.u.shape
+                fx, fy, fz = fx.expand(shape), fy.expand(shape), fz.expand(shape)
+            return fx, fy, fz
+
+    runs = [Simulation(case, [Profile(full)]) for full in (False, True)]
+    for sim in runs:
+        for _ in range(3):
+            sim.step()
+    a, b = (sim.state for sim in runs)
+    assert torch.allclose(a.u, b.u, rtol=0, atol=1e-11)
+    assert torch.allclose(a.v, b.v, rtol=0, atol=1e-11)
