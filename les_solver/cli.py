@@ -7,7 +7,8 @@
 ``run`` validates the case, spins the flow up for ``time.spinup`` seconds, then averages over
 ``time.average`` seconds, reporting progress on stderr, and writes into DIR:
 
-* ``power_timeseries.csv``: time, power [W], thrust [N] and u_d [m/s] of every turbine;
+* ``power_timeseries.csv``: time, power [W], thrust [N] and u_d [m/s] of every turbine, every
+  ``output.sample_every`` steps (the values of the step's last Runge-Kutta stage);
 * ``hub_slice.npz``: the mean velocity on the plane at the (mean) hub height, its coordinates;
 * ``result.json`` (last, atomically): per turbine mean power [W], thrust [N], u_d [m/s] and
   yaw [deg], and the run's wall_time [s], core_seconds, cells, steps, dt [s], version and
@@ -184,6 +185,10 @@ def run_case(
         if config.turbines
         else None
     )
+    if config.inflow.kind == "precursor":  # compute a missing precursor on this device/dtype
+        from les_solver.precursor import ensure_precursor
+
+        ensure_precursor(config, device=device, dtype=dtype)
     sim = Simulation(config, [discs] if discs else [], device=device, dtype=dtype, batch=batch)
     spinup, average = config.time.spinup, config.time.average
     t_end = spinup + average
