@@ -239,10 +239,11 @@ MF_RUNS = {
 def mf(args) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for layout in args.layouts:
-        runs = {
-            name: _run(_spec(case, **changes), args.verbose, args.max_iterations)
-            for name, (case, changes) in MF_RUNS[layout].items()
-        }
+        runs = {}
+        for name, (case, changes) in MF_RUNS[layout].items():
+            if name != "sf" and args.gamma is not None:
+                changes = {**changes, "optimizer__gamma": [args.gamma]}
+            runs[name] = _run(_spec(case, **changes), args.verbose, args.max_iterations)
         target = 0.99 * runs["sf"]["gain_percent"] / 100.0
         table = {}
         for name, s in runs.items():
@@ -287,6 +288,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sub.choices["two-turbines"].add_argument("--betas", type=float, nargs="+", default=[1, 4, 16])
     sub.choices["row"].add_argument("--max-evaluations", type=int, default=300)
     sub.choices["mf"].add_argument("--layouts", nargs="+", choices=["two", "row"], default=["two"])
+    sub.choices["mf"].add_argument(
+        "--gamma", type=float, default=None, help="override the MF cases' gamma_LF (paper: 8)"
+    )
     args = parser.parse_args(argv)
     limit_threads(1)
     results = args.fn(args)
