@@ -174,7 +174,11 @@ class NARGP:
         warm_levels = list((warm_start or {}).get("levels", []))
         self._cores, self._stds = [], []
         for m, (x, y) in enumerate(zip(xs, ys, strict=True)):
-            std = Standardizer(y)
+            # Levels above 0 keep the statistics of the level below: the feature f_{m-1} and
+            # the target y_m then share units (g is near the identity when fidelities agree)
+            # and the prior mean is not set by a handful of high-fidelity points. Measured on
+            # the benchmarks (bench/nargp_accuracy.py), e.g. Park 4-D seed 1: 0.37 -> 0.10.
+            std = Standardizer(y) if m == 0 else self._stds[m - 1]
             noise = self._noise_of(m, n_levels)
             floor, learn = noise_floor(noise, std.std)
             if self.nugget and noise is None and m == n_levels - 1 and m > 0:
