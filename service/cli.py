@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from service.client import MfboClient, MfboError, default_url
 
@@ -29,8 +29,9 @@ DEMO_DIR = Path("var/demo")
 
 
 # -- helpers ----------------------------------------------------------------------------------
-def _print_summary(study: dict[str, Any], out=sys.stdout) -> None:
+def _print_summary(study: dict[str, Any], out: TextIO | None = None) -> None:
     """Print a study's headline numbers: status, best yaw, efficiency, gain, evaluation counts."""
+    out = out or sys.stdout
     best = study.get("best") or {}
     print(f"study {study['id']} ({study.get('name', '')}): {study['status']}", file=out)
     if study.get("stop_reason"):

@@ -3,12 +3,16 @@
 
 from __future__ import annotations
 
+import re
 import time
+from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from sqlalchemy import create_engine, text
 
+from service.cli import main
 from service.client import MfboClient
 from service.runner import run_local
 
@@ -36,17 +40,37 @@ def assert_same_trajectory(
     assert counts == local["evaluations"]
 
 
-def test_same_trajectory_as_run_local(client: MfboClient, tiny_spec) -> None:
+def test_same_trajectory_as_run_local(
+    client: MfboClient,
+    pg_redis_stack: dict[str, str],
+    tiny_spec,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # Through the CLI, as a user would: submit --wait, then status and export.
     spec = tiny_spec(seed=3)
-    created = client.submit(spec)
-    assert created["status"] == "running"
-    study = client.wait(created["id"], poll_s=0.3, timeout_s=WAIT_S)
-    assert study["status"] == "completed", study
-    evaluations = client.evaluations(study["id"])
+    spec_file = tmp_path / "tiny.yaml"
+    spec_file.write_text(yaml.safe_dump(spec))
+    url = ["--url", pg_redis_stack["url"]]
+    assert main(["submit", str(spec_file), "--wait", "--timeout", str(WAIT_S), *url]) == 0
+    out = capsys.readouterr().out
+    study_id = int(re.search(r"submitted study (\d+)", out).group(1))
+    assert f"study {study_id} (tiny-mf): completed" in out
+    study = client.get(study_id)
+    assert f"gain: {study['gain_percent']:+.3f} %" in out
+    evaluations = client.evaluations(study_id)
     assert_same_trajectory(evaluations, run_local(spec), study)
     # Incremental polling returns exactly the tail.
-    tail = client.evaluations(study["id"], after=evaluations[3]["id"])
+    tail = client.evaluations(study_id, after=evaluations[3]["id"])
     assert [e["id"] for e in tail] == [e["id"] for e in evaluations[4:]]
+
+    assert main(["status", *url]) == 0
+    assert re.search(rf"^\s*{study_id}\s+completed\s+tiny-mf", capsys.readouterr().out, re.M)
+    export = tmp_path / "tiny.csv"
+    assert main(["export", str(study_id), "--format", "csv", "-o", str(export), *url]) == 0
+    rows = export.read_text().splitlines()
+    assert len(rows) == 1 + len(evaluations)
+    assert rows[0].startswith("id,fidelity,fidelity_index,source,status,farm_power")
 
 
 def test_three_studies_at_once_each_consistent(

@@ -1,0 +1,76 @@
+"""``mfbo up`` starts the server and a worker per queue, and a signal stops every one."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from service.cli import free_port
+from service.client import MfboClient, MfboError
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _descendants(pid: int) -> set[int]:
+    """Live descendants of ``pid`` (from /proc)."""
+    parent = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if fields[0] != "Z":
+                parent[int(entry.name)] = int(fields[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier} - found
+        found |= frontier
+    return found
+
+
+def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
+    port = free_port("127.0.0.1")
+    env = {
+        **os.environ,
+        "MFBO_DATABASE_URL": f"sqlite:///{tmp_path / 'mfbo.sqlite3'}",
+        "MFBO_BROKER_URL": f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}",
+        "MFBO_BEAT_SCHEDULE_PATH": str(tmp_path / "celerybeat-schedule"),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service", "up", "--port", str(port)],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        with MfboClient(f"http://127.0.0.1:{port}", timeout=5) as client:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    assert client.health()["database"] == "sqlite"
+                    break
+                except MfboError:
+                    assert proc.poll() is None, proc.stdout.read()
+                    assert time.monotonic() < deadline, "mfbo up did not serve in 120 s"
+                    time.sleep(0.3)
+        children = _descendants(proc.pid)
+        # the server and three workers, each with its pool process(es)
+        assert len(children) >= 4, children
+        proc.send_signal(signal.SIGINT)  # what Ctrl-C sends (SIGTERM is handled the same)
+        assert proc.wait(timeout=60) == 0
+        time.sleep(0.5)
+        assert not (children & _descendants(1) - {proc.pid}), "children outlived mfbo up"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
