@@ -30,6 +30,8 @@ class Settings(BaseSettings):
     Attributes:
         database_url: SQLAlchemy URL of the database (the source of truth).
         broker_url: Celery broker URL (the broker only wakes workers).
+        broker_key_prefix: Redis only: a prefix of every broker key, so that several
+            deployments (or test runs) can share one Redis database without sharing queues.
         lease_s: lease of a claimed FLORIS/external evaluation [s]; a row whose lease
             expires is taken over or re-queued.
         les_lease_s: lease of a launched LES run [s]; renewed by every harvest pass.
@@ -58,6 +60,7 @@ class Settings(BaseSettings):
         default="sqla+sqlite:///var/broker.sqlite3",
         validation_alias=AliasChoices("MFBO_BROKER_URL", "BROKER_URL", "broker_url"),
     )
+    broker_key_prefix: str = Field(default="", max_length=100, pattern=r"^[A-Za-z0-9_.:-]*$")
     lease_s: float = Field(default=120.0, gt=0, le=7 * 24 * 3600)
     les_lease_s: float = Field(default=900.0, gt=0, le=7 * 24 * 3600)
     heartbeat_s: float = Field(default=30.0, gt=0)

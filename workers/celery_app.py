@@ -22,9 +22,10 @@ from workers.queues import TASK_ROUTES, Queue, Task
 TASK_MODULES = ["workers.floris.tasks", "workers.les.tasks", "workers.scheduler.tasks"]
 
 
-def _broker_conf(broker_url: str) -> dict[str, Any]:
+def _broker_conf(broker_url: str, key_prefix: str = "") -> dict[str, Any]:
     if not broker_url.startswith("sqla+"):
-        return {"broker_url": broker_url}
+        options = {"global_keyprefix": key_prefix} if key_prefix else {}
+        return {"broker_url": broker_url, "broker_transport_options": options}
     url = broker_url.removeprefix("sqla+")
     options: dict[str, Any] = {}
     parsed = make_url(url)
@@ -49,7 +50,7 @@ def create_celery_app(settings: Settings | None = None) -> Celery:
     settings = settings or get_settings()
     app = Celery("mfbo", include=TASK_MODULES)
     app.conf.update(
-        **_broker_conf(settings.broker_url),
+        **_broker_conf(settings.broker_url, settings.broker_key_prefix),
         task_routes=TASK_ROUTES,
         task_default_queue=Queue.SCHEDULER.value,
         task_acks_late=True,

@@ -122,9 +122,9 @@ def start_worker(tmp_path: Path) -> Iterator[Callable[..., Worker]]:
         worker.stop()
 
 
-def sender_app(broker_url: str):
+def sender_app(broker_url: str, key_prefix: str = ""):
     """A Celery app of the test process that sends to ``broker_url``."""
-    return create_celery_app(Settings(broker_url=broker_url))
+    return create_celery_app(Settings(broker_url=broker_url, broker_key_prefix=key_prefix))
 
 
 def purge(app: Any) -> int:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import uuid
+
 import pytest
+import redis
 from sqlalchemy import select
 
 from service import scheduler
@@ -11,17 +14,23 @@ from workers.dispatch import send_evaluations
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-REDIS_DB = 13  # a database of its own, so other tests' messages never reach this worker
+
+def _delete_keys(redis_url: str, prefix: str) -> None:
+    client = redis.Redis.from_url(redis_url)
+    for key in client.scan_iter(f"{prefix}*"):
+        client.delete(key)
+    client.close()
 
 
 def test_study_completes_with_the_in_process_trajectory(
-    kit, pg_schema_url, redis_url, start_worker, local_run
+    request, kit, pg_schema_url, redis_url, start_worker, local_run
 ):
-    broker = f"{redis_url.rsplit('/', 1)[0]}/{REDIS_DB}"
+    # queues of its own (key prefix), so that no other test's worker takes these messages
+    prefix = f"test-{uuid.uuid4().hex[:8]}:"
+    request.addfinalizer(lambda: _delete_keys(redis_url, prefix))
     sessions = kit.migrated(pg_schema_url)
-    app = kit.app(broker)
-    kit.purge(app)
-    worker = start_worker(pg_schema_url, broker, "floris,scheduler")
+    app = kit.app(redis_url, prefix)
+    worker = start_worker(pg_schema_url, redis_url, "floris,scheduler", broker_key_prefix=prefix)
     with sessions.begin() as session:
         study = scheduler.create_study(session, kit.tiny_spec())
         ids = scheduler.start_study(session, study)
