@@ -37,6 +37,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
+    app.state.read_sessionmaker = get_sessionmaker(settings.database_url, read_only=True)
     app.include_router(api_router)
     install_error_handlers(app)
 

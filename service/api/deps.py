@@ -46,6 +46,17 @@ def get_db(request: Request) -> Iterator[Session]:
             logger.exception("after-commit action %r failed; reconcile will retry it", action)
 
 
+def get_read_db(request: Request) -> Iterator[Session]:
+    """A session for a request that only reads: on SQLite it neither waits for nor blocks
+    writers (``BEGIN DEFERRED`` in WAL mode); it is rolled back, never committed."""
+    session: Session = request.app.state.read_sessionmaker()
+    try:
+        yield session
+    finally:
+        session.rollback()
+        session.close()
+
+
 def get_settings_dep(request: Request) -> Settings:
     """The settings the app was created with."""
     return request.app.state.settings
@@ -54,4 +65,5 @@ def get_settings_dep(request: Request) -> Settings:
 # ``scope="function"``: the commit happens before the response is sent, so an answer of 2xx
 # always means the rows are stored.
 SessionDep = Annotated[Session, Depends(get_db, scope="function")]
+ReadSessionDep = Annotated[Session, Depends(get_read_db, scope="function")]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]

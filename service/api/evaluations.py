@@ -11,14 +11,15 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Response
+from sqlalchemy.orm import Session
 
 from service import evaluations
-from service.api.deps import SessionDep, SettingsDep, after_commit
+from service.api.deps import ReadSessionDep, SessionDep, SettingsDep, after_commit
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
-from service.api.studies import get_study
+from service.api.studies import StudyDep
 from service.api.views import evaluation_out
-from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
+from service.models import Evaluation, EvaluationStatus, StudyStatus
 from service.schemas import (
     ClaimRequest,
     ErrorBody,
@@ -37,8 +38,7 @@ _ERRORS = {
 }
 
 
-def get_evaluation(session: SessionDep, evaluation_id: int) -> Evaluation:
-    """The evaluation with this id, or a 404 naming it."""
+def _find_evaluation(session: Session, evaluation_id: int) -> Evaluation:
     evaluation = session.get(Evaluation, evaluation_id)
     if evaluation is None:
         raise NotFound(
@@ -47,11 +47,23 @@ def get_evaluation(session: SessionDep, evaluation_id: int) -> Evaluation:
     return evaluation
 
 
+def get_evaluation(session: SessionDep, evaluation_id: int) -> Evaluation:
+    """The evaluation with this id (read-write session), or a 404 naming it."""
+    return _find_evaluation(session, evaluation_id)
+
+
+def read_only_evaluation(session: ReadSessionDep, evaluation_id: int) -> Evaluation:
+    """The evaluation with this id (read-only session), or a 404 naming it."""
+    return _find_evaluation(session, evaluation_id)
+
+
 EvaluationDep = Annotated[Evaluation, Depends(get_evaluation)]
 
 
 @router.get("/evaluations/{evaluation_id}", response_model=EvaluationOut, responses=_ERRORS)
-def read_evaluation(evaluation: EvaluationDep) -> EvaluationOut:
+def read_evaluation(
+    evaluation: Annotated[Evaluation, Depends(read_only_evaluation)],
+) -> EvaluationOut:
     """One evaluation: yaw, status, lease, powers, cost, error."""
     return evaluation_out(evaluation, evaluation.study)
 
@@ -64,7 +76,7 @@ def read_evaluation(evaluation: EvaluationDep) -> EvaluationOut:
 )
 def claim_evaluation(
     body: ClaimRequest,
-    study: Annotated[Study, Depends(get_study)],
+    study: StudyDep,
     session: SessionDep,
 ) -> EvaluationOut | Response:
     """Lease the oldest queued evaluation of one fidelity (204 when none is queued now)."""

@@ -6,8 +6,9 @@ from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
 from sqlalchemy import func, select, text
 from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session
 
-from service.api.deps import SessionDep
+from service.api.deps import ReadSessionDep
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 
 router = APIRouter(tags=["operations"])
@@ -20,7 +21,7 @@ def healthz(request: Request) -> Response:
     """200 when the database answers (503 otherwise), with the backend in use."""
     backend = request.app.state.settings.database_url.split(":", 1)[0].split("+", 1)[0]
     try:
-        with request.app.state.sessionmaker() as session:
+        with request.app.state.read_sessionmaker() as session:
             session.execute(text("SELECT 1"))
     except SQLAlchemyError as exc:
         return JSONResponse(
@@ -38,7 +39,7 @@ def _labels(**labels: str) -> str:
     return "{" + inner + "}"
 
 
-def render_metrics(session: SessionDep) -> str:
+def render_metrics(session: Session) -> str:
     """The Prometheus text exposition (format 0.0.4) of studies, evaluations and queues."""
     lines: list[str] = []
 
@@ -106,6 +107,6 @@ def render_metrics(session: SessionDep) -> str:
 
 
 @router.get("/metrics", response_class=PlainTextResponse)
-def metrics(session: SessionDep) -> PlainTextResponse:
+def metrics(session: ReadSessionDep) -> PlainTextResponse:
     """Prometheus metrics: studies by status, evaluations by fidelity/status, queue depth."""
     return PlainTextResponse(render_metrics(session), media_type=PROMETHEUS_CONTENT_TYPE)

@@ -8,10 +8,11 @@ from typing import Annotated, Literal
 import yaml
 from fastapi import APIRouter, Depends, Query, Request, Response
 from sqlalchemy import func, select
+from sqlalchemy.orm import Session
 
 from service import scheduler
-from service.api.deps import SessionDep, SettingsDep, after_commit
-from service.api.enqueue import enqueue_evaluations
+from service.api.deps import ReadSessionDep, SessionDep, SettingsDep, after_commit
+from service.api.enqueue import enqueue_advance, enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
 from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
 from service.models import Evaluation, Study, StudyStatus
@@ -80,15 +81,28 @@ def _spec_from_data(data: object) -> StudySpec:
 SpecBody = Annotated[StudySpec, Depends(read_spec)]
 
 
-def get_study(session: SessionDep, study_id: int) -> Study:
-    """The study with this id, or a 404 naming it."""
+def _find_study(session: Session, study_id: int) -> Study:
     study = session.get(Study, study_id)
     if study is None:
         raise NotFound(f"study {study_id} does not exist", [("study_id", "unknown study")])
     return study
 
 
-def _evaluations(session: SessionDep, study_id: int, after: int = 0) -> list[Evaluation]:
+def get_study(session: SessionDep, study_id: int) -> Study:
+    """The study with this id (in the request's read-write session), or a 404 naming it."""
+    return _find_study(session, study_id)
+
+
+def read_only_study(session: ReadSessionDep, study_id: int) -> Study:
+    """The study with this id (in the request's read-only session), or a 404 naming it."""
+    return _find_study(session, study_id)
+
+
+StudyDep = Annotated[Study, Depends(get_study)]
+ReadStudyDep = Annotated[Study, Depends(read_only_study)]
+
+
+def _evaluations(session: Session, study_id: int, after: int = 0) -> list[Evaluation]:
     return list(
         session.scalars(
             select(Evaluation)
@@ -98,7 +112,7 @@ def _evaluations(session: SessionDep, study_id: int, after: int = 0) -> list[Eva
     )
 
 
-def _detail(session: SessionDep, study: Study) -> StudyDetail:
+def _detail(session: Session, study: Study) -> StudyDetail:
     return study_detail(study, _evaluations(session, study.id))
 
 
@@ -133,7 +147,7 @@ def create_study(
 
 @router.get("", response_model=list[StudySummary])
 def list_studies(
-    session: SessionDep,
+    session: ReadSessionDep,
     status: StudyStatus | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
@@ -157,37 +171,36 @@ def list_studies(
 
 
 @router.get("/{study_id}", response_model=StudyDetail, responses=_ERRORS)
-def read_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+def read_study(study: ReadStudyDep, session: ReadSessionDep) -> StudyDetail:
     """Status, best yaw and efficiency, gain, counts and cost per fidelity, convergence."""
     return _detail(session, study)
 
 
 @router.post("/{study_id}/pause", response_model=StudyDetail, responses=_ERRORS)
-def pause_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+def pause_study(study: StudyDep, session: SessionDep) -> StudyDetail:
     """Pause: evaluations in flight finish and are kept; nothing new is claimed or proposed."""
     scheduler.pause_study(session, study.id)
     return _detail(session, study)
 
 
 @router.post("/{study_id}/resume", response_model=StudyDetail, responses=_ERRORS)
-def resume_study(
-    study: Annotated[Study, Depends(get_study)], session: SessionDep, settings: SettingsDep
-) -> StudyDetail:
+def resume_study(study: StudyDep, session: SessionDep, settings: SettingsDep) -> StudyDetail:
     """Resume a paused study where it stopped: its queued evaluations are sent again."""
-    ids = scheduler.resume_study(session, study.id)
+    ids, study_id = scheduler.resume_study(session, study.id), study.id
     after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
+    after_commit(session, lambda: enqueue_advance(study_id))
     return _detail(session, study)
 
 
 @router.post("/{study_id}/cancel", response_model=StudyDetail, responses=_ERRORS)
-def cancel_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> StudyDetail:
+def cancel_study(study: StudyDep, session: SessionDep) -> StudyDetail:
     """Cancel for good: queued evaluations are dropped, results in flight are still kept."""
     scheduler.cancel_study(session, study.id)
     return _detail(session, study)
 
 
 @router.delete("/{study_id}", status_code=204, responses=_ERRORS)
-def delete_study(study: Annotated[Study, Depends(get_study)], session: SessionDep) -> Response:
+def delete_study(study: StudyDep, session: SessionDep) -> Response:
     """Delete a study with its evaluations and snapshots (a running one must be paused or
     cancelled first, so that no worker is still computing for it)."""
     if study.status == StudyStatus.RUNNING:
@@ -201,8 +214,8 @@ def delete_study(study: Annotated[Study, Depends(get_study)], session: SessionDe
 
 @router.get("/{study_id}/evaluations", response_model=list[EvaluationOut], responses=_ERRORS)
 def list_evaluations(
-    study: Annotated[Study, Depends(get_study)],
-    session: SessionDep,
+    study: ReadStudyDep,
+    session: ReadSessionDep,
     after: Annotated[int, Query(ge=0, description="only evaluations with a larger id")] = 0,
 ) -> list[EvaluationOut]:
     """The study's evaluations with an id above ``after``, in id order (incremental polling)."""
@@ -211,8 +224,8 @@ def list_evaluations(
 
 @router.get("/{study_id}/export", responses={**_ERRORS, 200: {"content": {"text/csv": {}}}})
 def export_study(
-    study: Annotated[Study, Depends(get_study)],
-    session: SessionDep,
+    study: ReadStudyDep,
+    session: ReadSessionDep,
     format: Literal["csv", "json"] = "json",
 ) -> Response:
     """Every evaluation of the study, as CSV (one row each) or JSON (with the summary)."""
