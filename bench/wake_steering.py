@@ -241,8 +241,12 @@ def mf(args) -> dict[str, Any]:
     for layout in args.layouts:
         runs = {}
         for name, (case, changes) in MF_RUNS[layout].items():
+            if name != "sf" and name not in args.runs:
+                continue
             if name != "sf" and args.gamma is not None:
                 changes = {**changes, "optimizer__gamma": [args.gamma]}
+            if name != "sf" and args.tolerance is not None:
+                changes = {**changes, "optimizer__tolerance_deg": args.tolerance}
             runs[name] = _run(_spec(case, **changes), args.verbose, args.max_iterations)
         target = 0.99 * runs["sf"]["gain_percent"] / 100.0
         table = {}
@@ -290,6 +294,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sub.choices["mf"].add_argument("--layouts", nargs="+", choices=["two", "row"], default=["two"])
     sub.choices["mf"].add_argument(
         "--gamma", type=float, default=None, help="override the MF cases' gamma_LF (paper: 8)"
+    )
+    sub.choices["mf"].add_argument(
+        "--tolerance", type=float, default=None, help="override the MF cases' lambda [deg]"
+    )
+    sub.choices["mf"].add_argument(
+        "--runs",
+        nargs="+",
+        choices=["gauss->gch", "jensen->gch"],
+        default=["gauss->gch", "jensen->gch"],
+        help="MF runs to compare with single-fidelity GCH (always run)",
     )
     args = parser.parse_args(argv)
     limit_threads(1)
