@@ -8,7 +8,8 @@ Reported per benchmark (medians over seeds):
 * relative L2 error ``||mu - f_h|| / ||f_h||`` on the test points of
   ours (``service.engine.nargp.NARGP``), Emukit's ``NonLinearMultiFidelityModel`` (GPy, RBF ARD
   kernels, its defaults: 5 restarts, 100 quasi-MC samples) and a high-fidelity-only GP (ours);
-* fit + predict(1000) wall time of ours and Emukit's, and the speed-up.
+* fit + predict(1000) wall and CPU time of ours and Emukit's, and the speed-ups; both run with
+  BLAS limited to one thread (on a shared 2-core machine the CPU time is the steadier figure).
 
 Emukit is given inputs scaled to the unit cube and outputs standardised (ours does this itself),
 so that neither model is handicapped by the raw scales. Benchmarks and data sizes:
@@ -26,6 +27,7 @@ Run: ``.venv/bin/python bench/nargp_accuracy.py [--seeds 0 1 2] [--only currin] 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -33,7 +35,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # both models single-threaded, set before numpy loads
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -42,6 +47,7 @@ from _common import add_json_arg, format_row, limit_threads, report  # noqa: E40
 
 limit_threads(1)
 
+from service.engine._threads import single_threaded_blas  # noqa: E402
 from service.engine.design import latin_hypercube, maximin_subset  # noqa: E402
 from service.engine.gp import GP  # noqa: E402
 from service.engine.nargp import NARGP  # noqa: E402
@@ -158,11 +164,17 @@ def rel_l2(pred: Array, truth: Array) -> float:
     return float(np.linalg.norm(pred - truth) / np.linalg.norm(truth))
 
 
-def run_ours(bench: Benchmark, xs, ys, x_test, seed: int) -> tuple[Array, float]:
-    start = time.perf_counter()
+def timed(fn: Callable[[], Array]) -> tuple[Array, float, float]:
+    """``fn()`` with its wall and CPU time [s], BLAS limited to one thread for either model."""
+    with single_threaded_blas():
+        start, cpu = time.perf_counter(), time.process_time()
+        out = fn()
+        return out, time.perf_counter() - start, time.process_time() - cpu
+
+
+def run_ours(bench: Benchmark, xs, ys, x_test, seed: int) -> Array:
     model = NARGP(seed=seed, kernel="rbf", bounds=(bench.lower, bench.upper)).fit(xs, ys)
-    mean, _ = model.predict(x_test)
-    return mean, time.perf_counter() - start
+    return model.predict(x_test)[0]
 
 
 def run_hf_gp(bench: Benchmark, xs, ys, x_test, seed: int) -> Array:
@@ -170,7 +182,7 @@ def run_hf_gp(bench: Benchmark, xs, ys, x_test, seed: int) -> Array:
     return gp.predict(x_test)[0]
 
 
-def run_emukit(bench: Benchmark, xs, ys, x_test, seed: int) -> tuple[Array, float]:
+def run_emukit(bench: Benchmark, xs, ys, x_test, seed: int) -> Array:
     import GPy
     from emukit.multi_fidelity.convert_lists_to_array import convert_xy_lists_to_arrays
     from emukit.multi_fidelity.models.non_linear_multi_fidelity_model import (
@@ -181,7 +193,6 @@ def run_emukit(bench: Benchmark, xs, ys, x_test, seed: int) -> tuple[Array, floa
     np.random.seed(seed)  # Emukit draws its quasi-MC numbers and restarts from numpy's global RNG
     lo, hi = np.asarray(bench.lower), np.asarray(bench.upper)
     y_mean, y_std = float(np.mean(ys[0])), float(np.std(ys[0]))
-    start = time.perf_counter()
     x_arr, y_arr = convert_xy_lists_to_arrays(
         [(x - lo) / (hi - lo) for x in xs], [((y - y_mean) / y_std)[:, None] for y in ys]
     )
@@ -190,8 +201,7 @@ def run_emukit(bench: Benchmark, xs, ys, x_test, seed: int) -> tuple[Array, floa
     model.optimize()
     x_query = np.concatenate([(x_test - lo) / (hi - lo), np.ones((x_test.shape[0], 1))], axis=1)
     mean, _ = model.predict(x_query)
-    elapsed = time.perf_counter() - start
-    return mean[:, 0] * y_std + y_mean, elapsed
+    return mean[:, 0] * y_std + y_mean
 
 
 def emukit_status() -> str | None:
@@ -223,14 +233,18 @@ def main() -> None:
         }
         for seed in args.seeds:
             xs, ys, x_test, y_test = make_data(bench, seed)
-            mean, t_ours = run_ours(bench, xs, ys, x_test, seed)
+            mean, t_ours, cpu_ours = timed(lambda: run_ours(bench, xs, ys, x_test, seed))  # noqa: B023
             rows["ours"].append(rel_l2(mean, y_test))
             rows["t_ours"].append(t_ours)
+            rows["cpu_ours"].append(cpu_ours)
             rows["hf_gp"].append(rel_l2(run_hf_gp(bench, xs, ys, x_test, seed), y_test))
             if not emukit_error:
-                mean_e, t_emukit = run_emukit(bench, xs, ys, x_test, seed)
+                mean_e, t_emukit, cpu_emukit = timed(
+                    lambda: run_emukit(bench, xs, ys, x_test, seed)  # noqa: B023
+                )
                 rows["emukit"].append(rel_l2(mean_e, y_test))
                 rows["t_emukit"].append(t_emukit)
+                rows["cpu_emukit"].append(cpu_emukit)
             print(
                 f"  {name} seed {seed}: ours {rows['ours'][-1]:.4g} ({t_ours:.2f} s)"
                 + (

@@ -173,6 +173,8 @@ class GPCore:
         learn_noise: Learn the noise above the floor; otherwise it is fixed at the floor.
         default_init: Raw-parameter values of the default starting point (name -> value);
             parameters not listed keep the kernel's initial values.
+        log_normal_priors: ``(parameter, mean, std)`` triples: a normal prior on the log of a
+            hyperparameter (its raw value), which turns the fit into a MAP estimate for it.
     """
 
     def __init__(
@@ -181,6 +183,7 @@ class GPCore:
         noise_floor: float = JITTER,
         learn_noise: bool = False,
         default_init: Mapping[str, float] | None = None,
+        log_normal_priors: Sequence[tuple[torch.nn.Parameter, float, float]] = (),
     ) -> None:
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(
@@ -203,6 +206,7 @@ class GPCore:
                 if default_init and name in default_init:
                     param.fill_(default_init[name])
         self._default = self._vector()
+        self._priors = [(param, float(mu), float(sd)) for param, mu, sd in log_normal_priors]
         self._k, self._diag = compile_kernel(self.model.covar_module)
         noise_covar = likelihood.noise_covar
         self._noise = lambda: noise_covar.raw_noise_constraint.transform(noise_covar.raw_noise)
@@ -294,12 +298,19 @@ class GPCore:
             + 0.5 * n * math.log(2 * math.pi)
         )
 
+    def loss(self) -> torch.Tensor:
+        """What the fit minimises: the negative log marginal likelihood plus the priors."""
+        out = self.negative_mll()
+        for param, mu, sd in self._priors:
+            out = out + 0.5 * (((param - mu) / sd) ** 2).sum()
+        return out
+
     def _objective(self, vec: np.ndarray) -> tuple[float, np.ndarray]:
         self._set_vector(vec)
         for p in self._params:
             p.grad = None
         try:
-            loss = self.negative_mll()
+            loss = self.loss()
         except torch.linalg.LinAlgError:
             return 1e25, np.zeros_like(vec)
         loss.backward()
@@ -345,7 +356,7 @@ class GPCore:
         if warm_start is not None and self.load_state(warm_start):
             if not optimize:
                 self.condition(self.z, self.t)
-                return float(self.negative_mll().detach())
+                return float(self.loss().detach())
             starts.append(self._vector())
         else:
             starts.append(self._default)
@@ -371,7 +382,7 @@ class GPCore:
             for vec in draws:
                 self._set_vector(vec)
                 try:
-                    scores.append(float(self.negative_mll()))
+                    scores.append(float(self.loss()))
                 except torch.linalg.LinAlgError:
                     scores.append(math.inf)
         order = np.argsort(scores, kind="stable")[:restarts]

@@ -38,6 +38,14 @@ from .gp import (
     scaled,
 )
 
+# Prior on the log-lengthscale of k_f, the kernel on the lower level's output (standardised
+# units): log-normal around 10, i.e. a smooth, nearly linear map between fidelities unless the
+# data insist. With a handful of high-fidelity points the plain likelihood often prefers a
+# short lengthscale that fits them and then extrapolates badly in f. Measured over 5 seeds
+# (bench/nargp_accuracy.py, median relative L2, without -> with): Perdikaris 0.0134 -> 0.0121,
+# Currin 0.186 -> 0.113, Park 0.098 -> 0.057, Borehole 0.067 -> 0.058.
+CROSS_LENGTHSCALE_PRIOR = (math.log(10.0), 1.0)
+
 
 class NARGP:
     """Multi-fidelity NARGP surrogate with ``M >= 1`` levels (``M = 1`` is a plain GP).
@@ -110,7 +118,8 @@ class NARGP:
         k_delta = base_kernel(self.kernel, range(d))
         # the correction term starts small: most of level m is explained through f_{m-1}
         covar = scaled(k_rho * k_f, 1.0) + scaled(k_delta, 0.01)
-        return GPCore(covar, floor, learn)
+        prior = (k_f.raw_lengthscale, *CROSS_LENGTHSCALE_PRIOR)
+        return GPCore(covar, floor, learn, log_normal_priors=[prior])
 
     def _check_data(
         self, xs: Any, ys: Any, where: str

@@ -196,6 +196,7 @@ class Engine:
             return []
         xs, ys = self._datasets(observations)
         real = ([x.copy() for x in xs], [y.copy() for y in ys])
+        fantasised = bool(pending)
         if pending:
             for cand in pending:
                 self._add_fantasy(model, xs, ys, cand)
@@ -214,7 +215,8 @@ class Engine:
             if i + 1 < k:
                 self._add_fantasy(model, xs, ys, cand)
                 self._condition(model, xs, ys)
-        if pending or len(out) > 1:
+                fantasised = True
+        if fantasised:
             self._condition(model, *real)  # leave the model on the real data for predict()
         return out
 

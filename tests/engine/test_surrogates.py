@@ -51,6 +51,22 @@ def test_compiled_kernel_matches_gpytorch(kind):
     assert torch.allclose(k_odd(x1, x2), odd(x1, x2).to_dense(), atol=1e-12)
 
 
+def test_likelihood_equals_gpytorch_exact_marginal_likelihood():
+    import gpytorch
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-40, 40, (25, 3))
+    y = np.sin(x[:, 0] / 9) + 0.3 * np.cos(x[:, 1] / 7) * x[:, 2] / 40
+    gp = GP(kernel="matern52", noise=0.05).fit(x, y)
+    core = gp._core
+    core.model.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(core.model.likelihood, core.model)
+    with torch.no_grad():
+        theirs = -mll(core.model(core.z), core.t).item() * core.t.numel()
+        ours = core.negative_mll().item()
+    assert abs(theirs - ours) < 1e-8 * max(1.0, abs(ours))
+
+
 def test_gp_interpolates_and_is_uncertain_away_from_data():
     x = np.linspace(-40, 40, 9)[:, None]
     y = 5e6 + 1e5 * np.sin(x[:, 0] / 10.0)  # W-scale outputs: standardisation matters
