@@ -35,7 +35,13 @@ def build_case(args: argparse.Namespace) -> CaseConfig:
             "domain": {"lx": args.lx, "ly": args.ly, "lz": DELTA},
             "grid": {"nx": args.nx, "ny": args.ny, "nz": args.nz},
             "time": {"cfl": args.cfl, "spinup": args.spinup, "average": args.average},
-            "physics": {"ustar": USTAR, "delta": DELTA, "z0": Z0, "cs": 0.14},
+            "physics": {
+                "ustar": USTAR,
+                "delta": DELTA,
+                "z0": Z0,
+                "cs": 0.14,
+                "filter_factor": args.filter_factor,
+            },
             "inflow": {"kind": "periodic", "precursor": {"seed": args.seed}},
         }
     )
@@ -62,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sample-every", type=int, default=5, help="steps between samples")
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--filter-factor", type=float, default=1.5, help="physics.filter_factor")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -129,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         "grid": [args.nx, args.ny, args.nz],
         "domain_m": [args.lx, args.ly, DELTA],
         "dtype": args.dtype,
+        "filter_factor": args.filter_factor,
         "spinup_s": args.spinup,
         "average_s": args.average,
         "steps": sim.steps,

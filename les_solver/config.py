@@ -110,6 +110,8 @@ class PhysicsConfig:
         sgs: subgrid model, "smagorinsky" or "none".
         cs: Smagorinsky coefficient far from the wall.
         wall_damping_n: Mason-Thomson damping exponent.
+        filter_factor: horizontal filter width in grid spacings (1.5: the 2/3-rule cutoff
+            wavelength is 3 dx); Delta = (f dx * f dy * dz)^(1/3).
         kappa: von Karman constant.
         z0: roughness length [m] of the log-law wall model.
         ustar: friction velocity [m/s] that sets the driving pressure gradient.
@@ -125,6 +127,7 @@ class PhysicsConfig:
     sgs: Literal["smagorinsky", "none"] = "smagorinsky"
     cs: float = 0.14
     wall_damping_n: float = 3.0
+    filter_factor: float = 1.5
     kappa: float = 0.4
     z0: float = 0.05
     ustar: float = 0.442
@@ -135,7 +138,7 @@ class PhysicsConfig:
 
     def __post_init__(self) -> None:
         _positive("physics.nu", self.nu, allow_zero=True)
-        for name in ("rho", "wall_damping_n", "kappa", "z0", "ustar", "delta"):
+        for name in ("rho", "wall_damping_n", "filter_factor", "kappa", "z0", "ustar", "delta"):
             _positive(f"physics.{name}", getattr(self, name))
         _positive("physics.cs", self.cs, allow_zero=True)
         if self.cs >= 1.0:

@@ -20,13 +20,13 @@ class EddyViscosityModel(Protocol):
         ...
 
 
-def filter_width(grid: Grid) -> float:
-    """Filter width Delta [m]: the geometric mean of the dealiased spacings 1.5dx, 1.5dy, dz.
+def filter_width(grid: Grid, factor: float = 1.5) -> float:
+    """Filter width Delta [m]: the geometric mean of factor dx, factor dy and dz.
 
-    The 2/3 rule keeps wavelengths down to 3 dx, so the resolved scale in the horizontal is
-    1.5 times the grid spacing; the vertical finite differences resolve down to dz.
+    With the default factor 1.5: the 2/3 rule keeps wavelengths down to 3 dx, so the resolved
+    horizontal scale is 1.5 grid spacings; the vertical finite differences resolve down to dz.
     """
-    return (1.5 * grid.dx * 1.5 * grid.dy * grid.dz) ** (1.0 / 3.0)
+    return (factor * grid.dx * factor * grid.dy * grid.dz) ** (1.0 / 3.0)
 
 
 def mason_thomson_cs(grid: Grid, physics: PhysicsConfig) -> Tensor:
@@ -36,7 +36,7 @@ def mason_thomson_cs(grid: Grid, physics: PhysicsConfig) -> Tensor:
     1/l^n = 1/(C_0 Delta)^n + 1/(kappa (z + z0))^n, and C_s = l / Delta. (The paper's
     eq. for C_s writes C_0^n where the combination needs C_0^-n; this is the original form.)
     """
-    delta = filter_width(grid)
+    delta = filter_width(grid, physics.filter_factor)
     n = physics.wall_damping_n
     wall_length = physics.kappa * (grid.zc + physics.z0)
     inverse = (physics.cs * delta) ** (-n) + wall_length ** (-n)
@@ -52,7 +52,7 @@ class Smagorinsky:
     """
 
     def __init__(self, grid: Grid, physics: PhysicsConfig) -> None:
-        delta = filter_width(grid)
+        delta = filter_width(grid, physics.filter_factor)
         if physics.bottom == "log_law":
             cs = mason_thomson_cs(grid, physics)
         else:
