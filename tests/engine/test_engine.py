@@ -209,3 +209,29 @@ def test_importing_the_engine_pulls_in_no_service_dependencies():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_noisy_high_fidelity_learns_its_noise_and_still_proposes(analytic):
+    problem = Problem(
+        lower=(-40.0,),
+        upper=(40.0,),
+        fidelities=(
+            FidelityConfig(name="gch", initial_points=10, gamma=8.0),
+            FidelityConfig(name="les", initial_points=6, noise=0.002, max_in_flight=3),
+        ),
+        beta=1.0,
+    )
+    rng = np.random.default_rng(0)
+    noisy = [analytic.bimodal_low, lambda x: analytic.bimodal(x) + 0.004 * rng.standard_normal()]
+    engine = Engine(problem)
+    obs = observe(engine, engine.initial_design(), noisy)
+    out = engine.suggest(obs, [], k=3)
+    assert 1 <= len(out) <= 3 and all(-40.0 <= c.x[0] <= 40.0 for c in out)
+    assert sum(c.fidelity == 1 for c in out) <= 3
+    # the LES level learned a noise level at least as large as its floor (0.002 W here)
+    model = engine._model
+    top = model._cores[-1]
+    noise_std = float(top.model.likelihood.noise.item()) ** 0.5 * model._stds[-1].std
+    assert noise_std >= 0.002 * 0.99
+    mean, std = engine.predict(np.array([[18.0], [-30.0]]))
+    assert mean.shape == (2,) and (std > 0).all()
