@@ -43,8 +43,19 @@ def tiny_spec(**changes: Any) -> Any:
 
 @pytest.fixture(scope="session")
 def local_run() -> dict[str, Any]:
-    """The in-process reference run of :func:`tiny_spec`."""
-    return run_local(tiny_spec())
+    """The in-process reference run of :func:`tiny_spec`, single-threaded like the workers.
+
+    (torch's intra-op threads change round-off; on a loaded machine a different round-off in a
+    hyperparameter fit was seen to move a later proposal, so both sides use one thread.)
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return run_local(tiny_spec())
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.fixture
