@@ -63,14 +63,18 @@ def create_celery_app(settings: Settings | None = None) -> Celery:
         accept_content=["json"],
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
+        # A periodic pass that waited longer than its period is stale: the next one will come
+        # (no backlog piles up where, e.g., no LES worker runs).
         beat_schedule={
             "reconcile": {
                 "task": Task.STUDY_RECONCILE.value,
                 "schedule": settings.reconcile_interval_s,
+                "options": {"expires": settings.reconcile_interval_s},
             },
             "harvest-les": {
                 "task": Task.LES_HARVEST.value,
                 "schedule": settings.harvest_interval_s,
+                "options": {"expires": settings.harvest_interval_s},
             },
         },
         beat_schedule_filename=str(settings.beat_schedule_path),
