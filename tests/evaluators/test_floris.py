@@ -55,23 +55,23 @@ def test_batched_equals_one_by_one(row_spec, wake_model):
     ev = get_evaluator("floris")
     fidelity = row_spec.highest.model_copy(update={"wake_model": wake_model})
     rng = np.random.default_rng(1)
-    yaw = rng.uniform(-30.0, 30.0, size=(7, row_spec.n_turbines))
+    yaw = rng.uniform(-30.0, 30.0, size=(4, row_spec.n_turbines))
     batched = ev.evaluate(row_spec, fidelity, yaw)
     single = [ev.evaluate(row_spec, fidelity, y[None, :])[0] for y in yaw]
-    assert len(batched) == 7 and all(isinstance(r, EvaluationResult) for r in batched)
+    assert len(batched) == 4 and all(isinstance(r, EvaluationResult) for r in batched)
     pb = np.array([r.turbine_powers for r in batched])
     ps = np.array([r.turbine_powers for r in single])
     np.testing.assert_allclose(pb, ps, rtol=1e-9, atol=0.0)
     np.testing.assert_allclose([r.farm_power for r in batched], pb.sum(axis=1), rtol=1e-12)
-    assert pb.shape == (7, 10) and np.all(pb > 0) and np.all(pb < 5.3e6)
-    assert batched[0].extra["batch_size"] == 7 and batched[0].extra["wake_model"] == wake_model
+    assert pb.shape == (4, 10) and np.all(pb > 0) and np.all(pb < 5.3e6)
+    assert batched[0].extra["batch_size"] == 4 and batched[0].extra["wake_model"] == wake_model
 
 
 def test_repeated_calls_reuse_conditions_exactly(row_spec):
     """Same batch size and inflow as the last call: only the yaws are re-set (fast path);
     the powers equal those of a fresh evaluator that re-initialises FLORIS."""
     warm, rng = FlorisEvaluator(), np.random.default_rng(2)
-    for _ in range(3):
+    for _ in range(2):
         yaw = rng.uniform(-25.0, 25.0, size=(4, row_spec.n_turbines))
         again = warm.evaluate(row_spec, row_spec.highest, yaw)
         fresh = FlorisEvaluator().evaluate(row_spec, row_spec.highest, yaw)

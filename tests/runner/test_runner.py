@@ -88,20 +88,16 @@ def test_same_seed_same_run_and_json_written(two_runs):
     assert "stopped after" in lines[-1]
 
 
-def test_max_iterations_caps_the_loop():
-    summary = run_local(tiny_spec(), max_iterations=1)
-    assert summary["iterations"] == 1 and summary["stop_reason"] == "max_iterations"
-    assert summary["converged"] is False
-
-
-def test_seed_argument_overrides_the_spec_seed():
+def test_seed_argument_overrides_the_spec_seed_and_max_iterations_caps(two_runs):
     """The initial design depends on the seed; seed=None uses the spec's own (0)."""
-    designs = {
-        seed: [
-            (r["fidelity"], r["x"])
-            for r in run_local(tiny_spec(), seed=seed, max_iterations=0)["history"]
-        ]
-        for seed in (None, 0, 1)
-    }
-    assert designs[None] == designs[0] != designs[1]
-    assert len(designs[1]) == 6 + 3 + 1  # LHS per fidelity plus the zero-yaw baseline
+    n_design = 6 + 3 + 1  # LHS per fidelity plus the zero-yaw baseline
+
+    def design(summary):
+        return [(r["fidelity"], r["x"]) for r in summary["history"][:n_design]]
+
+    zero = run_local(tiny_spec(), seed=0, max_iterations=0)
+    one = run_local(tiny_spec(), seed=1, max_iterations=1)
+    assert zero["iterations"] == 0 and len(zero["history"]) == n_design
+    assert design(two_runs[0]) == design(zero) != design(one)
+    assert one["iterations"] == 1 and one["stop_reason"] == "max_iterations"
+    assert one["converged"] is False and len(one["history"]) == n_design + 1
