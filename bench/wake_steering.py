@@ -13,7 +13,8 @@ Three experiments (subcommands), each printing a table and, with ``--json FILE``
 ``mf``
     Multi-fidelity Gauss -> GCH and Jensen -> GCH against single-fidelity GCH, on two turbines
     and on the row: how many GCH evaluations each needs before its best GCH result reaches
-    99 % of the single-fidelity GCH gain (eta - 1).
+    99 % of the single-fidelity GCH gain (eta - 1). ``--runs cc->gch`` adds a row run whose
+    low fidelity (cumulative curl) has secondary steering like GCH.
 
     .venv/bin/python bench/wake_steering.py two-turbines [--json OUT]
     .venv/bin/python bench/wake_steering.py row [--json OUT]
@@ -232,6 +233,16 @@ MF_RUNS = {
                 "optimizer__max_evaluations": {"jensen": 600, "gch": 150},
             },
         ),
+        # Not in the paper: a low fidelity that, like GCH, has secondary steering (FLORIS's
+        # cumulative-curl model). On the row, plain Gauss loses power at GCH's optimum.
+        "cc->gch": (
+            "horns_rev_row_mf",
+            {
+                "fidelities__0__name": "cc",
+                "fidelities__0__wake_model": "cc",
+                "optimizer__max_evaluations": {"cc": 600, "gch": 150},
+            },
+        ),
     },
 }
 
@@ -301,7 +312,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sub.choices["mf"].add_argument(
         "--runs",
         nargs="+",
-        choices=["gauss->gch", "jensen->gch"],
+        choices=["gauss->gch", "jensen->gch", "cc->gch"],
         default=["gauss->gch", "jensen->gch"],
         help="MF runs to compare with single-fidelity GCH (always run)",
     )
