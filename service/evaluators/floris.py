@@ -127,7 +127,9 @@ WAKE_MODELS: dict[str, WakeModel] = {
         ),
         WakeModel(
             "turbopark",
-            "TurbOPark deficit, Gauss deflection, linear (FLS) superposition",
+            "TurbOPark deficit (FLORIS's first implementation; the newer turboparkgauss has "
+            "no deflection), Gauss deflection (FLORIS warns it is not fully validated), "
+            "FLS superposition",
             _strings("turbopark", "gauss", "crespo_hernandez", "fls"),
         ),
         WakeModel(
