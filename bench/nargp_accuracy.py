@@ -9,7 +9,8 @@ Reported per benchmark (medians over seeds):
   ours (``service.engine.nargp.NARGP``), Emukit's ``NonLinearMultiFidelityModel`` (GPy, RBF ARD
   kernels, its defaults: 5 restarts, 100 quasi-MC samples) and a high-fidelity-only GP (ours);
 * fit + predict(1000) wall and CPU time of ours and Emukit's, and the speed-ups; both run with
-  BLAS limited to one thread (on a shared 2-core machine the CPU time is the steadier figure).
+  BLAS limited to one thread, after one untimed warm-up run each (on a shared 2-core machine
+  the CPU time is the steadier figure).
 
 Emukit is given inputs scaled to the unit cube and outputs standardised (ours does this itself),
 so that neither model is handicapped by the raw scales. Benchmarks and data sizes:
@@ -229,8 +230,14 @@ def main() -> None:
     for name in args.only or list(BENCHMARKS):
         bench = BENCHMARKS[name]
         rows: dict[str, list[float]] = {
-            k: [] for k in ("ours", "emukit", "hf_gp", "t_ours", "t_emukit")
+            k: []
+            for k in ("ours", "emukit", "hf_gp", "t_ours", "t_emukit", "cpu_ours", "cpu_emukit")
         }
+        # one untimed run of each model first: imports, first-call and allocation costs
+        xs, ys, x_test, _ = make_data(bench, args.seeds[0])
+        run_ours(bench, xs, ys, x_test, args.seeds[0])
+        if not emukit_error:
+            run_emukit(bench, xs, ys, x_test, args.seeds[0])
         for seed in args.seeds:
             xs, ys, x_test, y_test = make_data(bench, seed)
             mean, t_ours, cpu_ours = timed(lambda: run_ours(bench, xs, ys, x_test, seed))  # noqa: B023
@@ -246,9 +253,11 @@ def main() -> None:
                 rows["t_emukit"].append(t_emukit)
                 rows["cpu_emukit"].append(cpu_emukit)
             print(
-                f"  {name} seed {seed}: ours {rows['ours'][-1]:.4g} ({t_ours:.2f} s)"
+                f"  {name} seed {seed}: ours {rows['ours'][-1]:.4g} ({t_ours:.2f} s, "
+                f"{cpu_ours:.2f} s CPU)"
                 + (
-                    f"  emukit {rows['emukit'][-1]:.4g} ({rows['t_emukit'][-1]:.2f} s)"
+                    f"  emukit {rows['emukit'][-1]:.4g} ({rows['t_emukit'][-1]:.2f} s, "
+                    f"{rows['cpu_emukit'][-1]:.2f} s CPU)"
                     if rows["emukit"]
                     else ""
                 )
@@ -268,18 +277,17 @@ def main() -> None:
             entry.update(
                 rel_l2_emukit=med["emukit"],
                 fit_predict_s_emukit=med["t_emukit"],
-                speedup=med["t_emukit"] / med["t_ours"],
+                fit_predict_cpu_s_ours=med["cpu_ours"],
+                fit_predict_cpu_s_emukit=med["cpu_emukit"],
+                speedup_wall=med["t_emukit"] / med["t_ours"],
+                speedup_cpu=med["cpu_emukit"] / med["cpu_ours"],
             )
-            print(
-                "  "
-                + format_row("relative L2 error (baseline: Emukit)", med["ours"], med["emukit"])
-            )
-            print(
-                "  "
-                + format_row(
-                    "fit+predict(1000) [s] (baseline: Emukit)", med["t_ours"], med["t_emukit"]
-                )
-            )
+            for label, ours, theirs in (
+                ("relative L2 error (baseline: Emukit)", med["ours"], med["emukit"]),
+                ("fit+predict(1000) wall [s] (Emukit)", med["t_ours"], med["t_emukit"]),
+                ("fit+predict(1000) CPU [s] (Emukit)", med["cpu_ours"], med["cpu_emukit"]),
+            ):
+                print("  " + format_row(label, ours, theirs))
         print(
             "  " + format_row("relative L2 error (baseline: HF-only GP)", med["ours"], med["hf_gp"])
         )

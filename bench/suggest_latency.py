@@ -105,7 +105,8 @@ def main() -> None:
         warm_cpu.append(time.process_time() - cpu)
         assert len(out) == 1, out
         print(
-            f"  warm call {i}: {warm[-1]:.3f} s (refit alone {refit[-1]:.3f} s) -> {out[0].fidelity}",
+            f"  warm call {i}: {warm[-1]:.3f} s wall, {warm_cpu[-1]:.3f} s CPU "
+            f"(refit alone {refit[-1]:.3f} s) -> fidelity {out[0].fidelity}",
             flush=True,
         )
     cold, cold_cpu = [], []

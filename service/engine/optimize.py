@@ -32,7 +32,8 @@ def maximize(
     n_raw: int = 512,
     n_starts: int = 8,
     extra_starts: np.ndarray | None = None,
-    maxiter: int = 100,
+    scale: float = 1.0,
+    maxiter: int = 60,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Maximise each of the given columns of ``fn`` over the box with multi-start L-BFGS-B.
 
@@ -49,7 +50,10 @@ def maximize(
         n_raw: Raw Sobol points (rounded up to a power of two).
         n_starts: Sobol starts per column handed to L-BFGS-B.
         extra_starts: ``k x d`` additional starts per column, or None.
-        maxiter: L-BFGS-B iterations.
+        scale: Typical size of differences in ``fn`` (e.g. the spread of the observed ``y``);
+            the objective is divided by it so that L-BFGS-B's tolerances mean the same for
+            outputs in W as for normalised ones.
+        maxiter: L-BFGS-B iterations (all starts together).
 
     Returns:
         ``(points, values)``: the optimised starts followed by the raw Sobol points
@@ -77,10 +81,12 @@ def maximize(
     x0 = np.concatenate(starts, axis=0)
     n = x0.shape[0]
     pick = torch.as_tensor(start_cols, dtype=torch.long)[:, None]
+    if not scale > 0:
+        raise ValueError(f"maximize: scale must be > 0, got {scale}")
 
     def objective(flat: np.ndarray) -> tuple[float, np.ndarray]:
         x = torch.as_tensor(flat.reshape(n, d), dtype=DTYPE).requires_grad_(True)
-        total = -fn(x).gather(1, pick).sum()
+        total = -fn(x).gather(1, pick).sum() / scale
         (grad,) = torch.autograd.grad(total, x)
         return total.item(), grad.reshape(-1).numpy()
 
@@ -91,7 +97,8 @@ def maximize(
             jac=True,
             method="L-BFGS-B",
             bounds=list(zip(np.tile(lo, n), np.tile(hi, n), strict=True)),
-            options={"maxiter": maxiter},
+            # tolerances for a summed objective of O(n) terms of O(1) each (after scaling)
+            options={"maxiter": maxiter, "ftol": 1e-9, "gtol": 1e-6},
         )
     optimised = np.clip(res.x.reshape(n, d), lo, hi)
     with torch.no_grad():

@@ -55,7 +55,7 @@ class Engine:
         refit_growth: float = 1.2,
         quadrature: int = 20,
         n_raw: int = 512,
-        n_starts: int = 8,
+        n_starts: int = 6,
     ) -> None:
         self.problem = problem
         self.restarts = restarts
@@ -260,6 +260,8 @@ class Engine:
             mfucb = MFUCB(model, self.problem.betas())
             score = mfucb.forward
             levels = list(allowed)
+        ys = np.array([o.y for o in hf], dtype=float)
+        spread = float(np.std(ys)) if ys.size > 1 and np.std(ys) > 0 else 1.0
         points, terms = maximize(
             score,
             self.problem.lower,
@@ -269,9 +271,9 @@ class Engine:
             n_raw=self.n_raw,
             n_starts=self.n_starts,
             extra_starts=extra,
+            scale=spread,
         )
-        ys = np.array([o.y for o in hf], dtype=float)
-        tol = 1e-6 * (float(np.std(ys)) if ys.size > 1 and np.std(ys) > 0 else 1.0)
+        tol = 1e-6 * spread
         entries = [(terms[i, m], m, i) for m in levels for i in range(points.shape[0])]
         entries.sort(key=lambda e: -e[0])
         while entries:
