@@ -138,6 +138,20 @@ def sender_app(broker_url: str, key_prefix: str = ""):
     return create_celery_app(Settings(broker_url=broker_url, broker_key_prefix=key_prefix))
 
 
+def assert_same_trajectory(rows: Any, history: list[dict[str, Any]]) -> None:
+    """The study's evaluations follow run_local's: same fidelities and sources in the same
+    order, the same points up to the engine's round-off.
+
+    The engine is not bitwise reproducible across processes: two fresh run_local processes on
+    the same spec and seed were seen to propose 10.885472 and 10.885483 deg at the same step.
+    Everything the scheduler feeds it is exact (ids, JSON floats), so 1e-3 deg is allowed.
+    """
+    got = [(r.fidelity, str(r.source)) for r in rows]
+    assert got == [(h["fidelity"], h["source"]) for h in history]
+    for row, h in zip(rows, history, strict=True):
+        assert row.x == pytest.approx(h["x"], abs=1e-3), (row.id, row.x, h["x"])
+
+
 def purge(app: Any) -> int:
     """Delete every message waiting in the service's queues (what a broker loss would do)."""
     from workers.queues import Queue
@@ -185,6 +199,7 @@ def kit() -> Any:
         tiny_spec=tiny_spec,
         app=sender_app,
         purge=purge,
+        assert_same_trajectory=assert_same_trajectory,
         wait=wait_until_final,
         migrated=migrated,
         stand_in_dir=HERE,

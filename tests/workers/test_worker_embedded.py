@@ -71,9 +71,7 @@ def test_two_studies_lost_messages_and_les_launcher(kit, tmp_path, start_worker,
     assert studies[les_id].status == StudyStatus.COMPLETED, (studies[les_id].error, worker.tail())
 
     # the recovered study followed exactly the in-process trajectory
-    rows = _rows(sessions, floris_id)
-    expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
-    assert [(tuple(r.x), r.fidelity, str(r.source)) for r in rows] == expected
+    kit.assert_same_trajectory(_rows(sessions, floris_id), local_run["history"])
     assert studies[floris_id].best_efficiency == pytest.approx(local_run["best_efficiency"])
     assert "re-sent evaluations" in worker.tail(200_000)
 

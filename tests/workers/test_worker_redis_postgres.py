@@ -43,9 +43,7 @@ def test_study_completes_with_the_in_process_trajectory(
         rows = session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
         ).all()
-        got = [(tuple(r.x), r.fidelity, str(r.source)) for r in rows]
         assert all(r.worker and r.worker.count(":") == 1 for r in rows)
-    expected = [(tuple(h["x"]), h["fidelity"], h["source"]) for h in local_run["history"]]
-    assert got == expected
-    assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"])
+        kit.assert_same_trajectory(rows, local_run["history"])
+    assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"], abs=1e-3)
     assert study.best_efficiency == pytest.approx(local_run["best_efficiency"])
