@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from . import stopping
+from ._threads import single_threaded
 from .acquisition import MFUCB, UCB
 from .design import initial_points
 from .gp import GP
@@ -128,6 +129,10 @@ class Engine:
 
     def fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
         """Fit the surrogate to ``observations`` (warm-started); None if a fidelity has none."""
+        with single_threaded():
+            return self._fit(observations)
+
+    def _fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
         self._check(observations, "observations")
         xs, ys = self._datasets(observations)
         if any(x.shape[0] == 0 for x in xs):
@@ -184,14 +189,19 @@ class Engine:
             Between 0 and ``k`` candidates; none while some fidelity has no observation yet
             (wait for the initial design) or when no fidelity has room.
         """
+        with single_threaded():
+            return self._suggest(observations, list(pending), k)
+
+    def _suggest(
+        self, observations: Sequence[Observation], pending: list[Candidate], k: int
+    ) -> list[Candidate]:
         self._check(observations, "observations")
         self._check(pending, "pending")
         if k < 1:
             return []
-        pending = list(pending)
         if not stopping.available_fidelities(self.problem, observations, pending):
             return []
-        model = self.fit(observations)
+        model = self._fit(observations)
         if model is None:
             return []
         xs, ys = self._datasets(observations)
@@ -329,9 +339,10 @@ class Engine:
                 "Engine.predict: no fitted surrogate; pass observations with every fidelity "
                 "observed at least once, or call suggest() first"
             )
-        if isinstance(model, GP):
-            return model.predict(x)
-        return model.predict(x, level=level)
+        with single_threaded():
+            if isinstance(model, GP):
+                return model.predict(x)
+            return model.predict(x, level=level)
 
     # -- warm-start state --------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

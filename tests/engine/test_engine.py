@@ -235,3 +235,16 @@ def test_noisy_high_fidelity_learns_its_noise_and_still_proposes(analytic):
     assert noise_std >= 0.002 * 0.99
     mean, std = engine.predict(np.array([[18.0], [-30.0]]))
     assert mean.shape == (2,) and (std > 0).all()
+
+
+def test_proposals_do_not_depend_on_the_callers_thread_count(mf_problem, analytic):
+    import torch
+
+    funcs = analytic.mf_functions()
+    design = Engine(mf_problem).initial_design()
+    obs = observe(Engine(mf_problem), design, funcs)
+    one = Engine(mf_problem).suggest(obs, [], k=2)
+    torch.set_num_threads(2)
+    two = Engine(mf_problem).suggest(obs, [], k=2)
+    assert torch.get_num_threads() == 2  # the engine restores the caller's setting
+    assert one == two
