@@ -52,7 +52,6 @@ POSTGRES_URL = os.environ.get(
     "MFBO_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )
 REDIS_URL = os.environ.get("MFBO_TEST_REDIS_URL", "redis://127.0.0.1:6379/0")
-REDIS_BENCH_DB = 14
 TARGET_MS = 20.0
 
 
@@ -75,18 +74,17 @@ class Backend:
         self.name = name
         self.state = state
         self.schema: str | None = None
+        self.key_prefix = ""
         if name == "embedded":
             self.database_url = f"sqlite:///{state / 'mfbo.sqlite3'}"
             self.broker_url = f"sqla+sqlite:///{state / 'broker.sqlite3'}"
         elif name == "pg-redis":
-            import redis
-
             self.schema = f"bench_{uuid.uuid4().hex[:10]}"
             self._admin("CREATE SCHEMA")
             sep = "&" if "?" in POSTGRES_URL else "?"
             self.database_url = f"{POSTGRES_URL}{sep}options=-csearch_path%3D{self.schema}"
-            self.broker_url = f"{REDIS_URL.rsplit('/', 1)[0]}/{REDIS_BENCH_DB}"
-            redis.Redis.from_url(self.broker_url).flushdb()
+            self.broker_url = REDIS_URL
+            self.key_prefix = f"{self.schema}:"  # Redis may be shared: keys of our own
         else:
             raise SystemExit(f"unknown backend {name!r}: expected embedded or pg-redis")
 
@@ -103,6 +101,7 @@ class Backend:
         return {
             "MFBO_DATABASE_URL": self.database_url,
             "MFBO_BROKER_URL": self.broker_url,
+            "MFBO_BROKER_KEY_PREFIX": self.key_prefix,
             "MFBO_BEAT_SCHEDULE_PATH": str(self.state / "celerybeat-schedule"),
             "MFBO_LES_RUN_DIR": str(self.state / "les_runs"),
             "OMP_NUM_THREADS": "1",
@@ -110,7 +109,13 @@ class Backend:
 
     def close(self) -> None:
         if self.schema is not None:
+            import redis
+
             self._admin("DROP SCHEMA")
+            broker = redis.Redis.from_url(self.broker_url)
+            for key in broker.scan_iter(match=f"{self.key_prefix}*"):
+                broker.delete(key)
+            broker.close()
 
 
 def replay_engine_seconds(database_url: str, study_id: int) -> dict[int, float]:

@@ -21,8 +21,6 @@ from service.cli import Cluster, free_port
 from service.client import MfboClient
 
 ROOT = Path(__file__).resolve().parents[2]
-#: Redis database of these tests (others use 0): FLUSHDB'd when the stack starts.
-REDIS_DB = 13
 
 
 def _tiny_spec(seed: int = 3, name: str = "tiny-mf") -> dict[str, Any]:
@@ -43,11 +41,6 @@ def tiny_spec() -> Any:
     return _tiny_spec
 
 
-def _redis_db_url(redis_url: str, db: int) -> str:
-    base = redis_url.rsplit("/", 1)[0] if redis_url.count("/") > 2 else redis_url
-    return f"{base}/{db}"
-
-
 @pytest.fixture(scope="module")
 def pg_redis_stack(
     tmp_path_factory: pytest.TempPathFactory, postgres_url: str, redis_url: str
@@ -63,12 +56,14 @@ def pg_redis_stack(
         connection.execute(text(f'CREATE SCHEMA "{schema}"'))
     sep = "&" if "?" in postgres_url else "?"
     database_url = f"{postgres_url}{sep}options=-csearch_path%3D{schema}"
-    broker_url = _redis_db_url(redis_url, REDIS_DB)
-    redis.Redis.from_url(broker_url).flushdb()
+    # Redis is shared with other tests: every key of this stack carries its own prefix.
+    broker_url = redis_url
+    key_prefix = f"{schema}:"
     state = tmp_path_factory.mktemp("stack")
     env = {
         "MFBO_DATABASE_URL": database_url,
         "MFBO_BROKER_URL": broker_url,
+        "MFBO_BROKER_KEY_PREFIX": key_prefix,
         "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
         "MFBO_LES_RUN_DIR": str(state / "les_runs"),
         "OMP_NUM_THREADS": "1",
@@ -92,6 +87,10 @@ def pg_redis_stack(
         with admin.connect() as connection:
             connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
         admin.dispose()
+        broker = redis.Redis.from_url(broker_url)
+        for key in broker.scan_iter(match=f"{key_prefix}*"):
+            broker.delete(key)
+        broker.close()
 
 
 @pytest.fixture
