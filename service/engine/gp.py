@@ -28,7 +28,7 @@ SCREEN_FACTOR = 8  # random hyperparameter draws screened per L-BFGS-B restart
 JITTER = 1e-6  # fixed noise variance (standardised units) for deterministic evaluators
 _LOG_BOUNDS = {  # box bounds on the log of each hyperparameter kind
     "raw_lengthscale": (math.log(1e-2), math.log(1e2)),
-    "raw_outputscale": (math.log(1e-6), math.log(1e2)),
+    "raw_outputscale": (math.log(1e-6), math.log(1e4)),
     "raw_noise": (math.log(1e-10), math.log(1.0)),
 }
 _LOG_INIT_RANGE = {  # where random restarts draw the log of each hyperparameter

@@ -116,8 +116,18 @@ class NARGP:
         k_rho = base_kernel(self.kernel, range(d))
         k_f = base_kernel(self.kernel, [d])
         k_delta = base_kernel(self.kernel, range(d))
-        # the correction term starts small: most of level m is explained through f_{m-1}
-        covar = scaled(k_rho * k_f, 1.0) + scaled(k_delta, 0.01)
+        # The default start is the Kennedy-O'Hagan corner of the model: rho(x) nearly constant,
+        # a smooth map in f (the prior's mode) and a small correction term. The likelihood
+        # often has its best basin there (Borehole seed 3: loss 0.06 there against 2.13 where
+        # random starts ended, with the lower level ignored); random starts cover the rest.
+        with torch.no_grad():
+            k_rho.raw_lengthscale.fill_(math.log(10.0))
+            k_f.raw_lengthscale.fill_(CROSS_LENGTHSCALE_PRIOR[0])
+        # with a long lengthscale, an RBF/Matern map in f is near-linear with slope of order
+        # sqrt(outputscale) / lengthscale: start at slope ~1 (the fidelities agree)
+        covar = scaled(k_rho * k_f, math.exp(2 * CROSS_LENGTHSCALE_PRIOR[0])) + scaled(
+            k_delta, 0.01
+        )
         prior = (k_f.raw_lengthscale, *CROSS_LENGTHSCALE_PRIOR)
         return GPCore(covar, floor, learn, log_normal_priors=[prior])
 
