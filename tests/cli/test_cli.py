@@ -107,6 +107,11 @@ def test_docker_compose_runs_only_real_commands() -> None:
         assert env["DATABASE_URL"].startswith("postgresql+psycopg://")
         assert env["BROKER_URL"].startswith("redis://")
     assert seen_queues == set(QUEUES)
+    # ... and those are exactly the queues the Celery app routes tasks to.
+    from workers.queues import TASK_ROUTES, Queue
+
+    assert set(QUEUES) == {q.value for q in Queue}
+    assert {route["queue"] for route in TASK_ROUTES.values()} == set(QUEUES)
     # The entry point the compose commands call is the one pyproject installs.
     pyproject = (ROOT / "pyproject.toml").read_text()
     assert 'mfbo = "service.cli:main"' in pyproject
