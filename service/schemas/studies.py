@@ -94,7 +94,7 @@ ErrorKind = Literal[
 
 
 class ErrorBody(BaseModel):
-    """Every 4xx/5xx answer of the API."""
+    """The body of every 4xx answer of the API (and of a 503 from /healthz)."""
 
     error: ErrorKind = Field(description="machine-readable kind of error")
     message: str = Field(description="what was wrong, for a human")
