@@ -94,7 +94,7 @@ ErrorKind = Literal[
 
 
 class ErrorBody(BaseModel):
-    """The body of every 4xx answer of the API (and of a 503 from /healthz)."""
+    """The body of every 4xx answer of the API."""
 
     error: ErrorKind = Field(description="machine-readable kind of error")
     message: str = Field(description="what was wrong, for a human")
