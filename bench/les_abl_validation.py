@@ -41,6 +41,7 @@ def build_case(args: argparse.Namespace) -> CaseConfig:
                 "z0": Z0,
                 "cs": 0.14,
                 "filter_factor": args.filter_factor,
+                "wall_sample_cell": args.wall_sample_cell,
             },
             "inflow": {"kind": "periodic", "precursor": {"seed": args.seed}},
         }
@@ -69,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--filter-factor", type=float, default=1.5, help="physics.filter_factor")
+    parser.add_argument("--wall-sample-cell", type=int, default=0, help="physics.wall_sample_cell")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -137,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         "domain_m": [args.lx, args.ly, DELTA],
         "dtype": args.dtype,
         "filter_factor": args.filter_factor,
+        "wall_sample_cell": args.wall_sample_cell,
         "spinup_s": args.spinup,
         "average_s": args.average,
         "steps": sim.steps,

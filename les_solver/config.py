@@ -117,6 +117,7 @@ class PhysicsConfig:
         ustar: friction velocity [m/s] that sets the driving pressure gradient.
         delta: boundary-layer height [m] that sets the driving pressure gradient.
         bottom: "log_law" (wall model) or "slip".
+        wall_sample_cell: cell layer whose velocity the log-law wall model uses (0: first).
         top: "slip" (the only top condition).
         pressure_gradient: drive the flow by dp/dx = -rho ustar^2/delta; None means
             "on for ABL runs (precursor inflow or periodic), off for uniform inflow".
@@ -133,6 +134,7 @@ class PhysicsConfig:
     ustar: float = 0.442
     delta: float = 504.0
     bottom: Literal["log_law", "slip"] = "log_law"
+    wall_sample_cell: int = 0
     top: Literal["slip"] = "slip"
     pressure_gradient: bool | None = None
 
@@ -141,6 +143,8 @@ class PhysicsConfig:
         for name in ("rho", "wall_damping_n", "filter_factor", "kappa", "z0", "ustar", "delta"):
             _positive(f"physics.{name}", getattr(self, name))
         _positive("physics.cs", self.cs, allow_zero=True)
+        if self.wall_sample_cell < 0:
+            _fail("physics.wall_sample_cell", f"must be >= 0, got {self.wall_sample_cell}")
         if self.cs >= 1.0:
             _fail("physics.cs", f"must be < 1 (typical 0.1-0.2), got {self.cs}")
 

@@ -214,7 +214,9 @@ class Simulation:
             f_uw.addcmul_(nu_f, s13, value=-2.0)
             f_vw.addcmul_(nu_f, s23, value=-2.0)
         # the wall face carries the wall model's stress (w = 0 there: no advective flux)
-        f_uw[..., 0], f_vw[..., 0] = self.wall(u[..., 0], v[..., 0])
+        f_uw[..., 0], f_vw[..., 0] = self.wall(
+            u[..., self.wall.sample_index], v[..., self.wall.sample_index]
+        )
         if not uniform:
             for target, force in zip(physical[6:].unbind(0), (fx, fy, fz), strict=True):
                 target.copy_(force)
@@ -300,7 +302,9 @@ class Simulation:
         else:
             nu_f, strain = viscosity[1], viscosity[2]
             t13, t23 = -2.0 * nu_f * strain[4], -2.0 * nu_f * strain[5]
-        t13[..., 0], t23[..., 0] = self.wall(u[..., 0], v[..., 0])
+        t13[..., 0], t23[..., 0] = self.wall(
+            u[..., self.wall.sample_index], v[..., self.wall.sample_index]
+        )
         return t13, t23
 
     def _forcing(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:

@@ -14,31 +14,40 @@ from les_solver.grid import Grid
 
 
 class WallModel(Protocol):
-    """Wall stress from the first-cell velocity.
+    """Wall stress from the velocity of one cell layer (`sample_index`, 0: the first).
 
     Returns (tau_xz, tau_yz) [m^2/s^2] at the wall face, each (B, nx, ny): the kinematic
     momentum fluxes through the wall, in the sign convention of the SGS stress (a flow with
     u > 0 loses momentum: tau_xz < 0).
     """
 
+    sample_index: int
+
     def __call__(self, u1: Tensor, v1: Tensor) -> tuple[Tensor, Tensor]: ...
 
 
 class LogLawWall:
-    """Equilibrium log-law stress from the local velocity at the first centre z1 = dz/2.
+    """Equilibrium log-law stress from the local velocity at the sampling height z_s.
 
-    tau_iz = -(kappa / ln(z1 / z0))^2 |U_1| u_i,1  with |U_1| the horizontal speed, so that a
-    flow on the log law U(z) = u*/kappa ln(z/z0) sees tau = -u*^2 along the flow.
+    tau_iz = -(kappa / ln(z_s / z0))^2 |U_s| u_i,s  with |U_s| the horizontal speed, so that a
+    flow on the log law U(z) = u*/kappa ln(z/z0) sees tau = -u*^2 along the flow. z_s is the
+    centre of cell `physics.wall_sample_cell` (0: the first, z = dz/2); sampling higher up,
+    as Kawai & Larsson (2012) propose, reduces the log-layer mismatch of coarse LES.
     """
 
     def __init__(self, grid: Grid, physics: PhysicsConfig) -> None:
-        z1 = 0.5 * grid.dz
-        if z1 <= physics.z0:
+        self.sample_index = physics.wall_sample_cell
+        if self.sample_index >= grid.nz:
             raise ValueError(
-                f"physics.z0 = {physics.z0} m must be below the first cell centre "
-                f"{z1} m (grid.nz too large for domain.lz?)"
+                f"physics.wall_sample_cell = {self.sample_index} must be below grid.nz = {grid.nz}"
             )
-        self.coefficient = (physics.kappa / math.log(z1 / physics.z0)) ** 2
+        z_s = (self.sample_index + 0.5) * grid.dz
+        if z_s <= physics.z0:
+            raise ValueError(
+                f"physics.z0 = {physics.z0} m must be below the wall model's sampling height "
+                f"{z_s} m (grid.nz too large for domain.lz?)"
+            )
+        self.coefficient = (physics.kappa / math.log(z_s / physics.z0)) ** 2
 
     def __call__(self, u1: Tensor, v1: Tensor) -> tuple[Tensor, Tensor]:
         speed = torch.sqrt(u1 * u1 + v1 * v1)
@@ -48,6 +57,8 @@ class LogLawWall:
 
 class SlipWall:
     """Free slip: no stress through the wall."""
+
+    sample_index = 0
 
     def __init__(self, grid: Grid, physics: PhysicsConfig) -> None:
         del grid, physics

@@ -17,8 +17,9 @@ USTAR, DELTA, KAPPA, Z0 = 0.442, 504.0, 0.4, 0.05
 
 
 @pytest.mark.validation
-def test_log_law_profile_gives_the_friction_velocity_at_the_wall():
-    case = abl_case()
+@pytest.mark.parametrize("sample_cell", [0, 2])
+def test_log_law_profile_gives_the_friction_velocity_at_the_wall(sample_cell):
+    case = abl_case(physics={"wall_sample_cell": sample_cell})
     grid = Simulation(case).grid
     sim = Simulation(case, initial=log_law_initial(grid, case.physics, seed=0, amplitude=0.0))
     tau_xz, tau_yz = sim.sgs_shear_stress()

@@ -54,6 +54,7 @@ def test_yaml_file(tmp_path):
         (with_("grid", nz="forty"), "grid.nz: expected an integer"),
         (with_("physics", sgs="dynamic"), "physics.sgs: must be one of"),
         (with_("physics", z0=0.0), "physics.z0: must be > 0"),
+        (with_("physics", wall_sample_cell=-1), "physics.wall_sample_cell: must be >= 0"),
         (with_("inflow", fringe_start=0.9, fringe_end=0.8), "inflow.fringe_start"),
         (with_("turbines", ct=1.2), "turbines[0].ct: must be in (0, 1)"),
         (with_("turbines", ct=0.7, ct_prime=1.2), "turbines[0].ct: give ct or ct_prime"),
