@@ -328,7 +328,7 @@ class GPCore:
         restarts: int = 3,
         warm_start: Mapping[str, Sequence[float]] | None = None,
         maxiter: int = 200,
-        ftol: float = 1e-7,
+        ftol: float = 1e-6,
         optimize: bool = True,
     ) -> float:
         """Set the data and fit the hyperparameters by multi-start L-BFGS-B on the exact MLL.
