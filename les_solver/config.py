@@ -117,7 +117,10 @@ class PhysicsConfig:
         ustar: friction velocity [m/s] that sets the driving pressure gradient.
         delta: boundary-layer height [m] that sets the driving pressure gradient.
         bottom: "log_law" (wall model) or "slip".
-        wall_sample_cell: cell layer whose velocity the log-law wall model uses (0: first).
+        wall_sample_cell: cell layer whose velocity the log-law wall model uses (0: the
+            first). The default 2 (z = 2.5 dz) follows Kawai & Larsson (2012): sampling above
+            the first cells removes most of the log-layer mismatch of coarse LES
+            (bench/les_abl_validation.py: U(90 m) +8.5 % with 0, +3.6 % with 2 at 48x24x32).
         top: "slip" (the only top condition).
         pressure_gradient: drive the flow by dp/dx = -rho ustar^2/delta; None means
             "on for ABL runs (precursor inflow or periodic), off for uniform inflow".
@@ -134,7 +137,7 @@ class PhysicsConfig:
     ustar: float = 0.442
     delta: float = 504.0
     bottom: Literal["log_law", "slip"] = "log_law"
-    wall_sample_cell: int = 0
+    wall_sample_cell: int = 2
     top: Literal["slip"] = "slip"
     pressure_gradient: bool | None = None
 

@@ -31,8 +31,9 @@ class LogLawWall:
 
     tau_iz = -(kappa / ln(z_s / z0))^2 |U_s| u_i,s  with |U_s| the horizontal speed, so that a
     flow on the log law U(z) = u*/kappa ln(z/z0) sees tau = -u*^2 along the flow. z_s is the
-    centre of cell `physics.wall_sample_cell` (0: the first, z = dz/2); sampling higher up,
-    as Kawai & Larsson (2012) propose, reduces the log-layer mismatch of coarse LES.
+    centre of cell `physics.wall_sample_cell` (default 2, z = 2.5 dz; 0 is the first cell,
+    z = dz/2); sampling above the first cells, as Kawai & Larsson (2012) propose, reduces the
+    log-layer mismatch of coarse LES. The stress acts at the wall face all the same.
     """
 
     def __init__(self, grid: Grid, physics: PhysicsConfig) -> None:
