@@ -38,6 +38,10 @@ def _prepare_sqlite(engine: Engine) -> None:
         cursor = dbapi_connection.cursor()
         cursor.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
         cursor.execute("PRAGMA journal_mode = WAL")
+        # In WAL mode NORMAL is safe against a crash of any process (a committed transaction
+        # survives); only a power cut can lose the last commits. FULL fsyncs every commit,
+        # which made each commit cost ~5 ms here and dominated the orchestration overhead.
+        cursor.execute("PRAGMA synchronous = NORMAL")
         cursor.execute("PRAGMA foreign_keys = ON")
         cursor.close()
 

@@ -1,0 +1,1 @@
+"""Physics terms of the LES: SGS, wall model, body forces (pressure gradient, fringe, turbines)."""
