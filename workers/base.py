@@ -21,6 +21,16 @@ TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
+#: How every task that touches the database or the broker retries: only on TRANSIENT_ERRORS,
+#: with exponential back-off (capped at 30 s), five times.
+RETRY_POLICY: dict[str, object] = {
+    "autoretry_for": TRANSIENT_ERRORS,
+    "retry_backoff": True,
+    "retry_backoff_max": 30,
+    "max_retries": 5,
+}
+
+
 def worker_name() -> str:
     """This process as a lease holder: ``host:pid`` (unique among running workers)."""
     return f"{socket.gethostname()}:{os.getpid()}"

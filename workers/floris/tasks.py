@@ -11,7 +11,7 @@ from service.db import session_scope
 from service.evaluators import EvaluatorUnavailable, get_evaluator
 from service.models import EvaluationStatus
 from service.scheduler import study_spec
-from workers.base import TRANSIENT_ERRORS, worker_name
+from workers.base import RETRY_POLICY, worker_name
 from workers.celery_app import celery_app
 from workers.dispatch import send_advance, send_evaluations
 from workers.queues import Task
@@ -21,10 +21,7 @@ log = logging.getLogger(__name__)
 
 @celery_app.task(
     name=Task.FLORIS_EVALUATE.value,
-    autoretry_for=TRANSIENT_ERRORS,
-    retry_backoff=True,
-    retry_backoff_max=30,
-    max_retries=5,
+    **RETRY_POLICY,
 )
 def evaluate(study_id: int, fidelity: str) -> int:
     """Claim every claimable evaluation of ``study_id`` at ``fidelity``, run them in one

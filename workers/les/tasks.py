@@ -20,7 +20,7 @@ from service.evaluators import les
 from service.models import Evaluation, EvaluationStatus
 from service.scheduler import study_spec
 from service.settings import get_settings
-from workers.base import TRANSIENT_ERRORS, worker_name
+from workers.base import RETRY_POLICY, TRANSIENT_ERRORS, worker_name
 from workers.celery_app import celery_app
 from workers.dispatch import send_advance, send_evaluations
 from workers.queues import Task
@@ -30,10 +30,7 @@ log = logging.getLogger(__name__)
 
 @celery_app.task(
     name=Task.LES_LAUNCH.value,
-    autoretry_for=TRANSIENT_ERRORS,
-    retry_backoff=True,
-    retry_backoff_max=30,
-    max_retries=5,
+    **RETRY_POLICY,
 )
 def launch(evaluation_id: int) -> dict[str, Any] | None:
     """Claim an LES evaluation and start its run in a fresh folder; return at once.

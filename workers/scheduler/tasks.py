@@ -6,7 +6,7 @@ import logging
 
 from service import scheduler
 from service.db import session_scope
-from workers.base import TRANSIENT_ERRORS
+from workers.base import RETRY_POLICY, TRANSIENT_ERRORS
 from workers.celery_app import celery_app
 from workers.dispatch import send_advance, send_evaluations
 from workers.queues import Task
@@ -19,10 +19,7 @@ MAX_PLANS = 5
 
 @celery_app.task(
     name=Task.STUDY_ADVANCE.value,
-    autoretry_for=TRANSIENT_ERRORS,
-    retry_backoff=True,
-    retry_backoff_max=30,
-    max_retries=5,
+    **RETRY_POLICY,
 )
 def advance(study_id: int) -> list[int]:
     """One scheduling step; its new evaluations are sent after the commit.
