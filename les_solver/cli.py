@@ -378,11 +378,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _attach_yaw_values(argv: Sequence[str]) -> list[str]:
+    """``--yaw -20,0`` as ``--yaw=-20,0``: argparse would read ``-20,0`` as an option."""
+    out: list[str] = []
+    tokens = iter(argv)
+    for token in tokens:
+        if token == "--yaw":
+            value = next(tokens, None)
+            out.append(token if value is None else f"--yaw={value}")
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad case/arguments, 3 simulation error)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_attach_yaw_values(sys.argv[1:] if argv is None else argv))
     except SystemExit as exc:  # argparse exits 2 on bad arguments, 0 on --help
         return int(exc.code or 0)
     rank, size = _world()

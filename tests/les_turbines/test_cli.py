@@ -141,3 +141,17 @@ def test_precursor_is_computed_once_and_reused_by_run(tmp_path, capsys):
     assert record.stat().st_mtime_ns == stamp and len(list(cache.glob("*.pt"))) == 1
     result = json.loads((out / "result.json").read_text())
     assert all(t["power"] > 0 for t in result["turbines"])
+
+
+def test_negative_first_angle_is_a_yaw_not_an_option(tiny_run, tmp_path):
+    out, _ = tiny_run
+    positive = json.loads((out / "result.json").read_text())
+    proc = les("run", str(TINY), "--yaw", "-20,0", "--out", str(tmp_path / "neg"))
+    assert proc.returncode == 0, proc.stderr
+    negative = json.loads((tmp_path / "neg" / "result.json").read_text())
+    assert negative["turbines"][0]["yaw"] == -20.0
+    # a disc in a uniform inflow: the sign of the yaw changes its power only through the
+    # grid's small asymmetry about the disc (measured: 1e-5 relative)
+    assert negative["turbines"][0]["power"] == pytest.approx(
+        positive["turbines"][0]["power"], rel=1e-4
+    )
