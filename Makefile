@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast lint bench les-validate clean
+.PHONY: setup demo test test-fast lint bench bench-les clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,10 +30,27 @@ lint: $(STAMP)
 	$(BIN)/ruff check service workers les_solver tests bench
 	$(BIN)/ruff format --check service workers les_solver tests bench
 
-## Benchmarks (long; not part of the suite). Each prints its figure and its baseline.
+## Benchmarks (long; not part of the suite). Each prints its figure beside its baseline and
+## writes it to bench/out/NAME.json.
+BENCH_OUT := bench/out
 bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
-	for b in bench/*.py; do $(BIN)/python $$b || exit 1; done
+	mkdir -p $(BENCH_OUT)
+	$(BIN)/python bench/nargp_accuracy.py --json $(BENCH_OUT)/nargp_accuracy.json
+	$(BIN)/python bench/suggest_latency.py --json $(BENCH_OUT)/suggest_latency.json
+	$(BIN)/python bench/floris_throughput.py --json $(BENCH_OUT)/floris_throughput.json
+	$(BIN)/python bench/orchestration_overhead.py --json $(BENCH_OUT)/orchestration_overhead.json
+	$(BIN)/python bench/wake_steering.py two-turbines --json $(BENCH_OUT)/wake_two_turbines.json
+	$(BIN)/python bench/wake_steering.py row --json $(BENCH_OUT)/wake_row.json
+	$(BIN)/python bench/wake_steering.py mf --json $(BENCH_OUT)/wake_mf.json
+
+## LES throughput and physics validations (tens of minutes to hours on one core)
+bench-les: $(STAMP)
+	mkdir -p $(BENCH_OUT)
+	$(BIN)/python bench/les_throughput.py --json $(BENCH_OUT)/les_throughput.json
+	$(BIN)/python bench/les_disc_validation.py --json $(BENCH_OUT)/les_disc.json
+	$(BIN)/python bench/les_abl_validation.py --json $(BENCH_OUT)/les_abl.json
+	$(BIN)/python bench/les_wake_validation.py --json $(BENCH_OUT)/les_wake.json
 
 clean:
 	rm -rf $(VENV) var .pytest_cache
