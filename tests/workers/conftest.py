@@ -86,8 +86,14 @@ class Worker:
             argv.append("-B")
         self.log = log
         self._log_file = log.open("w")
+        # Its own process group: `-B` runs beat in a child process that must go with it.
         self.process = subprocess.Popen(
-            argv, cwd=ROOT, env=env, stdout=self._log_file, stderr=subprocess.STDOUT
+            argv,
+            cwd=ROOT,
+            env=env,
+            stdout=self._log_file,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
 
     def tail(self, chars: int = 4000) -> str:
@@ -101,6 +107,10 @@ class Worker:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(timeout=10)
+        try:  # whatever the worker left behind in its group (the beat child)
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         self._log_file.close()
 
 
