@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         "spinup_s": config.time.spinup,
         "average_s": config.time.average,
         "precursor_spinup_s": config.inflow.precursor.spinup,
-        "precursor_cache": str(precursor_path(config)),
+        "precursor_cache": str(precursor_path(config, dtype=dtype)),
         "precursor_wall_s": precursor_s,
         "inflow_hub_speed": u_inf,
         "inflow_hub_ti": hub_ti,

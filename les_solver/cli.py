@@ -338,7 +338,7 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
 
     _check_device(args.device)
     start = time.perf_counter()
-    path = precursor_path(config)
+    path = precursor_path(config, dtype=DTYPES[args.dtype])
     cached = path.is_file()
     record = ensure_precursor(config, device=args.device, dtype=DTYPES[args.dtype])
     _log(

@@ -79,8 +79,12 @@ def precursor_case(config: CaseConfig) -> CaseConfig:
     )
 
 
-def precursor_key(config: CaseConfig) -> str:
-    """Cache key of `config`'s precursor: its case (less output/cache dir) and duration."""
+def precursor_key(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> str:
+    """Cache key of `config`'s precursor: its case (less output/cache dir), duration and dtype.
+
+    The dtype is part of the key: a float32 precursor is a different (rounded) flow and must
+    not feed a float64 run, nor the other way round.
+    """
     case = precursor_case(config)
     settings = dataclasses.replace(case.inflow.precursor, cache_dir="")
     duration = config.time.spinup + config.time.average
@@ -90,13 +94,13 @@ def precursor_key(config: CaseConfig) -> str:
         case.time,
         case.physics,
         settings,
-        {"duration": duration, "version": les_solver.__version__},
+        {"duration": duration, "dtype": str(dtype), "version": les_solver.__version__},
     )
 
 
-def precursor_path(config: CaseConfig) -> Path:
-    """Where `config`'s precursor record is cached."""
-    return Path(config.inflow.precursor.cache_dir) / f"{precursor_key(config)}.pt"
+def precursor_path(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> Path:
+    """Where `config`'s precursor record in `dtype` is cached."""
+    return Path(config.inflow.precursor.cache_dir) / f"{precursor_key(config, dtype=dtype)}.pt"
 
 
 def run_precursor(
@@ -141,7 +145,7 @@ def run_precursor(
             times.append(sim.t - t_start)
             planes.append(torch.stack((state.u[0, 0], state.v[0, 0], state.w[0, 0])).cpu())
     return PrecursorRecord(
-        key=precursor_key(config),
+        key=precursor_key(config, dtype=dtype),
         times=torch.tensor(times, dtype=torch.float64),
         planes=torch.stack(planes),
         field=field,
@@ -172,8 +176,8 @@ def ensure_precursor(
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
 ) -> PrecursorRecord:
-    """The cached precursor of `config`, computed and cached first if there is none."""
-    path = precursor_path(config)
+    """The cached precursor of `config` in `dtype`, computed and cached first if there is none."""
+    path = precursor_path(config, dtype=dtype)
     if path.is_file():
         return load_precursor(path)
     record = run_precursor(config, device=device, dtype=dtype, progress=progress)

@@ -53,6 +53,22 @@ def test_key_follows_inflow_grid_and_dt_only(tmp_path):
     assert precursor.precursor_key(case.replace(turbines=())) == key  # turbines do not matter
 
 
+@pytest.mark.unit
+def test_key_follows_the_dtype_and_a_float32_precursor_does_not_feed_a_float64_run(tmp_path):
+    case = precursor_case(tmp_path)
+    key64 = precursor.precursor_key(case, dtype=torch.float64)
+    key32 = precursor.precursor_key(case, dtype=torch.float32)
+    assert key32 != key64
+    assert precursor.precursor_key(case) == key64  # float64 unless told
+    single = precursor.ensure_precursor(case, dtype=torch.float32, progress=False)
+    assert single.planes.dtype == torch.float32 and single.key == key32
+    assert precursor.precursor_path(case, dtype=torch.float32).is_file()
+    assert not precursor.precursor_path(case, dtype=torch.float64).is_file()
+    double = precursor.ensure_precursor(case, dtype=torch.float64, progress=False)
+    assert double.planes.dtype == torch.float64 and double.key == key64
+    assert sorted(p.name for p in tmp_path.glob("*.pt")) == sorted([f"{key32}.pt", f"{key64}.pt"])
+
+
 def _sections(case):
     data = case.to_dict()
     data.pop("output")
