@@ -175,6 +175,8 @@ class GPCore:
             parameters not listed keep the kernel's initial values.
         log_normal_priors: ``(parameter, mean, std)`` triples: a normal prior on the log of a
             hyperparameter (its raw value), which turns the fit into a MAP estimate for it.
+        log_bounds: ``(parameter, lower, upper)`` triples: box bounds on the log of a
+            hyperparameter that replace the default ones of its kind.
     """
 
     def __init__(
@@ -184,7 +186,9 @@ class GPCore:
         learn_noise: bool = False,
         default_init: Mapping[str, float] | None = None,
         log_normal_priors: Sequence[tuple[torch.nn.Parameter, float, float]] = (),
+        log_bounds: Sequence[tuple[torch.nn.Parameter, float, float]] = (),
     ) -> None:
+        self._bound_overrides = {id(param): (float(lo), float(hi)) for param, lo, hi in log_bounds}
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             noise_constraint=gpytorch.constraints.GreaterThan(
                 noise_floor, transform=torch.exp, inv_transform=torch.log
@@ -202,7 +206,7 @@ class GPCore:
         self._params = [p for _, p in self.model.named_parameters() if p.requires_grad]
         with torch.no_grad():
             for name, param in zip(self._names, self._params, strict=True):
-                param.clamp_(*self._bounds_of(name))
+                param.clamp_(*self._bounds_of(name, param))
                 if default_init and name in default_init:
                     param.fill_(default_init[name])
         self._default = self._vector()
@@ -216,8 +220,9 @@ class GPCore:
         self._alpha: torch.Tensor | None = None
 
     # -- hyperparameter vector -------------------------------------------------------------
-    @staticmethod
-    def _bounds_of(name: str) -> tuple[float, float]:
+    def _bounds_of(self, name: str, param: torch.nn.Parameter) -> tuple[float, float]:
+        if id(param) in self._bound_overrides:
+            return self._bound_overrides[id(param)]
         for key, bounds in _LOG_BOUNDS.items():
             if name.endswith(key):
                 return bounds
@@ -236,7 +241,7 @@ class GPCore:
 
     def _bounds(self) -> list[tuple[float, float]]:
         return [
-            self._bounds_of(n)
+            self._bounds_of(n, p)
             for n, p in zip(self._names, self._params, strict=True)
             for _ in range(p.numel())
         ]

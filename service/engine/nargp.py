@@ -46,6 +46,15 @@ from .gp import (
 # Currin 0.186 -> 0.113, Park 0.098 -> 0.057, Borehole 0.067 -> 0.058.
 CROSS_LENGTHSCALE_PRIOR = (math.log(10.0), 1.0)
 
+# Upper bound of the lengthscales of k_rho (unit cube), above the default bound of 1e2. The
+# Kennedy-O'Hagan limit (rho constant in x) must be reachable: with deterministic data the noise
+# is ~1e-6, and a lengthscale of 100 still lets rho vary by ~1e-4 of its scale across the cube,
+# which a handful of high-fidelity points then fit instead of the dependence on f. On Borehole
+# 8-D (5 HF points) every seed's fit ended at that bound; with it lifted the median relative L2
+# error went 0.058 -> 0.0085 (Emukit's GPy fit, unbounded, 0.016), the other benchmarks within
+# +-0.002 (bench/nargp_accuracy.py, seeds 0-4).
+RHO_LENGTHSCALE_MAX = 1e4
+
 
 class NARGP:
     """Multi-fidelity NARGP surrogate with ``M >= 1`` levels (``M = 1`` is a plain GP).
@@ -129,7 +138,8 @@ class NARGP:
             k_delta, 0.01
         )
         prior = (k_f.raw_lengthscale, *CROSS_LENGTHSCALE_PRIOR)
-        return GPCore(covar, floor, learn, log_normal_priors=[prior])
+        rho_bounds = (k_rho.raw_lengthscale, math.log(1e-2), math.log(RHO_LENGTHSCALE_MAX))
+        return GPCore(covar, floor, learn, log_normal_priors=[prior], log_bounds=[rho_bounds])
 
     def _check_data(
         self, xs: Any, ys: Any, where: str

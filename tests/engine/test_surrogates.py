@@ -155,3 +155,29 @@ def test_nargp_rejects_mismatched_data():
         NARGP().fit([np.zeros((3, 1))], [np.zeros(3), np.zeros(2)])
     with pytest.raises(ValueError, match=r"y_0: expected 3 values"):
         NARGP().fit([np.zeros((3, 1)), np.ones((2, 1))], [np.zeros(4), np.zeros(2)])
+
+
+def test_nargp_scale_kernel_may_become_constant_in_x():
+    """The Kennedy-O'Hagan limit (rho constant in x) is reachable: k_rho's lengthscales may go
+    past the default bound of 1e2, and they do when the high fidelity is an exact multiple of
+    the low one (5 HF points in 8-D, as in Borehole)."""
+    from service.engine.nargp import RHO_LENGTHSCALE_MAX
+
+    rng = np.random.default_rng(0)
+    x_lo = rng.uniform(size=(60, 8))
+    x_hi = x_lo[:5]
+
+    def low(x):
+        return np.sin(3 * x[:, 0]) + x[:, 1] ** 2 + 0.5 * x[:, 2] * x[:, 3]
+
+    model = NARGP(seed=0).fit([x_lo, x_hi], [low(x_lo), 2.0 * low(x_hi)])
+    core = model._cores[1]
+    k_rho = core.model.covar_module.kernels[0].base_kernel.kernels[0]
+    assert np.isclose(
+        np.exp(core._bounds_of("k_rho", k_rho.raw_lengthscale)[1]), RHO_LENGTHSCALE_MAX
+    )
+    assert float(k_rho.lengthscale.min()) > 100.0  # rho(x) is (nearly) constant
+    x_test = rng.uniform(size=(500, 8))
+    mean, _ = model.predict(x_test)
+    truth = 2.0 * low(x_test)
+    assert np.linalg.norm(mean - truth) / np.linalg.norm(truth) < 0.05
