@@ -101,12 +101,53 @@ def profile_sections(sim: Simulation, steps: int) -> dict[str, float]:
     return {k: 1e3 * v / steps for k, v in totals.items()}
 
 
+OP_GROUPS = (
+    ("FFTs", ("fft",)),
+    ("pressure solve (z eigenvector products)", ("matmul", "mm", "bmm")),
+    ("copies and layout", ("copy_", "clone", "contiguous", "cat", "stack", "empty", "index")),
+)
+
+
+def torch_profile(sim: Simulation, steps: int) -> dict[str, object]:
+    """torch.profiler over ``steps`` steps: self CPU ms per step by operator and by group.
+
+    Self time of each aten operator (so nothing is counted twice), summed over the steps and
+    divided by their number; the groups gather the FFTs, the matrix products of the pressure
+    solve and the copies; everything else is elementwise work on the fluxes and stresses.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            sim.step()
+    events = [e for e in prof.key_averages() if e.key.startswith("aten::")]
+    by_op = {e.key: e.self_cpu_time_total / 1e3 / steps for e in events}
+    by_op = dict(sorted(by_op.items(), key=lambda kv: -kv[1]))
+    groups: dict[str, float] = collections.defaultdict(float)
+    for name, ms in by_op.items():
+        op = name.removeprefix("aten::").lstrip("_")
+        label = next(
+            (g for g, keys in OP_GROUPS if any(op.startswith(k) for k in keys)),
+            "elementwise (fluxes, strain, nu_t, forcing)",
+        )
+        groups[label] += ms
+    total = sum(by_op.values())
+    return {
+        "ms_per_step_total_self": total,
+        "groups_ms_per_step": dict(sorted(groups.items(), key=lambda kv: -kv[1])),
+        "top_ops_ms_per_step": dict(list(by_op.items())[:15]),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3, help="steps per measurement")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved measurements")
     parser.add_argument("--no-turbines", action="store_true")
-    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--profile", action="store_true", help="time the parts of a step")
+    parser.add_argument(
+        "--torch-profile", action="store_true", help="torch.profiler: self CPU time per operator"
+    )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -168,6 +209,19 @@ def main(argv: list[str] | None = None) -> int:
             for label, ms in sections.items():
                 print(f"  {label:55s} {ms:8.1f}")
             results[name]["profile_ms_per_step"] = sections  # type: ignore[index]
+    if args.torch_profile:
+        for name, sim in sims.items():
+            prof = torch_profile(sim, args.steps)
+            print(
+                f"torch.profiler ({name}, self CPU ms per step, "
+                f"total {prof['ms_per_step_total_self']:.1f}):"
+            )
+            for label, ms in prof["groups_ms_per_step"].items():  # type: ignore[union-attr]
+                print(f"  {label:55s} {ms:8.1f}")
+            print("  top operators:")
+            for label, ms in prof["top_ops_ms_per_step"].items():  # type: ignore[union-attr]
+                print(f"    {label:53s} {ms:8.1f}")
+            results[name]["torch_profile"] = prof  # type: ignore[index]
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=1))
