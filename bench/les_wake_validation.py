@@ -4,9 +4,14 @@ Runs the coarse two-turbine case (`les_solver/examples/two_turbines_coarse.yaml`
 behind its cached ABL precursor, through the same `run_case` as the CLI:
 
 1. a single turbine (the first of the case): the mean hub-height deficit
-   ``U_inf(z_hub) - u(x, y)`` is fitted at each x with a Gaussian in y; a straight-line fit of
-   its width, ``sigma / D = k* x / D + eps`` over 4 <= x/D <= 10, gives k* (target 0.02 - 0.05;
-   at TI 8.6 % the Gaussian wake model's k* is about 0.03 - 0.04);
+   ``U_inf(z_hub) - u(x, y)`` is fitted at each x with a Gaussian in y plus a constant,
+   ``A exp(-(y - y_c)^2 / (2 sigma^2)) + b``; a straight-line fit of its width,
+   ``sigma / D = k* x / D + eps`` over 4 <= x/D <= 10, gives k* (target 0.02 - 0.05; at TI
+   8.6 % the Gaussian wake model's k* is about 0.03 - 0.04). The constant is needed: in a
+   spanwise-periodic domain a few D wide the flow beside the wake is faster than the inflow
+   (continuity: at D/5 in the 7D-wide case b = -0.5 m/s, 6 % of U_inf, by 6D), and a Gaussian
+   without it takes that negative tail for a narrower wake (k* 0.008 instead of 0.02 there).
+   The fit without the constant is reported too (``k_star_no_offset``);
 2. both turbines 7D apart at zero yaw: P2 / P1 (target 0.35 - 0.7).
 
 ``U_inf(z_hub)`` is the mean of the precursor's recorded inflow planes at hub height.
@@ -44,6 +49,12 @@ def gaussian(y: np.ndarray, amplitude: float, centre: float, sigma: float) -> np
     return amplitude * np.exp(-0.5 * ((y - centre) / sigma) ** 2)
 
 
+def gaussian_offset(
+    y: np.ndarray, amplitude: float, centre: float, sigma: float, offset: float
+) -> np.ndarray:
+    return gaussian(y, amplitude, centre, sigma) + offset
+
+
 def wake_widths(
     x: np.ndarray,
     y: np.ndarray,
@@ -53,7 +64,8 @@ def wake_widths(
     diameter: float,
     y_turbine: float,
     ly: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    offset: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gaussian fits of the deficit at each x behind the turbine.
 
     Args:
@@ -63,9 +75,10 @@ def wake_widths(
         x_turbine, y_turbine: the turbine position [m].
         diameter: rotor diameter [m].
         ly: spanwise period [m] (the deficit is centred on the turbine before fitting).
+        offset: fit a constant background b with the Gaussian (False: b = 0).
 
     Returns:
-        (x/D behind the turbine, sigma/D, amplitude/u_inf), one entry per fitted x.
+        (x/D behind the turbine, sigma/D, amplitude/u_inf, b/u_inf), one entry per fitted x.
     """
     shifted = (y - y_turbine + ly / 2) % ly - ly / 2  # turbine at 0, periodic
     order = np.argsort(shifted)
@@ -76,14 +89,18 @@ def wake_widths(
         if distance <= 0.5:
             continue
         deficit = u_inf - u[i, order]
-        guess = (max(float(deficit.max()), 1e-3), 0.0, 0.5 * diameter)
+        guess = [max(float(deficit.max()), 1e-3), 0.0, 0.5 * diameter]
+        model = gaussian_offset if offset else gaussian
         try:
-            params, _ = curve_fit(gaussian, ys, deficit, p0=guess, maxfev=5000)
+            params, _ = curve_fit(
+                model, ys, deficit, p0=guess + [0.0] if offset else guess, maxfev=5000
+            )
         except RuntimeError:
             continue
-        out.append((distance, abs(params[2]) / diameter, params[0] / u_inf))
+        background = params[3] if offset else 0.0
+        out.append((distance, abs(params[2]) / diameter, params[0] / u_inf, background / u_inf))
     arr = np.asarray(out)
-    return arr[:, 0], arr[:, 1], arr[:, 2]
+    return arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
     parser.add_argument("--out", type=Path, default=ROOT / "var" / "wake_validation")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    parser.add_argument(
+        "--single-only", action="store_true", help="only the single-turbine run (k*), no P2/P1"
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     limit_threads(1)
@@ -134,9 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     single = run_case(config.replace(turbines=(first,)), [[0.0]], args.out / "single", dtype=dtype)
     with np.load(args.out / "single" / "hub_slice.npz") as data:
         x, y, u = data["x"], data["y"], data["u"][0]
-    distance, sigma, amplitude = wake_widths(
-        x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly
-    )
+    fits = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly)
+    distance, sigma, amplitude, background = fits
     window = (distance >= 4.0) & (distance <= 10.0)
     if window.sum() < 3:
         raise SystemExit(
@@ -144,10 +163,14 @@ def main(argv: list[str] | None = None) -> int:
             "the domain is too short behind the first turbine"
         )
     k_star, epsilon = np.polyfit(distance[window], sigma[window], 1)
+    plain = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly, offset=False)
+    plain_window = (plain[0] >= 4.0) & (plain[0] <= 10.0)
+    k_plain = float(np.polyfit(plain[0][plain_window], plain[1][plain_window], 1)[0])
 
-    two = run_case(config, [[0.0, 0.0]], args.out / "two", dtype=dtype)
-    p1, p2 = (t["power"] for t in two["turbines"])
     spacing = (second.x - first.x) / diameter
+    two = None
+    if not args.single_only:
+        two = run_case(config, [[0.0, 0.0]], args.out / "two", dtype=dtype)
     results = {
         "case": str(args.case.relative_to(ROOT) if args.case.is_relative_to(ROOT) else args.case),
         "grid": f"{config.grid.nx} x {config.grid.ny} x {config.grid.nz}",
@@ -163,22 +186,35 @@ def main(argv: list[str] | None = None) -> int:
         "k_star_target": list(K_BAND),
         "k_star_in_band": bool(K_BAND[0] <= k_star <= K_BAND[1]),
         "epsilon_sigma0_over_D": float(epsilon),
+        "k_star_no_offset": k_plain,
         "wake_fit": {
             "x_over_D": [round(float(v), 3) for v in distance[window]],
             "sigma_over_D": [round(float(v), 4) for v in sigma[window]],
             "deficit_over_U": [round(float(v), 4) for v in amplitude[window]],
+            "background_over_U": [round(float(v), 4) for v in background[window]],
+            "all_x_over_D": [round(float(v), 3) for v in distance],
+            "all_sigma_over_D": [round(float(v), 4) for v in sigma],
+            "no_offset_sigma_over_D": [round(float(v), 4) for v in plain[1][plain_window]],
         },
+        "single_hub_slice": str(args.out / "single" / "hub_slice.npz"),
         "spacing_D": spacing,
-        "p1_W": p1,
-        "p2_W": p2,
-        "p2_over_p1": p2 / p1,
-        "p2_over_p1_target": list(RATIO_BAND),
-        "p2_over_p1_in_band": bool(RATIO_BAND[0] <= p2 / p1 <= RATIO_BAND[1]),
         "single_turbine_power_W": single["turbines"][0]["power"],
-        "run_wall_s": {"single": single["wall_time"], "two": two["wall_time"]},
-        "cells": two["cells"],
-        "steps": two["steps"],
+        "run_wall_s": {"single": single["wall_time"]},
+        "cells": single["cells"],
+        "steps": single["steps"],
     }
+    if two is not None:
+        p1, p2 = (t["power"] for t in two["turbines"])
+        results.update(
+            {
+                "p1_W": p1,
+                "p2_W": p2,
+                "p2_over_p1": p2 / p1,
+                "p2_over_p1_target": list(RATIO_BAND),
+                "p2_over_p1_in_band": bool(RATIO_BAND[0] <= p2 / p1 <= RATIO_BAND[1]),
+            }
+        )
+        results["run_wall_s"]["two"] = two["wall_time"]
     report(results, args.json, title="turbine wakes in the neutral ABL (coarse case)")
     return 0
 
