@@ -208,7 +208,7 @@ def wake_figures(r: dict[str, Any]) -> list[Figure]:
             None,
         ),
     ]
-    if "turbine_hub_ti" in r:
+    if r.get("turbine_hub_ti") is not None:
         figures.append(
             Figure(
                 "hub TI 2D upstream of the turbine",

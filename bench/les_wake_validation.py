@@ -154,6 +154,10 @@ def main(argv: list[str] | None = None) -> int:
     single = run_case(config.replace(turbines=(first,)), [[0.0]], args.out / "single", dtype=dtype)
     with np.load(args.out / "single" / "hub_slice.npz") as data:
         x, y, u = data["x"], data["y"], data["u"][0]
+        u_std = data["u_std"][0] if "u_std" in data else None
+    # the turbulence the turbine sees: hub TI in the turbine domain 2D upstream of the disc
+    upstream = int(np.argmin(np.abs(x - (first.x - 2 * diameter))))
+    turbine_ti = float(u_std[upstream].mean() / u[upstream].mean()) if u_std is not None else None
     fits = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly)
     distance, sigma, amplitude, background = fits
     window = (distance >= 4.0) & (distance <= 10.0)
@@ -182,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
         "precursor_wall_s": precursor_s,
         "inflow_hub_speed": u_inf,
         "inflow_hub_ti": hub_ti,
+        "turbine_hub_speed": float(u[upstream].mean()),
+        "turbine_hub_ti": turbine_ti,
         "k_star": float(k_star),
         "k_star_target": list(K_BAND),
         "k_star_in_band": bool(K_BAND[0] <= k_star <= K_BAND[1]),

@@ -260,6 +260,7 @@ def run_case(
         v=v_mean,
         w=w_mean,
         yaw_deg=np.asarray(yaw_sets, dtype=np.float64).reshape(batch, len(config.turbines)),
+        u_std=slice_average.u_std(),
     )
     wall = time.perf_counter() - wall_start
     cpu = time.process_time() - cpu_start

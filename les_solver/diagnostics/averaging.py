@@ -89,6 +89,7 @@ class HubSliceAverage:
         self._weight = (height - float(zc[k - 1])) / grid.dz
         self.count = 0
         self._sums: list[Tensor] | None = None
+        self._u_squares: Tensor | None = None
 
     def _plane(self, field: Tensor, at_faces: bool) -> Tensor:
         if at_faces:  # w at z = k dz: average the faces around each centre first
@@ -102,8 +103,10 @@ class HubSliceAverage:
         planes = [p.detach().to(torch.float64) for p in planes]
         if self._sums is None:
             self._sums = planes
+            self._u_squares = planes[0] * planes[0]
         else:
             self._sums = [s + p for s, p in zip(self._sums, planes, strict=True)]
+            self._u_squares = self._u_squares + planes[0] * planes[0]
         self.count += 1
 
     def mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,3 +115,11 @@ class HubSliceAverage:
             raise ValueError("HubSliceAverage: no samples added")
         u, v, w = (s.cpu().numpy() / self.count for s in self._sums)
         return u, v, w
+
+    def u_std(self) -> np.ndarray:
+        """Standard deviation in time of u [m/s] on the plane, (B, nx, ny) (hub TI = u_std / U)."""
+        if self._sums is None or self._u_squares is None:
+            raise ValueError("HubSliceAverage: no samples added")
+        mean = self._sums[0].cpu().numpy() / self.count
+        square = self._u_squares.cpu().numpy() / self.count
+        return np.sqrt(np.clip(square - mean * mean, 0.0, None))

@@ -73,6 +73,7 @@ def write_hub_slice(
     v: np.ndarray,
     w: np.ndarray,
     yaw_deg: np.ndarray,
+    u_std: np.ndarray | None = None,
 ) -> Path:
     """Save the time-averaged hub-height velocity slice.
 
@@ -83,10 +84,12 @@ def write_hub_slice(
         z: height of the slice [m] (the mean hub height).
         u, v, w: mean velocities [m/s] on the slice, (B, nx, ny).
         yaw_deg: yaw angles [deg] of each yaw set, (B, N).
+        u_std: standard deviation in time of u [m/s] on the slice, (B, nx, ny), if known.
     """
     path = Path(path)
+    extra = {} if u_std is None else {"u_std": u_std}
     with open(path, "wb") as handle:
-        np.savez(handle, x=x, y=y, z=np.float64(z), u=u, v=v, w=w, yaw_deg=yaw_deg)
+        np.savez(handle, x=x, y=y, z=np.float64(z), u=u, v=v, w=w, yaw_deg=yaw_deg, **extra)
     return path
 
 

@@ -70,6 +70,7 @@ def test_run_writes_result_slice_and_timeseries(tiny_run):
         assert data["u"].shape == (1, 24, 8) and data["x"].shape == (24,)
         assert float(data["z"]) == pytest.approx(252.0)
         assert np.isfinite(data["u"]).all() and 0 < data["u"].mean() < 9
+        assert data["u_std"].shape == data["u"].shape and (data["u_std"] >= 0).all()
     with open(out / "power_timeseries.csv") as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 20

@@ -38,6 +38,7 @@ def test_hub_slice_interpolates_linearly_and_averages():
     np.testing.assert_allclose(u, 2.0 * 42.0)
     np.testing.assert_allclose(v, 4.0 * 42.0)
     np.testing.assert_allclose(w, 2.0 * 42.0)
+    np.testing.assert_allclose(avg.u_std(), 42.0)  # u = 42 and 126: std 42
     with pytest.raises(ValueError, match="outside"):
         HubSliceAverage(g, 150.0)
 
