@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -36,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_json_arg, limit_threads, report  # noqa: E402
 
 from les_solver.cli import run_case  # noqa: E402
-from les_solver.config import CaseConfig  # noqa: E402
+from les_solver.config import CaseConfig, config_key  # noqa: E402
 from les_solver.precursor import ensure_precursor, precursor_path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,6 +104,21 @@ def wake_widths(
     return arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3]
 
 
+def run_or_reuse(
+    config: CaseConfig, yaw: list[list[float]], out: Path, dtype: torch.dtype, reuse: bool
+) -> dict:
+    """`run_case`, or with `reuse` the result already in `out` when it is of the same case."""
+    result_path = out / "result.json"
+    if reuse and result_path.is_file():
+        result = json.loads(result_path.read_text())
+        if result.get("case_hash") == config_key(config) and result.get("dtype") == str(
+            dtype
+        ).removeprefix("torch."):
+            print(f"reusing {result_path}", file=sys.stderr)
+            return result
+    return run_case(config, yaw, out, dtype=dtype)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", type=Path, default=CASE)
@@ -116,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     parser.add_argument(
         "--single-only", action="store_true", help="only the single-turbine run (k*), no P2/P1"
+    )
+    parser.add_argument(
+        "--reuse-runs",
+        action="store_true",
+        help="take a run's result from --out when it is of the same case and dtype (refit only)",
     )
     add_json_arg(parser)
     args = parser.parse_args(argv)
@@ -151,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     u_inf = float(np.interp(first.hub_height, zc, profile))
     hub_ti = float(np.interp(first.hub_height, zc, planes_u.std(axis=(0, 1))) / u_inf)
 
-    single = run_case(config.replace(turbines=(first,)), [[0.0]], args.out / "single", dtype=dtype)
+    single = run_or_reuse(
+        config.replace(turbines=(first,)), [[0.0]], args.out / "single", dtype, args.reuse_runs
+    )
     with np.load(args.out / "single" / "hub_slice.npz") as data:
         x, y, u = data["x"], data["y"], data["u"][0]
         u_std = data["u_std"][0] if "u_std" in data else None
@@ -174,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     spacing = (second.x - first.x) / diameter
     two = None
     if not args.single_only:
-        two = run_case(config, [[0.0, 0.0]], args.out / "two", dtype=dtype)
+        two = run_or_reuse(config, [[0.0, 0.0]], args.out / "two", dtype, args.reuse_runs)
     results = {
         "case": str(args.case.relative_to(ROOT) if args.case.is_relative_to(ROOT) else args.case),
         "grid": f"{config.grid.nx} x {config.grid.ny} x {config.grid.nz}",
