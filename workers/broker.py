@@ -1,19 +1,167 @@
-"""The embedded broker: kombu's SQLAlchemy transport, polling fast enough for a service.
+"""The embedded broker: kombu's SQLAlchemy transport on SQLite, made fit for a service.
 
-kombu's virtual transports poll an empty queue once a second, which would add up to a second
-per hop (API -> worker -> scheduler). The polling interval cannot be passed as a transport
-option to this transport (every option goes to ``create_engine``), hence this subclass,
-selected by ``workers.celery_app`` for ``sqla+...`` broker URLs.
+Two things make kombu's transport slow as it comes, both measured with
+``bench/orchestration_overhead.py`` (the embedded ask/tell overhead per evaluation):
+
+* It opens SQLite in rollback-journal mode with ``synchronous=FULL``: every publish and every
+  delivery (a message is marked invisible) is a commit with several fsyncs, about 20 ms here.
+  The broker file gets the same settings as the service's database (``service.db``): WAL and
+  ``synchronous=NORMAL``, which survive the crash of any process (only a power cut may lose
+  the last commits) and cost well under a millisecond.
+* Its virtual transport polls an empty queue once a second (20 ms in the old subclass here),
+  and each poll is an ORM query in a ``BEGIN IMMEDIATE`` transaction (the broker's write
+  lock), about 2 ms of CPU: 100 ms of CPU per second and worker, and 10 ms of latency per hop
+  on average. Here a poll first asks SQLite's ``PRAGMA data_version`` (no lock, tens of
+  microseconds) whether anyone committed to the broker file since every consumed queue was
+  last found empty; only then does it run kombu's query (and at least every ``FULL_POLL_S``
+  anyway). So it polls every 2 ms while the broker is busy (a commit in the last
+  ``ACTIVE_S``), and every 20 ms once it has been quiet: about 1 ms of latency per hop during
+  a study, and under 10 ms of CPU per second for an idle worker.
+
+The polling interval cannot be passed as a transport option to this transport (every option
+goes to ``create_engine``), hence this subclass, selected by ``workers.celery_app`` for
+``sqla+...`` broker URLs.
 """
 
 from __future__ import annotations
 
-from kombu.transport.sqlalchemy import Transport as SQLAlchemyTransport
+import sqlite3
+import time
+from queue import Empty
+from typing import Any
 
-POLLING_INTERVAL_S = 0.02
+from kombu.transport.sqlalchemy import Channel as SQLAlchemyChannel
+from kombu.transport.sqlalchemy import Transport as SQLAlchemyTransport
+from sqlalchemy import Engine, event
+
+#: polling interval while the broker is busy (someone committed in the last ACTIVE_S) [s]
+POLLING_INTERVAL_S = 0.002
+#: polling interval of a broker that has been quiet for ACTIVE_S [s]
+IDLE_POLLING_INTERVAL_S = 0.02
+ACTIVE_S = 2.0
+#: an empty queue is queried for real at least this often, whatever data_version says [s]
+FULL_POLL_S = 1.0
+BUSY_TIMEOUT_MS = 30_000
+
+
+def _prepare_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        cursor = dbapi_connection.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+        cursor.execute("PRAGMA journal_mode = WAL")
+        cursor.execute("PRAGMA synchronous = NORMAL")
+        cursor.close()
+
+
+class EmbeddedChannel(SQLAlchemyChannel):
+    """kombu's SQLAlchemy channel with WAL and a cheap empty-queue check."""
+
+    def __init__(self, connection: Any, **kwargs: Any) -> None:
+        super().__init__(connection, **kwargs)
+        self._watch: sqlite3.Connection | None = None
+        self._watch_path: str | None = None
+        self._empty_at: dict[str, tuple[int, float]] = {}
+        self._version: int | None = None
+        self.changed_at = time.monotonic()  # when data_version last changed
+
+    def _engine_from_config(self) -> Engine:
+        engine = super()._engine_from_config()  # once per broker URL and process
+        if engine.dialect.name == "sqlite":
+            _prepare_sqlite(engine)
+        return engine
+
+    def _data_version(self) -> int | None:
+        """SQLite's count of commits to the broker file by other connections (None: not
+        SQLite). Its own connection, in autocommit mode: reading it takes no lock."""
+        if self._watch is None:
+            if self._watch_path is None:
+                engine, _ = self._open()
+                database = engine.url.database if engine.dialect.name == "sqlite" else None
+                self._watch_path = database if database and database != ":memory:" else ""
+            if not self._watch_path:
+                return None
+            self._watch = sqlite3.connect(
+                self._watch_path, isolation_level=None, check_same_thread=False
+            )
+        version = self._watch.execute("PRAGMA data_version").fetchone()[0]
+        if version != self._version:
+            self._version, self.changed_at = version, time.monotonic()
+        return version
+
+    def _get(self, queue: str) -> Any:
+        version = self._data_version()
+        now = time.monotonic()
+        if version is not None:
+            seen = self._empty_at.get(queue)
+            if seen is not None and seen[0] == version and now - seen[1] < FULL_POLL_S:
+                raise Empty()  # nobody committed since this queue was last found empty
+        try:
+            message = super()._get(queue)
+        except Empty:
+            if version is not None:
+                # The version read *before* the query: a commit after it is seen next time.
+                self._empty_at[queue] = (version, now)
+            raise
+        self._empty_at.pop(queue, None)
+        return message
+
+    def nothing_new(self) -> bool:
+        """Whether every queue this channel consumes was found empty since the last commit
+        to the broker file (so a poll now would find nothing): no query, no lock."""
+        if not self._active_queues:
+            return False
+        version = self._data_version()
+        if version is None:
+            return False
+        now = time.monotonic()
+        for queue in self._active_queues:
+            seen = self._empty_at.get(queue)
+            if seen is None or seen[0] != version or now - seen[1] >= FULL_POLL_S:
+                return False
+        return True
+
+    def _purge(self, queue: str) -> int:
+        self._empty_at.pop(queue, None)
+        return super()._purge(queue)
+
+    def close(self) -> None:
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
+        super().close()
 
 
 class EmbeddedTransport(SQLAlchemyTransport):
-    """kombu's SQLAlchemy transport polling every 20 ms."""
+    """kombu's SQLAlchemy transport, WAL on SQLite, polling every 2 ms (cheaply)."""
 
+    Channel = EmbeddedChannel
     polling_interval = POLLING_INTERVAL_S
+
+    def drain_events(self, connection: Any, timeout: float | None = None) -> None:
+        """kombu's loop (poll every channel, sleep ``polling_interval`` while all are empty),
+        except that while no channel has anything new it only sleeps: the idle worker's
+        cost is one ``PRAGMA data_version`` per channel and interval."""
+        start = time.monotonic()
+        while True:
+            if self.channels and all(channel.nothing_new() for channel in self.channels):
+                if timeout is not None and time.monotonic() - start >= timeout:
+                    raise TimeoutError()
+                time.sleep(self._interval())
+                continue
+            try:
+                self.cycle.get(self._deliver, timeout=timeout)
+            except Empty:
+                if timeout is not None and time.monotonic() - start >= timeout:
+                    raise TimeoutError() from None
+                time.sleep(self._interval())
+            else:
+                return
+
+    def _interval(self) -> float:
+        """``polling_interval`` while anyone committed to the broker in the last ``ACTIVE_S``
+        (a study in progress), else ``IDLE_POLLING_INTERVAL_S`` (an idle worker costs less)."""
+        now = time.monotonic()
+        if any(now - channel.changed_at < ACTIVE_S for channel in self.channels):
+            return self.polling_interval
+        return max(self.polling_interval, IDLE_POLLING_INTERVAL_S)
