@@ -231,17 +231,32 @@ class Step:
     best: dict[str, Any] | None = None
     snapshot: dict[str, Any] | None = None
 
+    @property
+    def empty(self) -> bool:
+        """Whether applying the step would write nothing (no new status, no candidates).
 
-def _fingerprint(session: Session, study: Study) -> tuple[Any, ...]:
-    rows = session.execute(
-        select(Evaluation.id, Evaluation.status)
-        .where(Evaluation.study_id == study.id)
-        .order_by(Evaluation.id)
-    ).all()
+        An empty step need not be applied: whatever changes the study after it was planned
+        (a result, a failure, a resume) sends a ``study.advance`` of its own after its commit.
+        """
+        return self.status is None and not self.candidates
+
+
+def _fingerprint(
+    session: Session, study: Study, rows: list[Evaluation] | None = None
+) -> tuple[Any, ...]:
+    """What a step is computed from; ``rows`` (all the study's evaluations in id order) when
+    the caller has them already loaded."""
+    if rows is None:
+        rows = session.execute(
+            select(Evaluation.id, Evaluation.status)
+            .where(Evaluation.study_id == study.id)
+            .order_by(Evaluation.id)
+        ).all()
     last = session.scalar(
         select(func.max(SurrogateSnapshot.iteration)).where(SurrogateSnapshot.study_id == study.id)
     )
-    return (str(study.status), study.version, tuple((i, str(st)) for i, st in rows), last)
+    statuses = tuple((row.id, str(row.status)) for row in rows)
+    return (str(study.status), study.version, statuses, last)
 
 
 def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
@@ -262,14 +277,16 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
         StudyNotFound: no study has this id.
     """
     study = _lock(session, study_id) if lock else _get(session, study_id)
-    fingerprint = _fingerprint(session, study)
-    if study.status != StudyStatus.RUNNING:
-        return Step(study_id, fingerprint)
     rows = list(
         session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
         ).all()
     )
+    # From the rows the step is computed from: one read, consistent even where each
+    # statement sees its own snapshot (PostgreSQL's READ COMMITTED).
+    fingerprint = _fingerprint(session, study, rows)
+    if study.status != StudyStatus.RUNNING:
+        return Step(study_id, fingerprint)
     failed = [r for r in rows if r.status == EvaluationStatus.FAILED]
     if failed:
         error = f"evaluation {failed[0].id} ({failed[0].fidelity}) failed: {failed[0].error}"
@@ -336,7 +353,7 @@ def apply_step(session: Session, step: Step) -> list[int]:
     study = _lock(session, step.study_id)
     if _fingerprint(session, study) != step.fingerprint:
         raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
-    if step.status is None and not step.candidates:
+    if step.empty:
         return []
     for name, value in (step.best or {}).items():
         setattr(study, name, value)

@@ -26,7 +26,9 @@ def advance(study_id: int) -> list[int]:
 
     The step is planned (the surrogate fitted) in a read-only transaction, so that a fit that
     takes seconds blocks no request and no worker, then applied in a short locked one; if the
-    study changed in between, it is planned again.
+    study changed in between, it is planned again. A step that writes nothing (the study
+    waits for evaluations in flight) is not applied: no write transaction, no lock taken
+    from the requests (see ``Step.empty``).
 
     Returns:
         The new evaluation ids.
@@ -35,6 +37,8 @@ def advance(study_id: int) -> list[int]:
         try:
             with session_scope(read_only=True) as session:
                 step = scheduler.plan_step(session, study_id, lock=False)
+            if step.empty:
+                return []
             with session_scope() as session:
                 ids = scheduler.apply_step(session, step)
             break
