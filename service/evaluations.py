@@ -18,9 +18,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from datetime import timedelta
+from functools import cache
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, func, or_, select, update
+from sqlalchemy import ColumnElement, and_, bindparam, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
@@ -107,22 +108,28 @@ def _claim_ids(
     if not ids:
         return []
     now = utcnow()
-    claimed = session.scalars(
+    rows = _returning_rows(
+        session,
         update(Evaluation)
         .where(Evaluation.id.in_(list(ids)), _claimable(now))
-        .values(**_claim_values(worker, _check_lease(lease_s), external, now))
-        .returning(Evaluation.id)
-        .execution_options(synchronize_session=False)
-    ).all()
-    if not claimed:
-        return []
-    rows = session.scalars(
-        select(Evaluation)
-        .where(Evaluation.id.in_(claimed))
-        .order_by(Evaluation.id)
-        .execution_options(populate_existing=True)
-    ).all()
-    return list(rows)
+        .values(**_claim_values(worker, _check_lease(lease_s), external, now)),
+    )
+    return sorted(rows, key=lambda row: row.id)
+
+
+def _returning_rows(session: Session, statement: Any) -> list[Evaluation]:
+    """Run a conditional UPDATE and return the rows it changed, as they are now.
+
+    The rows come back through ``RETURNING`` (one round trip, no re-read); objects already
+    in the session are refreshed with the returned values.
+    """
+    return list(
+        session.scalars(
+            statement.returning(Evaluation).execution_options(
+                synchronize_session=False, populate_existing=True
+            )
+        ).all()
+    )
 
 
 def claim(
@@ -205,17 +212,69 @@ def claim_next(
 ) -> Evaluation | None:
     """Lease the oldest claimable evaluation of a study at one fidelity (by name).
 
-    Rows lost to a concurrent claimant between the SELECT and the UPDATE are skipped, so this
-    returns None only when nothing claimable is left.
+    One statement: ``UPDATE ... WHERE id = (SELECT the oldest claimable id) RETURNING``. On
+    PostgreSQL the inner SELECT locks the row it picks (``FOR UPDATE SKIP LOCKED``): concurrent
+    claimants take different rows, none waits for another, and a row that changed before it
+    was locked is re-checked against the conditions. On SQLite the transaction already holds
+    the write lock (``BEGIN IMMEDIATE``, see ``service.db``), so nobody else writes between
+    the SELECT and the UPDATE. The outer UPDATE repeats the conditions either way.
+
+    Returns:
+        The evaluation, now running for ``worker``, or None when nothing of this fidelity is
+        claimable (or every claimable row is being taken by concurrent claimants right now).
     """
-    while True:
-        ids = _claimable_ids(session, study_id, fidelity, limit=8)
-        if not ids:
-            return None
-        for evaluation_id in ids:
-            row = claim(session, evaluation_id, worker, lease_s, external=external)
-            if row is not None:
-                return row
+    now = utcnow()
+    params = {
+        "p_study_id": study_id,
+        "p_fidelity": fidelity,
+        "p_now": now,
+        "p_worker": worker,
+        "p_external": external,
+        "p_lease_expires_at": now + timedelta(seconds=_check_lease(lease_s)),
+    }
+    rows = session.scalars(_claim_next_statement(), params).all()
+    return rows[0] if rows else None
+
+
+def _timestamp(name: str) -> Any:
+    """A bound timestamp (named ``p_...``: the columns' names are reserved)."""
+    return bindparam(name, type_=Evaluation.lease_expires_at.type)
+
+
+@cache
+def _claim_next_statement() -> Any:
+    """The claim of :func:`claim_next`, built once (building and hashing a statement of this
+    size costs more CPU than running it); its values are bound per call. It sets what
+    :func:`_claim_values` sets."""
+    now = _timestamp("p_now")
+    of_fidelity = and_(
+        Evaluation.study_id == bindparam("p_study_id"),
+        Evaluation.fidelity == bindparam("p_fidelity"),
+    )
+    oldest = (
+        select(Evaluation.id)
+        .where(of_fidelity, _claimable(now))
+        .order_by(Evaluation.id)
+        .limit(1)
+        .with_for_update(skip_locked=True, of=Evaluation)
+        .scalar_subquery()
+    )
+    return (
+        update(Evaluation)
+        .where(Evaluation.id == oldest, of_fidelity, _claimable(now))
+        .values(
+            status=EvaluationStatus.RUNNING,
+            worker=bindparam("p_worker"),
+            external=bindparam("p_external"),
+            attempts=Evaluation.attempts + 1,
+            lease_expires_at=_timestamp("p_lease_expires_at"),
+            heartbeat_at=now,
+            started_at=now,
+            handle=None,
+        )
+        .returning(Evaluation)
+        .execution_options(synchronize_session=False, populate_existing=True)
+    )
 
 
 def claim_batch(
@@ -268,11 +327,10 @@ def _held_update(evaluation_id: int, worker: str) -> Any:
 
 
 def _apply(session: Session, statement: Any, evaluation_id: int, worker: str) -> Evaluation:
-    if session.execute(statement.returning(Evaluation.id)).first() is None:
+    rows = _returning_rows(session, statement)
+    if not rows:
         raise _explain(session, evaluation_id, worker)
-    row = session.get(Evaluation, evaluation_id, populate_existing=True)
-    assert row is not None
-    return row
+    return rows[0]
 
 
 def heartbeat(
@@ -354,19 +412,50 @@ def record_result(
             evaluation_id,
             f"turbine_powers must be finite; turbines {bad} are {[powers[i] for i in bad]}",
         )
-    values = {
-        "status": EvaluationStatus.SUCCEEDED,
-        "turbine_powers": powers,
-        "farm_power": math.fsum(powers),
-        "wall_time": _check_number(evaluation_id, "wall_time", wall_time),
-        "core_seconds": _check_number(evaluation_id, "core_seconds", core_seconds),
-        "extra": extra,
-        "error": None,
-        "lease_expires_at": None,
-        "finished_at": utcnow(),
+    params = {
+        "p_id": evaluation_id,
+        "p_worker": worker,
+        "p_turbine_powers": powers,
+        "p_farm_power": math.fsum(powers),
+        "p_wall_time": _check_number(evaluation_id, "wall_time", wall_time),
+        "p_core_seconds": _check_number(evaluation_id, "core_seconds", core_seconds),
+        "p_extra": extra,
+        "p_finished_at": utcnow(),
     }
-    return _apply(
-        session, _held_update(evaluation_id, worker).values(**values), evaluation_id, worker
+    rows = session.scalars(_result_statement(), params).all()
+    if not rows:
+        raise _explain(session, evaluation_id, worker)
+    return rows[0]
+
+
+def _bound(name: str, column: Any) -> Any:
+    """A parameter of ``column``'s type (named ``p_...``: the columns' names are reserved)."""
+    return bindparam(name, type_=column.type)
+
+
+@cache
+def _result_statement() -> Any:
+    """:func:`record_result`'s conditional UPDATE ... RETURNING, built once."""
+    return (
+        update(Evaluation)
+        .where(
+            Evaluation.id == bindparam("p_id"),
+            Evaluation.status == EvaluationStatus.RUNNING,
+            Evaluation.worker == bindparam("p_worker"),
+        )
+        .values(
+            status=EvaluationStatus.SUCCEEDED,
+            turbine_powers=_bound("p_turbine_powers", Evaluation.turbine_powers),
+            farm_power=_bound("p_farm_power", Evaluation.farm_power),
+            wall_time=_bound("p_wall_time", Evaluation.wall_time),
+            core_seconds=_bound("p_core_seconds", Evaluation.core_seconds),
+            extra=_bound("p_extra", Evaluation.extra),
+            error=None,
+            lease_expires_at=None,
+            finished_at=_bound("p_finished_at", Evaluation.finished_at),
+        )
+        .returning(Evaluation)
+        .execution_options(synchronize_session=False, populate_existing=True)
     )
 
 

@@ -57,8 +57,8 @@ def get_read_db(request: Request) -> Iterator[Session]:
         session.close()
 
 
-def get_settings_dep(request: Request) -> Settings:
-    """The settings the app was created with."""
+async def get_settings_dep(request: Request) -> Settings:
+    """The settings the app was created with (async: no I/O, so no hop to the threadpool)."""
     return request.app.state.settings
 
 

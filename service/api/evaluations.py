@@ -11,13 +11,13 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Response
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, joinedload
 
 from service import evaluations
 from service.api.deps import ReadSessionDep, SessionDep, SettingsDep, after_commit
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
-from service.api.studies import StudyDep
+from service.api.studies import find_study
 from service.api.views import evaluation_out
 from service.models import Evaluation, EvaluationStatus, StudyStatus
 from service.schemas import (
@@ -39,7 +39,8 @@ _ERRORS = {
 
 
 def _find_evaluation(session: Session, evaluation_id: int) -> Evaluation:
-    evaluation = session.get(Evaluation, evaluation_id)
+    # With its study in the same query: the answer needs it (efficiency), no lazy load later.
+    evaluation = session.get(Evaluation, evaluation_id, options=[joinedload(Evaluation.study)])
     if evaluation is None:
         raise NotFound(
             f"evaluation {evaluation_id} does not exist", [("evaluation_id", "unknown evaluation")]
@@ -76,10 +77,21 @@ def read_evaluation(
 )
 def claim_evaluation(
     body: ClaimRequest,
-    study: StudyDep,
+    study_id: int,
     session: SessionDep,
 ) -> EvaluationOut | Response:
-    """Lease the oldest queued evaluation of one fidelity (204 when none is queued now)."""
+    """Lease the oldest queued evaluation of one fidelity (204 when none is queued now).
+
+    The claim is tried first, in one statement (it only matches a running study with that
+    fidelity); only when it finds nothing is the study read, to tell an unknown study (404),
+    an unknown fidelity (422) or a study that is not running (409) from an empty queue (204).
+    """
+    evaluation = evaluations.claim_next(
+        session, study_id, body.fidelity, body.worker, body.lease_s, external=True
+    )
+    if evaluation is not None:
+        return evaluation_out(evaluation, None)  # no result yet: no efficiency, no study read
+    study = find_study(session, study_id)
     names = [f["name"] for f in study.spec["fidelities"]]
     if body.fidelity not in names:
         raise InvalidRequest(
@@ -90,12 +102,7 @@ def claim_evaluation(
         raise InvalidState(
             f"study {study.id} is {study.status}: only a running study hands out evaluations"
         )
-    evaluation = evaluations.claim_next(
-        session, study.id, body.fidelity, body.worker, body.lease_s, external=True
-    )
-    if evaluation is None:
-        return Response(status_code=204)
-    return evaluation_out(evaluation, study)
+    return Response(status_code=204)
 
 
 @router.post(
@@ -105,8 +112,9 @@ def heartbeat(
     body: HeartbeatRequest, evaluation: EvaluationDep, session: SessionDep
 ) -> EvaluationOut:
     """Renew the lease of a running evaluation held by ``worker``."""
+    study = evaluation.study
     row = evaluations.heartbeat(session, evaluation.id, body.worker, body.lease_s)
-    return evaluation_out(row, row.study)
+    return evaluation_out(row, study)
 
 
 @router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
@@ -114,6 +122,7 @@ def post_result(
     body: ResultRequest, evaluation: EvaluationDep, session: SessionDep
 ) -> EvaluationOut:
     """Store the result of a running evaluation, once; then the study takes its next step."""
+    study = evaluation.study  # loaded with it; the UPDATE's RETURNING refreshes only columns
     row = evaluations.record_result(
         session,
         evaluation.id,
@@ -125,7 +134,7 @@ def post_result(
     )
     study_id = row.study_id
     after_commit(session, lambda: enqueue_advance(study_id))
-    return evaluation_out(row, row.study)
+    return evaluation_out(row, study)
 
 
 @router.post(
@@ -135,10 +144,11 @@ def post_failure(
     body: FailureRequest, evaluation: EvaluationDep, session: SessionDep, settings: SettingsDep
 ) -> EvaluationOut:
     """Report a failed run: it is queued again while attempts are left, else marked failed."""
+    study = evaluation.study
     row = evaluations.record_failure(session, evaluation.id, body.worker, body.error)
     evaluation_id, study_id = row.id, row.study_id
     if row.status == EvaluationStatus.QUEUED:
         after_commit(session, lambda: enqueue_evaluations([evaluation_id], settings.database_url))
     else:
         after_commit(session, lambda: enqueue_advance(study_id))
-    return evaluation_out(row, row.study)
+    return evaluation_out(row, study)

@@ -81,7 +81,8 @@ def _spec_from_data(data: object) -> StudySpec:
 SpecBody = Annotated[StudySpec, Depends(read_spec)]
 
 
-def _find_study(session: Session, study_id: int) -> Study:
+def find_study(session: Session, study_id: int) -> Study:
+    """The study with this id, or a 404 naming it."""
     study = session.get(Study, study_id)
     if study is None:
         raise NotFound(f"study {study_id} does not exist", [("study_id", "unknown study")])
@@ -90,12 +91,12 @@ def _find_study(session: Session, study_id: int) -> Study:
 
 def get_study(session: SessionDep, study_id: int) -> Study:
     """The study with this id (in the request's read-write session), or a 404 naming it."""
-    return _find_study(session, study_id)
+    return find_study(session, study_id)
 
 
 def read_only_study(session: ReadSessionDep, study_id: int) -> Study:
     """The study with this id (in the request's read-only session), or a 404 naming it."""
-    return _find_study(session, study_id)
+    return find_study(session, study_id)
 
 
 StudyDep = Annotated[Study, Depends(get_study)]

@@ -48,8 +48,15 @@ def _highest_index(study: Study) -> int:
     return len(study.spec["fidelities"]) - 1
 
 
-def evaluation_out(evaluation: Evaluation, study: Study) -> EvaluationOut:
-    """The response body of one evaluation."""
+def evaluation_out(evaluation: Evaluation, study: Study | None) -> EvaluationOut:
+    """The response body of one evaluation.
+
+    Args:
+        study: its study, for the efficiency; None only for an evaluation without a result
+            (a claim's answer), whose efficiency is None anyway: no query for the study.
+    """
+    if study is None and evaluation.farm_power is not None:
+        raise ValueError(f"evaluation {evaluation.id} has a result: its study is needed")
     return EvaluationOut(
         id=evaluation.id,
         study_id=evaluation.study_id,
@@ -64,7 +71,11 @@ def evaluation_out(evaluation: Evaluation, study: Study) -> EvaluationOut:
         lease_expires_at=evaluation.lease_expires_at,
         turbine_powers=evaluation.turbine_powers,
         farm_power=evaluation.farm_power,
-        efficiency=_efficiency(evaluation, study.baseline_power, _highest_index(study)),
+        efficiency=(
+            None
+            if study is None
+            else _efficiency(evaluation, study.baseline_power, _highest_index(study))
+        ),
         wall_time=evaluation.wall_time,
         core_seconds=evaluation.core_seconds,
         error=evaluation.error,

@@ -190,6 +190,78 @@ def test_claim_batch_and_claim_next_take_one_fidelity_in_id_order(
         assert ev.claim_next(session, sid, "les", "x", lease_s=60) is None
 
 
+def test_concurrent_claim_next_hands_out_every_evaluation_exactly_once(
+    sessions, add_study, add_evaluation
+):
+    """The single-statement claim (FOR UPDATE SKIP LOCKED on PostgreSQL, BEGIN IMMEDIATE on
+    SQLite): racing claimants never share a row and none is left behind."""
+    ids = _queued(sessions, add_study, add_evaluation, n=12)
+    with sessions.begin() as session:
+        study_id = session.get(Evaluation, ids[0]).study_id
+        other = add_study(session)
+        add_evaluation(session, other)  # another study's row is never handed out here
+    n = 4
+    barrier = threading.Barrier(n)
+    claimed: dict[str, list[int]] = {f"w{i}": [] for i in range(n)}
+    errors: list[BaseException] = []
+
+    def claimant(name: str) -> None:
+        try:
+            barrier.wait(timeout=10)
+            while True:
+                with sessions.begin() as session:
+                    row = ev.claim_next(session, study_id, "gch", name, lease_s=60)
+                    if row is None:
+                        return
+                    assert (row.status, row.worker, row.attempts) == (
+                        EvaluationStatus.RUNNING,
+                        name,
+                        1,
+                    )
+                    claimed[name].append(row.id)
+        except BaseException as exc:  # surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=claimant, args=(name,)) for name in claimed]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors, errors
+    everything = sorted(i for rows in claimed.values() for i in rows)
+    assert everything == ids  # each exactly once
+    with sessions.begin() as session:
+        for name, rows in claimed.items():
+            for eid in rows:
+                row = session.get(Evaluation, eid)
+                assert (row.status, row.worker, row.attempts) == (EvaluationStatus.RUNNING, name, 1)
+        assert ev.claim_next(session, study_id, "gch", "late", lease_s=60) is None
+
+
+def test_claim_next_takes_over_an_expired_lease_and_respects_the_study_status(
+    sessions, add_study, add_evaluation
+):
+    a, b = _queued(sessions, add_study, add_evaluation, n=2)
+    with sessions.begin() as session:
+        study = session.get(Evaluation, a).study
+        study_id = study.id
+        assert ev.claim_next(session, study_id, "gch", "lost", lease_s=0.05).id == a
+        assert ev.claim_next(session, study_id, "gch", "alive", lease_s=60).id == b
+    time.sleep(0.1)
+    with sessions.begin() as session:
+        row = ev.claim_next(session, study_id, "gch", "new", lease_s=60)
+        assert (row.id, row.worker, row.attempts) == (a, "new", 2)
+        assert ev.claim_next(session, study_id, "gch", "new", lease_s=60) is None
+    with sessions.begin() as session, pytest.raises(ev.LeaseNotHeld):
+        ev.record_result(session, a, "lost", [1.0, 2.0])
+    (c,) = _queued(sessions, add_study, add_evaluation, status=StudyStatus.PAUSED)
+    with sessions.begin() as session:
+        paused_id = session.get(Evaluation, c).study_id
+        assert ev.claim_next(session, paused_id, "gch", "w", lease_s=60) is None
+        assert ev.claim_next(session, paused_id, "les", "w", lease_s=60) is None
+        assert session.get(Evaluation, c).status == EvaluationStatus.QUEUED
+
+
 def test_release_expired_requeues_then_fails(sessions, add_study, add_evaluation):
     a, b = _queued(sessions, add_study, add_evaluation, n=2)
     with sessions.begin() as session:
