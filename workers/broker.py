@@ -25,14 +25,16 @@ goes to ``create_engine``), hence this subclass, selected by ``workers.celery_ap
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import time
+from datetime import datetime
 from queue import Empty
 from typing import Any
 
 from kombu.transport.sqlalchemy import Channel as SQLAlchemyChannel
 from kombu.transport.sqlalchemy import Transport as SQLAlchemyTransport
-from sqlalchemy import Engine, event
+from sqlalchemy import Engine, event, select, update
 
 #: polling interval while the broker is busy (someone committed in the last ACTIVE_S) [s]
 POLLING_INTERVAL_S = 0.002
@@ -63,7 +65,57 @@ class EmbeddedChannel(SQLAlchemyChannel):
         self._watch_path: str | None = None
         self._empty_at: dict[str, tuple[int, float]] = {}
         self._version: int | None = None
+        self._queue_ids: dict[str, int] = {}  # a queue's row never changes once created
         self.changed_at = time.monotonic()  # when data_version last changed
+
+    def _queue_id(self, queue: str) -> int:
+        queue_id = self._queue_ids.get(queue)
+        if queue_id is None:
+            queue_id = self._queue_ids[queue] = self._get_or_create(queue).id
+            self.session.commit()  # end the read transaction the lookup began
+        return queue_id
+
+    def _take(self, queue: str) -> Any:
+        """kombu's ``_get`` in Core statements: the oldest visible message of the queue, marked
+        invisible in the same write transaction (``BEGIN IMMEDIATE`` on SQLite, as kombu)."""
+        queue_id = self._queue_id(queue)
+        engine, _ = self._open()
+        table = self.message_cls.__table__
+        with engine.begin() as connection:
+            if engine.dialect.name == "sqlite":
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+            row = connection.execute(
+                select(table.c.id, table.c.payload)
+                .where(table.c.queue_id == queue_id, table.c.visible != False)  # noqa: E712
+                .order_by(table.c.timestamp, table.c.id)
+                .limit(1)
+                .with_for_update()
+            ).first()
+            if row is None:
+                raise Empty()
+            connection.execute(
+                update(table)
+                .where(table.c.id == row.id)
+                .values(visible=False, timestamp=datetime.now(), version=table.c.version + 1)
+            )
+        return json.loads(row.payload)
+
+    def _put(self, queue: str, payload: Any, **kwargs: Any) -> None:
+        """kombu's publish as one Core INSERT (kombu's own is an ORM query for the queue row,
+        a unit-of-work flush and a commit: several times the CPU of the INSERT itself)."""
+        queue_id = self._queue_id(queue)
+        engine, _ = self._open()
+        table = self.message_cls.__table__
+        with engine.begin() as connection:
+            connection.execute(
+                table.insert(),
+                {
+                    "visible": True,
+                    "payload": json.dumps(payload),
+                    "version": 1,
+                    "queue_id": queue_id,
+                },
+            )
 
     def _engine_from_config(self) -> Engine:
         engine = super()._engine_from_config()  # once per broker URL and process
@@ -97,7 +149,7 @@ class EmbeddedChannel(SQLAlchemyChannel):
             if seen is not None and seen[0] == version and now - seen[1] < FULL_POLL_S:
                 raise Empty()  # nobody committed since this queue was last found empty
         try:
-            message = super()._get(queue)
+            message = self._take(queue)
         except Empty:
             if version is not None:
                 # The version read *before* the query: a commit after it is seen next time.

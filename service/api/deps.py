@@ -9,10 +9,11 @@ worker woken by the message always finds the rows, and a failed commit sends not
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
 from service.settings import Settings
@@ -26,15 +27,33 @@ def after_commit(session: Session, action: Callable[[], object]) -> None:
     session.info.setdefault(_AFTER_COMMIT, []).append(action)
 
 
-def get_db(request: Request) -> Iterator[Session]:
-    """One session per request: commit on success, roll back on error, then run after-commit."""
+async def get_db(request: Request) -> AsyncIterator[Session]:
+    """One session per request: commit on success, roll back on error, then run after-commit.
+
+    Async, with the blocking work in one hop to the threadpool: making a session does no I/O
+    (it connects at its first statement), the commit and the after-commit actions run in
+    :func:`_commit` in a worker thread. A rollback (an error answer) runs on the event loop:
+    it is short, and awaiting there might be cancelled, leaving the connection checked out.
+    """
     session: Session = request.app.state.sessionmaker()
     try:
         yield session
+    except BaseException:
+        session.info.pop(_AFTER_COMMIT, None)
+        try:
+            session.rollback()
+        finally:
+            session.close()
+        raise
+    await run_in_threadpool(_commit, session)
+
+
+def _commit(session: Session) -> None:
+    try:
         session.commit()
     except BaseException:
-        session.rollback()
         session.info.pop(_AFTER_COMMIT, None)
+        session.rollback()
         raise
     finally:
         actions = session.info.pop(_AFTER_COMMIT, [])

@@ -8,9 +8,11 @@ the Celery workers use: a result is stored once, by the worker that holds the le
 
 from __future__ import annotations
 
-from typing import Annotated
+from functools import cache
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Response
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session, joinedload
 
 from service import evaluations
@@ -38,9 +40,19 @@ _ERRORS = {
 }
 
 
+@cache
+def _with_study() -> Any:
+    # Built once (building and hashing the statement costs more than running it).
+    return (
+        select(Evaluation)
+        .where(Evaluation.id == bindparam("p_id"))
+        .options(joinedload(Evaluation.study))
+    )
+
+
 def _find_evaluation(session: Session, evaluation_id: int) -> Evaluation:
     # With its study in the same query: the answer needs it (efficiency), no lazy load later.
-    evaluation = session.get(Evaluation, evaluation_id, options=[joinedload(Evaluation.study)])
+    evaluation = session.scalars(_with_study(), {"p_id": evaluation_id}).first()
     if evaluation is None:
         raise NotFound(
             f"evaluation {evaluation_id} does not exist", [("evaluation_id", "unknown evaluation")]
@@ -118,10 +130,10 @@ def heartbeat(
 
 
 @router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
-def post_result(
-    body: ResultRequest, evaluation: EvaluationDep, session: SessionDep
-) -> EvaluationOut:
+def post_result(body: ResultRequest, evaluation_id: int, session: SessionDep) -> EvaluationOut:
     """Store the result of a running evaluation, once; then the study takes its next step."""
+    # Looked up here rather than by a dependency: one hop to the threadpool less.
+    evaluation = _find_evaluation(session, evaluation_id)
     study = evaluation.study  # loaded with it; the UPDATE's RETURNING refreshes only columns
     row = evaluations.record_result(
         session,
