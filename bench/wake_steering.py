@@ -9,7 +9,9 @@ Three experiments (subcommands), each printing a table and, with ``--json FILE``
 ``row``
     Horns Rev row (10 turbines), single-fidelity GCH BO (100 LHS, beta 4, lambda 1 deg, at
     most 300 evaluations) against FLORIS's own Serial-Refine optimiser (``YawOptimizationSR``)
-    on the same FLORIS model: farm gain and evaluations.
+    on the same FLORIS model, bounds [0, 40] and [-40, 40]: farm gain and evaluations for
+    each seed (``--seeds``, default 0-3) and their mean, with the case's finishing phase and,
+    for comparison, with the paper's rule (stop at lambda).
 ``mf``
     Multi-fidelity Gauss -> GCH and Jensen -> GCH against single-fidelity GCH, on two turbines
     and on the row: how many GCH evaluations each needs before its best GCH result reaches
@@ -17,7 +19,7 @@ Three experiments (subcommands), each printing a table and, with ``--json FILE``
     low fidelity (cumulative curl) has secondary steering like GCH.
 
     .venv/bin/python bench/wake_steering.py two-turbines [--json OUT]
-    .venv/bin/python bench/wake_steering.py row [--json OUT]
+    .venv/bin/python bench/wake_steering.py row [--seeds 0 1 2 3] [--json OUT]
     .venv/bin/python bench/wake_steering.py mf [--layouts two row] [--json OUT]
 """
 
@@ -189,29 +191,66 @@ def serial_refine(spec, lower: float, upper: float) -> dict[str, Any]:
 
 
 def row(args) -> dict[str, Any]:
-    spec = _spec("horns_rev_row", optimizer__max_evaluations={"gch": args.max_evaluations})
+    base = {"optimizer__max_evaluations": {"gch": args.max_evaluations}}
+    spec = _spec("horns_rev_row", **base)
     sr = {
         f"[{lo:g},{hi:g}]": serial_refine(spec, lo, hi) for lo, hi in ((0.0, 40.0), (-40.0, 40.0))
     }
-    s = _run(spec, args.verbose, args.max_iterations)
     sr_best = max(v["gain_percent"] for v in sr.values())
-    print(f"{'optimiser':<32} {'gain %':>8} {'evaluations':>11} {'wall s':>8}")
+    variants = {"finish": {}}  # the case's optimizer settings (finishing phase on by default)
+    if not args.no_paper_rule:  # the paper's rule, stop at lambda, for comparison
+        variants["stop_at_lambda"] = {"optimizer__finish": {"evaluations": 0}}
+    runs: dict[str, dict[str, Any]] = {}
+    for variant, changes in variants.items():
+        per_seed = {}
+        for seed in args.seeds:
+            s = _run(
+                _spec("horns_rev_row", seed=seed, **base, **changes),
+                args.verbose,
+                args.max_iterations,
+            )
+            per_seed[str(seed)] = _brief(s)
+        gains = [v["gain_percent"] for v in per_seed.values()]
+        evals = [v["evaluations"]["gch"] for v in per_seed.values()]
+        runs[variant] = {
+            "per_seed": per_seed,
+            "gain_percent_mean": float(np.mean(gains)),
+            "gain_percent_min": float(np.min(gains)),
+            "evaluations_mean": float(np.mean(evals)),
+            "evaluations_max": int(np.max(evals)),
+        }
+    labels = {"finish": "GCH BO + finish", "stop_at_lambda": "GCH BO, stop at lambda"}
+    print(f"{'optimiser':<34} {'gain %':>8} {'evaluations':>11} {'wall s':>8}")
     for name, v in sr.items():
         print(
-            f"{'FLORIS Serial-Refine ' + name:<32} {v['gain_percent']:>8.2f} "
+            f"{'FLORIS Serial-Refine ' + name:<34} {v['gain_percent']:>8.2f} "
             f"{v['evaluations']:>11d} {v['wall_s']:>8.1f}"
         )
+    for variant, r in runs.items():
+        for seed, v in r["per_seed"].items():
+            print(
+                f"{labels[variant] + ' seed ' + seed:<34} {v['gain_percent']:>8.2f} "
+                f"{v['evaluations']['gch']:>11d} {v['bench_wall_s']:>8.1f}"
+            )
+        print(
+            f"{labels[variant] + ' mean':<34} {r['gain_percent_mean']:>8.2f} "
+            f"{r['evaluations_mean']:>11.1f}   (min gain {r['gain_percent_min']:.2f} %, "
+            f"max evaluations {r['evaluations_max']})"
+        )
+    first = runs["finish"]["per_seed"][str(args.seeds[0])]
+    print(f"BO best yaw, seed {args.seeds[0]} [deg]:", np.round(first["best_yaw_deg"], 1).tolist())
     print(
-        f"{'GCH BO (100 LHS, beta 4)':<32} {s['gain_percent']:>8.2f} "
-        f"{s['evaluations']['gch']:>11d} {s['bench_wall_s']:>8.1f}"
+        f"BO + finish mean gain {runs['finish']['gain_percent_mean']:.2f} % vs Serial-Refine "
+        f"best {sr_best:.2f} %: {'met' if runs['finish']['gain_percent_mean'] >= sr_best else 'NOT met'}"
     )
-    print("BO best yaw [deg]:", np.round(s["best_yaw_deg"], 1).tolist())
     return {
         "serial_refine": sr,
-        "bo": _brief(s),
-        "bo_gain_minus_sr_best_percent": s["gain_percent"] - sr_best,
-        "bo_reaches_sr": bool(s["gain_percent"] >= sr_best),
-        "bo_within_300_evaluations": bool(s["evaluations"]["gch"] <= 300),
+        "bo": runs,
+        "seeds": args.seeds,
+        "bo_mean_gain_minus_sr_best_percent": runs["finish"]["gain_percent_mean"] - sr_best,
+        "bo_reaches_sr_on_mean": bool(runs["finish"]["gain_percent_mean"] >= sr_best),
+        "bo_reaches_sr_every_seed": bool(runs["finish"]["gain_percent_min"] >= sr_best),
+        "bo_within_300_evaluations": bool(runs["finish"]["evaluations_max"] <= 300),
     }
 
 
@@ -302,6 +341,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         add_json_arg(p)
     sub.choices["two-turbines"].add_argument("--betas", type=float, nargs="+", default=[1, 4, 16])
     sub.choices["row"].add_argument("--max-evaluations", type=int, default=300)
+    sub.choices["row"].add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    sub.choices["row"].add_argument(
+        "--no-paper-rule",
+        action="store_true",
+        help="skip the comparison runs that stop at lambda (optimizer.finish.evaluations = 0)",
+    )
     sub.choices["mf"].add_argument("--layouts", nargs="+", choices=["two", "row"], default=["two"])
     sub.choices["mf"].add_argument(
         "--gamma", type=float, default=None, help="override the MF cases' gamma_LF (paper: 8)"

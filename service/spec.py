@@ -38,6 +38,7 @@ __all__ = [
     "ControlsSpec",
     "FarmSpec",
     "FidelitySpec",
+    "FinishSpec",
     "InflowSpec",
     "OptimizerSpec",
     "SpecError",
@@ -220,6 +221,27 @@ class FidelitySpec(_Frozen):
         return path if path.is_absolute() or base is None else Path(base) / path
 
 
+class FinishSpec(_Frozen):
+    """The finishing phase after the lambda criterion is met (``optimizer.finish``).
+
+    The paper stops at lambda; on the Horns Rev row that leaves the best point 0.1-0.3 % of
+    gain short of the optimum (bench/wake_steering.py row). Instead, highest-fidelity points
+    are then proposed at the argmax of ``mu_M + beta * sigma_M`` until two consecutive ones
+    differ by less than ``tolerance_deg`` or ``evaluations`` were proposed. The same for
+    single- and multi-fidelity studies; the points count in every budget.
+
+    Attributes:
+        evaluations: most finishing evaluations; 0 turns the phase off (stop at lambda).
+        beta: exploration weight of the finishing UCB (0: the posterior mean's argmax).
+        tolerance_deg: the phase's lambda [deg, norm / number of controlled turbines];
+            ``None`` for ``optimizer.tolerance_deg / 10``.
+    """
+
+    evaluations: int = Field(30, ge=0, le=1_000_000)
+    beta: float = Field(1.0, ge=0.0, le=1e3)
+    tolerance_deg: float | None = Field(None, gt=0.0, le=90.0)
+
+
 class OptimizerSpec(_Frozen):
     """BO settings (DESIGN.md section 2).
 
@@ -234,6 +256,7 @@ class OptimizerSpec(_Frozen):
         batch_size: candidates proposed per step in ``async`` mode.
         kernel: GP kernel, ``matern52`` or ``rbf`` (ARD).
         nested: whether higher-fidelity initial points are a subset of lower-fidelity ones.
+        finish: the finishing phase after lambda (:class:`FinishSpec`).
     """
 
     beta: float = Field(1.0, gt=0.0, le=1e3)
@@ -247,6 +270,7 @@ class OptimizerSpec(_Frozen):
     batch_size: int = Field(1, ge=1, le=1000)
     kernel: Literal["matern52", "rbf"] = "matern52"
     nested: bool = True
+    finish: FinishSpec = Field(default_factory=FinishSpec)
 
 
 class StudySpec(_Frozen):
@@ -397,6 +421,9 @@ class StudySpec(_Frozen):
             seed=self.seed if seed is None else int(seed),
             nested=self.optimizer.nested,
             batch_size=self.optimizer.batch_size,
+            finish_evaluations=self.optimizer.finish.evaluations,
+            finish_beta=self.optimizer.finish.beta,
+            finish_tolerance_deg=self.optimizer.finish.tolerance_deg,
         )
 
     def to_yaml(self) -> str:

@@ -99,6 +99,16 @@ class Problem:
         seed: Seed of every random choice the engine makes.
         nested: Pick each fidelity's initial points as a subset of the next-lower one's.
         batch_size: How many candidates a caller should ask for at once (``suggest(k=...)``).
+        finish_evaluations: Most evaluations of the finishing phase (0: no such phase, the
+            lambda criterion ends the study as in the paper). Once the lambda criterion is met,
+            highest-fidelity points are proposed at the argmax of
+            ``mu_M + finish_beta * sigma_M`` (exploitation around the surrogate's optimum)
+            until two consecutive ones are within ``finish_tolerance`` or this many were
+            proposed; they count in every budget.
+        finish_beta: Exploration weight of the finishing phase (0: the posterior mean's argmax),
+            below the study's ``beta``.
+        finish_tolerance_deg: The finishing phase's lambda [deg, norm / d] (its first point is
+            compared with the point that met lambda); None for ``tolerance_deg / 10``.
     """
 
     lower: tuple[float, ...]
@@ -111,6 +121,9 @@ class Problem:
     seed: int = 0
     nested: bool = True
     batch_size: int = 1
+    finish_evaluations: int = 30
+    finish_beta: float = 1.0
+    finish_tolerance_deg: float | None = None
     _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -170,6 +183,26 @@ class Problem:
             raise ValueError(
                 f"Problem.batch_size: expected an integer >= 1, got {self.batch_size!r}"
             )
+        if (
+            isinstance(self.finish_evaluations, bool)
+            or not isinstance(self.finish_evaluations, int)
+            or self.finish_evaluations < 0
+        ):
+            raise ValueError(
+                "Problem.finish_evaluations: expected an integer >= 0, "
+                f"got {self.finish_evaluations!r}"
+            )
+        finish_beta = _finite(self.finish_beta, "Problem.finish_beta")
+        if finish_beta < 0:
+            raise ValueError(f"Problem.finish_beta: expected >= 0, got {finish_beta}")
+        object.__setattr__(self, "finish_beta", finish_beta)
+        if self.finish_tolerance_deg is not None:
+            finish_tol = _finite(self.finish_tolerance_deg, "Problem.finish_tolerance_deg")
+            if finish_tol < 0:
+                raise ValueError(
+                    f"Problem.finish_tolerance_deg: expected None or >= 0, got {finish_tol}"
+                )
+            object.__setattr__(self, "finish_tolerance_deg", finish_tol)
 
     @property
     def dim(self) -> int:
@@ -194,6 +227,13 @@ class Problem:
             raise ValueError(
                 f"Problem: unknown fidelity {name!r}; expected one of {list(self._names)}"
             ) from None
+
+    @property
+    def finish_tolerance(self) -> float:
+        """The finishing phase's tolerance [deg]: ``finish_tolerance_deg`` or lambda / 10."""
+        if self.finish_tolerance_deg is None:
+            return self.tolerance_deg / 10.0
+        return self.finish_tolerance_deg
 
     def betas(self) -> tuple[float, ...]:
         """MFUCB exploration weights per fidelity: ``gamma_m * beta`` and ``beta`` for the top."""

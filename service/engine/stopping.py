@@ -59,43 +59,100 @@ def available_fidelities(
     return out
 
 
+def lambda_met_at(problem: Problem, observations: Sequence[Observation]) -> int | None:
+    """Where the lambda criterion was first met: the index, among the highest-fidelity
+    acquisition points in creation order, of the first point within lambda of the one before
+    it (paper section 3.3); None if it has not been met."""
+    points = top_acquisition_points(problem, observations)
+    for t in range(1, len(points)):
+        step = lambda_step(points[t - 1 : t + 1])
+        if step is not None and step < problem.tolerance_deg:
+            return t
+    return None
+
+
+def top_acquisition_points(
+    problem: Problem, observations: Sequence[Observation]
+) -> list[tuple[float, ...]]:
+    """The finished highest-fidelity acquisition points, in creation order."""
+    top = problem.highest
+    return [o.x for o in observations if o.fidelity == top and o.source == "acquisition"]
+
+
+def finishing(problem: Problem, observations: Sequence[Observation]) -> bool:
+    """True once the lambda criterion has been met and the problem has a finishing phase:
+    proposals are then highest-fidelity exploitation points (``Problem.finish_beta``)."""
+    return problem.finish_evaluations > 0 and lambda_met_at(problem, observations) is not None
+
+
 def should_stop(
     problem: Problem, observations: Sequence[Observation], pending: Sequence[Candidate]
 ) -> StopDecision:
     """The stop decision for a study.
 
     Converged when the last two finished highest-fidelity *acquisition* points (in creation
-    order) satisfy ``||x_t - x_{t-1}|| / N < lambda`` (paper section 3.3). Stopped without
+    order) satisfy ``||x_t - x_{t-1}|| / N < lambda`` (paper section 3.3), or, with a
+    finishing phase (``Problem.finish_evaluations > 0``), when that phase is over: after
+    lambda was met, ``finish_evaluations`` more highest-fidelity acquisition points were
+    created (pending ones count), or two consecutive ones (the first compared with the point
+    that met lambda) differ by less than ``Problem.finish_tolerance``. Stopped without
     convergence when the highest fidelity's evaluation budget or the cost budget is used up
     (pending evaluations count as used), or no fidelity has budget left.
     """
     top = problem.highest
-    hf_points = [o.x for o in observations if o.fidelity == top and o.source == "acquisition"]
-    step = lambda_step(hf_points)
-    if step is not None and step < problem.tolerance_deg:
-        return StopDecision(
-            True,
-            True,
-            f"converged: the last two {problem.fidelities[top].name} acquisition points differ "
-            f"by {step:.3g} deg per variable < lambda = {problem.tolerance_deg} deg",
-        )
+    name = problem.fidelities[top].name
+    points = top_acquisition_points(problem, observations)
+    met = lambda_met_at(problem, observations)
+    if met is not None:
+        lam = lambda_step(points[met - 1 : met + 1])
+        if problem.finish_evaluations == 0:
+            return StopDecision(
+                True,
+                True,
+                f"converged: the last two {name} acquisition points differ by {lam:.3g} deg "
+                f"per variable < lambda = {problem.tolerance_deg} deg",
+            )
+        finish = points[met + 1 :]
+        step = lambda_step(points[-2:]) if finish else None
+        if step is not None and step < problem.finish_tolerance:
+            return StopDecision(
+                True,
+                True,
+                f"converged: lambda met ({lam:.3g} deg per variable < {problem.tolerance_deg}), "
+                f"then {len(finish)} finishing point(s), the last two {step:.3g} deg per "
+                f"variable apart < {problem.finish_tolerance} deg",
+            )
+        in_flight = sum(1 for c in pending if c.fidelity == top and c.source == "acquisition")
+        if len(finish) + in_flight >= problem.finish_evaluations:
+            return StopDecision(
+                True,
+                True,
+                f"converged: lambda met ({lam:.3g} deg per variable < {problem.tolerance_deg}), "
+                f"then the {problem.finish_evaluations} finishing evaluations",
+            )
     done, running = counts(problem, observations), counts(problem, pending)
     fid = problem.fidelities[top]
     if fid.max_evaluations is not None and done[top] + running[top] >= fid.max_evaluations:
         return StopDecision(
-            True, False, f"budget: {fid.name} reached max_evaluations = {fid.max_evaluations}"
+            True,
+            met is not None,
+            f"budget: {fid.name} reached max_evaluations = {fid.max_evaluations}",
         )
     if problem.max_cost is not None:
         spent = spent_cost(problem, observations, pending)
         cheapest = min(f.cost for f in problem.fidelities)
         if spent + cheapest > problem.max_cost * (1 + 1e-12):
             return StopDecision(
-                True, False, f"budget: cost {spent:.6g} of max_cost = {problem.max_cost:.6g} used"
+                True,
+                met is not None,
+                f"budget: cost {spent:.6g} of max_cost = {problem.max_cost:.6g} used",
             )
     exhausted = all(
         f.max_evaluations is not None and done[m] + running[m] >= f.max_evaluations
         for m, f in enumerate(problem.fidelities)
     )
     if exhausted:
-        return StopDecision(True, False, "budget: every fidelity reached its max_evaluations")
+        return StopDecision(
+            True, met is not None, "budget: every fidelity reached its max_evaluations"
+        )
     return StopDecision(False, False, "running")

@@ -212,13 +212,16 @@ class Engine:
                 self._add_fantasy(model, xs, ys, cand)
             self._condition(model, xs, ys)
 
+        finish = stopping.finishing(self.problem, observations)
         out: list[Candidate] = []
         for i in range(k):
             allowed = stopping.available_fidelities(self.problem, observations, pending + out)
+            if finish:  # the finishing phase evaluates the highest fidelity only
+                allowed = [m for m in allowed if m == self.problem.highest]
             if not allowed:
                 break
             rng = self._rng(len(observations), len(pending), 1 + i)
-            cand = self._propose(model, observations, pending + out, allowed, rng)
+            cand = self._propose(model, observations, pending + out, allowed, rng, finish)
             if cand is None:
                 break
             out.append(cand)
@@ -247,8 +250,12 @@ class Engine:
         taken: Sequence[Candidate],
         allowed: Sequence[int],
         rng: np.random.Generator,
+        finish: bool = False,
     ) -> Candidate | None:
         """The argmax over ``(x, m)`` of MFUCB (UCB for one fidelity), skipping duplicates.
+
+        In the finishing phase (``finish``): the argmax over ``x`` of the highest level's
+        ``mu_M + finish_beta * sigma_M`` (``allowed`` is then the highest fidelity alone).
 
         Each allowed fidelity's term is maximised on its own (a smooth problem; all in one
         batched L-BFGS-B run); all the points found are then scored on every allowed term. Terms within a tiny tolerance of
@@ -259,17 +266,19 @@ class Engine:
         top = self.problem.highest
         hf = sorted((o for o in observations if o.fidelity == top), key=lambda o: o.y, reverse=True)
         extra = np.array([o.x for o in hf[:3]]).reshape(-1, self.problem.dim)
-        if self.problem.n_fidelities == 1:
-            ucb = UCB(model, self.problem.beta)
+        if self.problem.n_fidelities == 1 or finish:
+            ucb = UCB(model, self.problem.finish_beta if finish else self.problem.beta)
 
             def score(x: torch.Tensor) -> torch.Tensor:
                 return ucb.forward(x)[:, None]
 
-            levels = [0]
+            levels = [0]  # the one column of score(), which is the highest fidelity's
+            fidelity_of = [top]
         else:
             mfucb = MFUCB(model, self.problem.betas())
             score = mfucb.forward
             levels = list(allowed)
+            fidelity_of = list(range(self.problem.n_fidelities))
         ys = np.array([o.y for o in hf], dtype=float)
         spread = float(np.std(ys)) if ys.size > 1 and np.std(ys) > 0 else 1.0
         points, terms = maximize(
@@ -290,10 +299,10 @@ class Engine:
             best_value = entries[0][0]
             ties = [e for e in entries if e[0] >= best_value - tol]
             value, m, i = max(ties, key=lambda e: (e[1], e[0]))
-            if not self._duplicate(points[i], m, taken):
+            if not self._duplicate(points[i], fidelity_of[m], taken):
                 return Candidate(
                     x=tuple(float(v) for v in points[i]),
-                    fidelity=m,
+                    fidelity=fidelity_of[m],
                     source="acquisition",
                     acquisition=float(value),
                 )

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -134,7 +135,7 @@ def test_max_in_flight_and_max_evaluations_limit_the_fidelities(mf_problem, anal
 
 
 def test_lambda_criterion_uses_consecutive_highest_fidelity_acquisition_points(mf_problem):
-    engine = Engine(mf_problem)
+    engine = Engine(dataclasses.replace(mf_problem, finish_evaluations=0))  # the paper's rule
     obs = [
         Observation(x=(10.0, 10.0), fidelity=1, y=1.0, source="initial"),
         Observation(x=(10.2, 10.0), fidelity=1, y=1.0, source="initial"),
@@ -149,6 +150,60 @@ def test_lambda_criterion_uses_consecutive_highest_fidelity_acquisition_points(m
     obs.append(Observation(x=(6.3, 5.9), fidelity=1, y=1.0, source="acquisition"))  # 0.25
     decision = engine.should_stop(obs, [])
     assert decision.stop and decision.converged and "lambda = 0.5" in decision.reason
+
+
+def _lambda_met(problem: Problem) -> list[Observation]:
+    """Observations whose last two highest-fidelity acquisition points meet lambda."""
+    return [
+        Observation(x=(10.0, 10.0), fidelity=0, y=1.0, source="initial"),
+        Observation(x=(-10.0, 20.0), fidelity=0, y=0.9, source="initial"),
+        Observation(x=(10.0, 10.0), fidelity=1, y=1.1, source="initial"),
+        Observation(x=(0.0, 0.0), fidelity=1, y=1.0, source="baseline"),
+        Observation(x=(5.0, 5.0), fidelity=1, y=1.2, source="acquisition"),
+        Observation(x=(5.4, 5.3), fidelity=1, y=1.21, source="acquisition"),  # 0.25 < 0.5
+    ]
+
+
+def test_finishing_phase_after_lambda_proposes_highest_fidelity_until_points_settle(mf_problem):
+    problem = dataclasses.replace(mf_problem, finish_evaluations=3, finish_beta=0.0)
+    assert problem.finish_tolerance == pytest.approx(0.05)  # lambda / 10 by default
+    engine = Engine(problem)
+    obs = _lambda_met(problem)
+    assert not engine.should_stop(obs, []).stop  # lambda met: the finishing phase begins
+    # only the highest fidelity, at the posterior mean's argmax (finish_beta = 0)
+    (cand,) = engine.suggest(obs, [], k=1)
+    assert cand.fidelity == 1 and cand.source == "acquisition"
+    mean, _ = engine.predict(np.array([cand.x]))
+    grid = np.array([[a, b] for a in np.linspace(-40, 40, 41) for b in np.linspace(-40, 40, 41)])
+    assert mean[0] >= engine.predict(grid)[0].max() - 1e-9
+    # a pending finishing point counts towards finish_evaluations
+    two = obs + [Observation(x=(5.6, 5.1), fidelity=1, y=1.2, source="acquisition")]
+    pending = [Candidate(x=(7.0, 7.0), fidelity=1), Candidate(x=(8.0, 7.0), fidelity=1)]
+    assert not engine.should_stop(two, pending[:1]).stop
+    decision = engine.should_stop(two, pending)
+    assert decision.stop and decision.converged and "3 finishing evaluations" in decision.reason
+    # two consecutive points within finish_tolerance end it
+    settled = two + [Observation(x=(5.62, 5.1), fidelity=1, y=1.2, source="acquisition")]
+    decision = engine.should_stop(settled, [])
+    assert decision.stop and decision.converged and "finishing point(s)" in decision.reason
+    # budgets still apply, and count the finishing evaluations
+    capped = dataclasses.replace(
+        problem,
+        fidelities=(
+            problem.fidelities[0],
+            dataclasses.replace(problem.fidelities[1], max_evaluations=5),
+        ),
+    )
+    decision = Engine(capped).should_stop(two, [])
+    assert decision.stop and decision.converged and "max_evaluations = 5" in decision.reason
+
+
+def test_no_finishing_phase_before_lambda_is_met(mf_problem):
+    engine = Engine(mf_problem)
+    obs = _lambda_met(mf_problem)[:-1]
+    assert not engine.should_stop(obs, []).stop
+    fidelities = {c.fidelity for c in engine.suggest(obs, [], k=1)}
+    assert fidelities <= {0, 1}
 
 
 def test_cost_budget_counts_pending_evaluations():

@@ -176,7 +176,7 @@ def test_nargp_scale_kernel_may_become_constant_in_x():
     assert np.isclose(
         np.exp(core._bounds_of("k_rho", k_rho.raw_lengthscale)[1]), RHO_LENGTHSCALE_MAX
     )
-    assert float(k_rho.lengthscale.min()) > 100.0  # rho(x) is (nearly) constant
+    assert float(k_rho.lengthscale.detach().min()) > 100.0  # rho(x) is (nearly) constant
     x_test = rng.uniform(size=(500, 8))
     mean, _ = model.predict(x_test)
     truth = 2.0 * low(x_test)

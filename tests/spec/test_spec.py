@@ -65,6 +65,15 @@ def test_issue_example_loads_and_maps_to_problem():
     assert problem.betas() == (8.0, 1.0)
     assert problem.fidelities[1].max_evaluations == 40 and problem.seed == 0
     assert spec.to_problem(seed=7).seed == 7
+    # the finishing phase after lambda: on by default, lambda / 10
+    assert problem.finish_evaluations == 30 and problem.finish_beta == 1.0
+    assert problem.finish_tolerance == pytest.approx(0.05)
+    off = load_spec(modified(**{"optimizer.finish": {"evaluations": 0}})).to_problem()
+    assert off.finish_evaluations == 0
+    tuned = modified(**{"optimizer.finish": {"evaluations": 5, "beta": 0.0, "tolerance_deg": 0.2}})
+    problem = load_spec(tuned).to_problem()
+    assert (problem.finish_evaluations, problem.finish_beta) == (5, 0.0)
+    assert problem.finish_tolerance == 0.2
 
 
 def test_full_yaw_places_controlled_angles():
@@ -99,6 +108,21 @@ def test_full_yaw_places_controlled_angles():
         ({"optimizer.mode": "parallel"}, "optimizer.mode", "sequential"),
         ({"fidelities.0.initial_points": 0}, "fidelities[0].initial_points", "at least 1"),
         ({"fidelities.0.case": "x.yaml"}, "fidelities[0].case", "only LES"),
+        (
+            {"optimizer.finish": {"evaluations": -1}},
+            "optimizer.finish.evaluations",
+            "greater than or equal to 0",
+        ),
+        (
+            {"optimizer.finish": {"beta": -0.5}},
+            "optimizer.finish.beta",
+            "greater than or equal to 0",
+        ),
+        (
+            {"optimizer.finish": {"tolerance_deg": 0.0}},
+            "optimizer.finish.tolerance_deg",
+            "greater than 0",
+        ),
     ],
 )
 def test_each_error_names_its_path(change, path, words):
