@@ -13,6 +13,7 @@ for the writer nor block it.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -21,6 +22,7 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.settings import get_settings
@@ -28,6 +30,9 @@ from service.settings import get_settings
 MIGRATIONS_DIR = Path(__file__).resolve().parents[1] / "migrations"
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 READ_ONLY_OPTION = "mfbo_read_only"
+#: a pooled (PostgreSQL) connection idle for longer is pinged before use [s]
+PING_AFTER_IDLE_S = 10.0
+_CHECKED_IN = "mfbo_checked_in"
 
 
 def _prepare_sqlite(engine: Engine) -> None:
@@ -80,7 +85,35 @@ def _create_engine(url: str, echo: bool) -> Engine:
         engine = create_engine(url, echo=echo, connect_args={"check_same_thread": False})
         _prepare_sqlite(engine)
         return engine
-    return create_engine(url, echo=echo, pool_pre_ping=True)
+    engine = create_engine(url, echo=echo)
+    _ping_when_idle(engine)
+    return engine
+
+
+def _ping_when_idle(engine: Engine) -> None:
+    """Test a pooled connection at checkout only if it sat idle for ``PING_AFTER_IDLE_S``.
+
+    SQLAlchemy's ``pool_pre_ping`` pings at every checkout: one more round trip for every
+    request and task (a claim is one statement and a commit). A connection used moments ago
+    is alive as surely as the server is, and if the server went away since, the statement
+    fails, SQLAlchemy invalidates the pool, and the next checkout reconnects, as it would
+    after a ping. A connection idle for longer (the server may have restarted or dropped
+    it meanwhile) is pinged, and replaced if the ping fails.
+    """
+
+    @event.listens_for(engine, "checkin")
+    def _on_checkin(_dbapi_connection: Any, record: Any) -> None:
+        record.info[_CHECKED_IN] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def _on_checkout(dbapi_connection: Any, record: Any, _proxy: Any) -> None:
+        checked_in = record.info.get(_CHECKED_IN)
+        if checked_in is None or time.monotonic() - checked_in < PING_AFTER_IDLE_S:
+            return  # a new connection, or one in use moments ago
+        try:
+            engine.dialect.do_ping(dbapi_connection)
+        except Exception as exc:  # the pool replaces it (and retries the checkout)
+            raise DisconnectionError(f"pooled connection is dead: {exc}") from exc
 
 
 @lru_cache(maxsize=64)

@@ -18,7 +18,7 @@ pending and proposes nothing more.
 from __future__ import annotations
 
 import json
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import TYPE_CHECKING, Any
@@ -87,8 +87,24 @@ def create_study(
 
 
 def study_spec(study: Study) -> StudySpec:
-    """The study's spec as a :class:`StudySpec` (it was validated when the study was made)."""
-    return StudySpec.model_validate(study.spec)
+    """The study's spec as a :class:`StudySpec` (it was validated when the study was made).
+
+    Parsed once per process and spec (validating a spec, its layout and turbine checks
+    included, costs about a millisecond; every scheduling step and FLORIS batch needs it).
+    Keyed by the spec's content, not the study id, which SQLite may reuse after a delete.
+    """
+    key = json.dumps(study.spec, sort_keys=True)
+    spec = _SPECS.get(key)
+    if spec is None:
+        spec = StudySpec.model_validate(study.spec)  # frozen: safe to share
+        _SPECS[key] = spec
+        while len(_SPECS) > _SPEC_CACHE_SIZE:
+            _SPECS.popitem(last=False)
+    return spec
+
+
+_SPEC_CACHE_SIZE = 128
+_SPECS: OrderedDict[str, StudySpec] = OrderedDict()
 
 
 def _engine(spec: StudySpec, study: Study) -> Engine:

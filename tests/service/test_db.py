@@ -1,10 +1,12 @@
-"""Sessions: the request edge owns the transaction; SQLite readers do not block writers."""
+"""Sessions: the request edge owns the transaction; SQLite readers do not block writers;
+dead pooled PostgreSQL connections are replaced."""
 
 from __future__ import annotations
 
 import time
 
 import pytest
+from sqlalchemy import text
 
 from service.db import get_sessionmaker, session_scope, upgrade_database
 from service.models import Study
@@ -38,3 +40,39 @@ def test_a_sqlite_reader_neither_waits_for_nor_blocks_the_writer(sqlite_url):
         reader.close()
     with session_scope(sqlite_url, read_only=True) as session:
         assert session.query(Study).count() == 1
+
+
+def test_a_dead_pooled_connection_is_replaced(pg_schema_url, postgres_url, monkeypatch):
+    """PostgreSQL connections are pinged at checkout only after sitting idle: an idle dead one
+    is replaced unseen; a dead one used moments ago fails one statement, then the pool is
+    fresh again (as SQLAlchemy's optimistic disconnect handling does)."""
+    from sqlalchemy import create_engine
+    from sqlalchemy.exc import OperationalError
+
+    from service import db
+
+    engine = db.get_engine(pg_schema_url)
+    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+
+    def kill_pooled() -> int:
+        with engine.connect() as connection:
+            pid = connection.execute(text("SELECT pg_backend_pid()")).scalar_one()
+        with admin.connect() as connection:
+            connection.execute(text("SELECT pg_terminate_backend(:pid)"), {"pid": pid})
+        return pid
+
+    def backend_pid() -> int:
+        with engine.connect() as connection:
+            return connection.execute(text("SELECT pg_backend_pid()")).scalar_one()
+
+    try:
+        monkeypatch.setattr(db, "PING_AFTER_IDLE_S", 0.0)  # every checkout counts as idle
+        dead = kill_pooled()
+        assert backend_pid() != dead  # pinged, replaced, no error
+        monkeypatch.setattr(db, "PING_AFTER_IDLE_S", 3600.0)  # no checkout is idle
+        dead = kill_pooled()
+        with pytest.raises(OperationalError):
+            backend_pid()
+        assert backend_pid() != dead
+    finally:
+        admin.dispose()
