@@ -10,9 +10,11 @@ a FLORIS worker, as subprocesses) on a fresh database and measures two paths.
    and after a study's last result the advance crosses the broker to the scheduler worker,
    which stops the study on its budget (no model fit) and commits; that hop is timed by
    watching the study's status in the database every 2 ms. Overhead per evaluation = median
-   claim + median result + median hop. Also reported: the CPU time the server and workers
-   spend per evaluation (robust on a shared machine), and two baselines measured in the same
-   run: a bare ``GET /healthz`` and one bare INSERT + COMMIT on the same database.
+   claim + median result + median hop. Also reported: the same hop when the broker was
+   quiet for 3 s before the last result (the embedded broker polls every 20 ms once quiet
+   for 2 s, every 2 ms while busy), the CPU time the server and workers spend per evaluation
+   (robust on a shared machine), and two baselines measured in the same run: a bare
+   ``GET /healthz`` and one bare INSERT + COMMIT on the same database.
 2. The worker path (BO steps of a sequential Gauss -> GCH study run by the FLORIS and
    scheduler workers): the wall time from one result to the next, read from the evaluations'
    timestamps, minus the engine's time (``should_stop`` + ``suggest``, replayed in this
@@ -22,7 +24,11 @@ a FLORIS worker, as subprocesses) on a fresh database and measures two paths.
 
 The target is a median under 20 ms per evaluation.
 
-    .venv/bin/python bench/orchestration_overhead.py [--backends embedded pg-redis] [--json OUT]
+    .venv/bin/python bench/orchestration_overhead.py [--backends embedded pg-redis] [--runs N]
+        [--no-full-steps] [--json OUT]
+
+``--runs N`` starts N fresh stacks per backend, interleaved, and reports the median over the
+runs (each run's headline is printed too): on a shared machine one run can be far off.
 
 Needs PostgreSQL and Redis on 127.0.0.1 for ``pg-redis`` (``MFBO_TEST_POSTGRES_URL`` /
 ``MFBO_TEST_REDIS_URL`` override the URLs).
@@ -261,14 +267,38 @@ def tree_cpu_seconds(root_pids: list[int]) -> float:
     return sum(times.get(pid, 0.0) for pid in wanted)
 
 
-def ask_tell_path(client: Any, database_url: str, repeats: int, pids: list[int]) -> dict[str, Any]:
+QUIET_S = 3.0  # longer than the embedded broker's ACTIVE_S (2 s)
+
+
+def _wait_completed(db: Any, study_id: int) -> float:
+    """Watch a study's status every 2 ms until it is completed; the time it took [ms]."""
+    from sqlalchemy import text
+
+    done = time.perf_counter()
+    with db.connect() as connection:
+        while (
+            connection.execute(
+                text("SELECT status FROM studies WHERE id = :id"), {"id": study_id}
+            ).scalar_one()
+            != "completed"
+        ):
+            connection.rollback()
+            time.sleep(0.002)
+            if time.perf_counter() - done > 60:
+                raise SystemExit(f"study {study_id} did not complete after its budget")
+    return 1e3 * (time.perf_counter() - done)
+
+
+def ask_tell_path(
+    client: Any, database_url: str, repeats: int, pids: list[int], quiet_repeats: int = 5
+) -> dict[str, Any]:
     """Per evaluation: claim + result over REST, then the advance it triggers (broker + DB).
 
     Each repeat is one external study of 9 evaluations, claimed and reported one by one
     (request times measured here); after its last result the study's completion is watched
     in the database every 2 ms. ``pids`` are the stack's processes, for their CPU time.
     """
-    from sqlalchemy import create_engine, text
+    from sqlalchemy import create_engine
 
     db = create_engine(database_url)
     claim_ms, result_ms, advance_ms = [], [], []
@@ -294,21 +324,21 @@ def ask_tell_path(client: Any, database_url: str, repeats: int, pids: list[int])
             t2 = time.perf_counter()
             claim_ms.append(1e3 * (t1 - t0))
             result_ms.append(1e3 * (t2 - t1))
-        done = time.perf_counter()
-        with db.connect() as connection:
-            while (
-                connection.execute(
-                    text("SELECT status FROM studies WHERE id = :id"), {"id": study["id"]}
-                ).scalar_one()
-                != "completed"
-            ):
-                connection.rollback()
-                time.sleep(0.002)
-                if time.perf_counter() - done > 60:
-                    raise SystemExit(f"study {study['id']} did not complete after its budget")
-        advance_ms.append(1e3 * (time.perf_counter() - done))
+        advance_ms.append(_wait_completed(db, study["id"]))
     busy_s = time.perf_counter() - busy_start
     cpu_s = tree_cpu_seconds(pids) - busy_cpu
+    # The same hop when the broker has been quiet for QUIET_S before the last result (as it
+    # is between the results of slow external evaluators): the embedded broker then polls
+    # at its idle interval. Reported beside the headline figure, not in it.
+    quiet_ms = []
+    for index in range(repeats, repeats + quiet_repeats):
+        study = client.submit(external_spec(index))
+        for step in range(EXTERNAL_DESIGN + 1):
+            evaluation = client.claim(study["id"], "ext", "bench", lease_s=60)
+            if step == EXTERNAL_DESIGN:
+                time.sleep(QUIET_S)
+            client.result(evaluation["id"], "bench", trivial_powers(evaluation["yaw_deg"]))
+        quiet_ms.append(_wait_completed(db, study["id"]))
     db.dispose()
     n_evaluations = (EXTERNAL_DESIGN + 1) * repeats
     median_claim, median_result = statistics.median(claim_ms), statistics.median(result_ms)
@@ -324,6 +354,7 @@ def ask_tell_path(client: Any, database_url: str, repeats: int, pids: list[int])
         "median_result_ms": median_result,
         "median_advance_hop_ms": median_hop,
         "median_overhead_ms": median_claim + median_result + median_hop,
+        "median_quiet_advance_hop_ms": statistics.median(quiet_ms) if quiet_ms else float("nan"),
         "baseline_commit_ms": bare_commit_ms(database_url),
     }
 
@@ -415,6 +446,20 @@ def run_backend(
     }
 
 
+def _median_of_runs(found: list[dict[str, Any]]) -> dict[str, Any]:
+    """Every number of the runs' results replaced by its median over the runs."""
+    first = found[0]
+    out: dict[str, Any] = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = _median_of_runs([r[key] for r in found])
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            out[key] = statistics.median(r[key] for r in found)
+        else:
+            out[key] = value
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -426,17 +471,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--no-full-steps", action="store_true", help="only the ask/tell path (quicker)"
     )
+    parser.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        help="fresh stacks per backend, run in turn; figures are medians over the runs",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     limit_threads(1)
     os.chdir(ROOT)
 
-    results = {
-        name: run_backend(
-            name, args.lf_budget, args.hf_budget, args.repeats, not args.no_full_steps
-        )
-        for name in args.backends
-    }
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in args.backends}
+    for _ in range(args.runs):  # interleaved, so both backends see the same machine load
+        for name in args.backends:
+            runs[name].append(
+                run_backend(
+                    name, args.lf_budget, args.hf_budget, args.repeats, not args.no_full_steps
+                )
+            )
+    results = {name: _median_of_runs(found) for name, found in runs.items()}
     print()
     print(f"{'':<44}" + "".join(f"{name:>12}" for name in results))
     rows = [
@@ -445,6 +499,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ("  median result request (commit + publish)", ("ask_tell", "median_result_ms")),
         ("  median advance hop (broker + DB)", ("ask_tell", "median_advance_hop_ms")),
         ("  MEDIAN OVERHEAD (claim + result + hop)", ("ask_tell", "median_overhead_ms")),
+        ("  advance hop after a quiet broker (3 s)", ("ask_tell", "median_quiet_advance_hop_ms")),
         ("  baseline: median GET /healthz", ("ask_tell", "baseline_healthz_ms")),
         ("  baseline: one bare INSERT + COMMIT", ("ask_tell", "baseline_commit_ms")),
         ("  server + workers CPU per evaluation", ("ask_tell", "cpu_ms_per_evaluation")),
@@ -473,6 +528,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 value = value[key]
             values.append(value)
         print(f"{label:<44}" + "".join(f"{v:>12.1f}" for v in values))
+    if args.runs > 1:
+        for name, found in runs.items():
+            each = ", ".join(f"{r['ask_tell']['median_overhead_ms']:.1f}" for r in found)
+            print(f"{name}: median overhead of each run [ms]: {each}")
     verdict = {name: r["ask_tell"]["median_overhead_ms"] < TARGET_MS for name, r in results.items()}
     print(
         f"target: median ask/tell overhead per evaluation < {TARGET_MS:g} ms -> "
@@ -484,6 +543,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "met": verdict,
             **{
                 name: {k: v for k, v in r.items() if k != "per_step"} for name, r in results.items()
+            },
+            "runs": {
+                name: [{k: v for k, v in r.items() if k != "per_step"} for r in found]
+                for name, found in runs.items()
             },
         },
         args.json,
