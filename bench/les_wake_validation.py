@@ -4,14 +4,18 @@ Runs the coarse two-turbine case (`les_solver/examples/two_turbines_coarse.yaml`
 behind its cached ABL precursor, through the same `run_case` as the CLI:
 
 1. a single turbine (the first of the case): the mean hub-height deficit
-   ``U_inf(z_hub) - u(x, y)`` is fitted at each x with a Gaussian in y plus a constant,
+   ``u_ref(y) - u(x, y)`` is fitted at each x with a Gaussian in y plus a constant,
    ``A exp(-(y - y_c)^2 / (2 sigma^2)) + b``; a straight-line fit of its width,
    ``sigma / D = k* x / D + eps`` over 4 <= x/D <= 10, gives k* (target 0.02 - 0.05; at TI
-   8.6 % the Gaussian wake model's k* is about 0.03 - 0.04). The constant is needed: in a
-   spanwise-periodic domain a few D wide the flow beside the wake is faster than the inflow
-   (continuity: at D/5 in the 7D-wide case b = -0.5 m/s, 6 % of U_inf, by 6D), and a Gaussian
-   without it takes that negative tail for a narrower wake (k* 0.008 instead of 0.02 there).
-   The fit without the constant is reported too (``k_star_no_offset``);
+   8.6 % the Gaussian wake model's k* is about 0.03 - 0.04). The reference ``u_ref(y)`` is the
+   run's own mean hub-height profile 2D upstream of the disc, not a uniform U_inf: a 20-minute
+   mean of the ABL is not uniform in y (streaks stay put for longer than that; at D/8 the
+   upstream profile varies by 0.3 m/s, at D/5 the uniform-reference fit needed a constant of
+   -0.5 m/s), and against a uniform U_inf the fitted width follows those streaks. The
+   constant b takes what is left (the faster bypass flow of a 7D-wide periodic domain).
+   Two fits against the uniform U_inf of the precursor are reported beside it
+   (``k_star_uniform_offset`` with the constant, ``k_star_uniform_no_offset`` without, the
+   fit of the first version of this benchmark);
 2. both turbines 7D apart at zero yaw: P2 / P1 (target 0.35 - 0.7).
 
 ``U_inf(z_hub)`` is the mean of the precursor's recorded inflow planes at hub height.
@@ -66,6 +70,7 @@ def wake_widths(
     y_turbine: float,
     ly: float,
     offset: bool = True,
+    reference: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gaussian fits of the deficit at each x behind the turbine.
 
@@ -77,6 +82,7 @@ def wake_widths(
         diameter: rotor diameter [m].
         ly: spanwise period [m] (the deficit is centred on the turbine before fitting).
         offset: fit a constant background b with the Gaussian (False: b = 0).
+        reference: the undisturbed mean profile u_ref(y) [m/s], (ny,); None: uniform u_inf.
 
     Returns:
         (x/D behind the turbine, sigma/D, amplitude/u_inf, b/u_inf), one entry per fitted x.
@@ -89,7 +95,7 @@ def wake_widths(
         distance = (xi - x_turbine) / diameter
         if distance <= 0.5:
             continue
-        deficit = u_inf - u[i, order]
+        deficit = (u_inf if reference is None else reference[order]) - u[i, order]
         guess = [max(float(deficit.max()), 1e-3), 0.0, 0.5 * diameter]
         model = gaussian_offset if offset else gaussian
         try:
@@ -181,18 +187,23 @@ def main(argv: list[str] | None = None) -> int:
     # the turbulence the turbine sees: hub TI in the turbine domain 2D upstream of the disc
     upstream = int(np.argmin(np.abs(x - (first.x - 2 * diameter))))
     turbine_ti = float(u_std[upstream].mean() / u[upstream].mean()) if u_std is not None else None
-    fits = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly)
+    ly = config.domain.ly
+
+    def fit(**options: object) -> tuple[float, float, tuple[np.ndarray, ...], np.ndarray]:
+        result = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, ly, **options)
+        window = (result[0] >= 4.0) & (result[0] <= 10.0)
+        if window.sum() < 3:
+            raise SystemExit(
+                f"only {int(window.sum())} fitted wake stations in 4 <= x/D <= 10; "
+                "the domain is too short behind the first turbine"
+            )
+        slope, intercept = np.polyfit(result[0][window], result[1][window], 1)
+        return float(slope), float(intercept), result, window
+
+    k_star, epsilon, fits, window = fit(reference=u[upstream])
     distance, sigma, amplitude, background = fits
-    window = (distance >= 4.0) & (distance <= 10.0)
-    if window.sum() < 3:
-        raise SystemExit(
-            f"only {int(window.sum())} fitted wake stations in 4 <= x/D <= 10; "
-            "the domain is too short behind the first turbine"
-        )
-    k_star, epsilon = np.polyfit(distance[window], sigma[window], 1)
-    plain = wake_widths(x, y, u, u_inf, first.x, diameter, first.y, config.domain.ly, offset=False)
-    plain_window = (plain[0] >= 4.0) & (plain[0] <= 10.0)
-    k_plain = float(np.polyfit(plain[0][plain_window], plain[1][plain_window], 1)[0])
+    k_uniform, _, uniform, uniform_window = fit()
+    k_plain, _, plain, plain_window = fit(offset=False)
 
     spacing = (second.x - first.x) / diameter
     two = None
@@ -215,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         "k_star_target": list(K_BAND),
         "k_star_in_band": bool(K_BAND[0] <= k_star <= K_BAND[1]),
         "epsilon_sigma0_over_D": float(epsilon),
-        "k_star_no_offset": k_plain,
+        "k_star_uniform_offset": k_uniform,
+        "k_star_uniform_no_offset": k_plain,
         "wake_fit": {
             "x_over_D": [round(float(v), 3) for v in distance[window]],
             "sigma_over_D": [round(float(v), 4) for v in sigma[window]],
@@ -223,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
             "background_over_U": [round(float(v), 4) for v in background[window]],
             "all_x_over_D": [round(float(v), 3) for v in distance],
             "all_sigma_over_D": [round(float(v), 4) for v in sigma],
-            "no_offset_sigma_over_D": [round(float(v), 4) for v in plain[1][plain_window]],
+            "uniform_offset_sigma_over_D": [round(float(v), 4) for v in uniform[1][uniform_window]],
+            "uniform_no_offset_sigma_over_D": [round(float(v), 4) for v in plain[1][plain_window]],
         },
         "single_hub_slice": str(args.out / "single" / "hub_slice.npz"),
         "spacing_D": spacing,

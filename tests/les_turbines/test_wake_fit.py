@@ -17,8 +17,11 @@ pytestmark = pytest.mark.unit
 D, LY, U_INF, X_T, Y_T = 126.0, 882.0, 8.0, 378.0, 441.0
 
 
-def synthetic_slice(k_star: float, background: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hub slice of a Gaussian wake sigma = (k* x/D + 0.3) D on a uniform background deficit."""
+def synthetic_slice(
+    k_star: float, background: float, streaks: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hub slice of a Gaussian wake sigma = (k* x/D + 0.3) D on a uniform background deficit,
+    in an inflow with streaks of amplitude `streaks` [m/s] fixed in y (two per period)."""
     x = np.arange(86) * 2142.0 / 86
     y = np.arange(36) * LY / 36
     distance = np.clip((x - X_T) / D, 0.0, None)
@@ -28,7 +31,8 @@ def synthetic_slice(k_star: float, background: float) -> tuple[np.ndarray, np.nd
     deficit = (
         amplitude[:, None] * np.exp(-0.5 * yy**2) + np.where(distance > 0, background, 0.0)[:, None]
     )
-    return x, y, U_INF - deficit
+    inflow = U_INF + streaks * np.cos(2 * np.pi * 2 * (y - Y_T + 150.0) / LY)
+    return x, y, inflow[None, :] - deficit
 
 
 @pytest.mark.parametrize("background", [0.0, -0.4])
@@ -49,3 +53,15 @@ def test_fit_without_a_background_takes_a_faster_bypass_for_a_narrower_wake():
     window = (distance >= 4) & (distance <= 10)
     k_star = np.polyfit(distance[window], sigma[window], 1)[0]
     assert k_star < 0.02  # biased low: the pure Gaussian fit is not a measure of k*
+
+
+def test_fit_against_the_upstream_profile_is_not_misled_by_streaks():
+    x, y, u = synthetic_slice(0.035, 0.0, streaks=0.3)
+    upstream = u[int(np.argmin(abs(x - (X_T - 2 * D))))]
+    distance, sigma, _, _ = wake_widths(x, y, u, U_INF, X_T, D, Y_T, LY, reference=upstream)
+    window = (distance >= 4) & (distance <= 10)
+    assert np.polyfit(distance[window], sigma[window], 1)[0] == pytest.approx(0.035, rel=1e-3)
+    # against a uniform U_inf the same wake's width follows the streaks
+    distance, sigma, _, _ = wake_widths(x, y, u, U_INF, X_T, D, Y_T, LY)
+    window = (distance >= 4) & (distance <= 10)
+    assert abs(np.polyfit(distance[window], sigma[window], 1)[0] - 0.035) > 0.005
