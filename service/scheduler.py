@@ -366,6 +366,8 @@ def apply_step(session: Session, step: Step) -> list[int]:
         StepOutdated: the study changed since the step was planned (nothing written).
         StudyNotFound: the study was deleted.
     """
+    if step.status == StudyStatus.COMPLETED and not step.candidates:
+        return _apply_completion(session, step)
     study = _lock(session, step.study_id)
     if _fingerprint(session, study) != step.fingerprint:
         raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
@@ -388,6 +390,41 @@ def apply_step(session: Session, step: Step) -> list[int]:
     study.updated_at = utcnow()  # bumps the version: this step happened once
     session.flush()
     return new_ids
+
+
+def _apply_completion(session: Session, step: Step) -> list[int]:
+    """Write a step that completes the study: one conditional UPDATE, no lock, no re-read.
+
+    A completion is planned only when every evaluation is finished, and a finished evaluation
+    never changes again; whatever else changes a study (a new step's evaluations, pause,
+    cancel) bumps its ``version``. So "the version the step was planned at is still the
+    study's" is the whole fingerprint check here.
+    """
+    values: dict[str, Any] = dict(step.best or {})
+    values.update(
+        status=step.status,
+        stop_reason=step.stop_reason,
+        converged=step.converged,
+        error=step.error,
+        version=Study.version + 1,
+        updated_at=utcnow(),
+    )
+    done = session.execute(
+        update(Study)
+        .where(
+            Study.id == step.study_id,
+            Study.version == step.fingerprint[1],
+            Study.status == StudyStatus.RUNNING,
+        )
+        .values(**values)
+        .returning(Study.id)
+        .execution_options(synchronize_session="fetch")  # the session's copy, if any, too
+    ).first()
+    if done is None:
+        if session.get(Study, step.study_id) is None:
+            raise StudyNotFound(step.study_id)
+        raise StepOutdated(f"study {step.study_id} changed while its completion was planned")
+    return []
 
 
 def advance(session: Session, study_id: int) -> list[int]:

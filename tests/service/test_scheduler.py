@@ -200,3 +200,49 @@ def test_a_step_planned_on_stale_data_is_refused(sessions):
         fresh = scheduler.plan_step(session, study_id, lock=False)
     with sessions.begin() as session:
         assert scheduler.apply_step(session, fresh) == []  # still waiting for the design
+
+
+def _external_study_at_its_budget(sessions) -> int:
+    """A study of one external fidelity whose every evaluation has its result (budget spent)."""
+    spec = tiny_spec().model_dump()
+    spec["fidelities"] = [{"name": "ext", "evaluator": "external", "initial_points": 3}]
+    spec["optimizer"] = {"max_evaluations": {"ext": 4}, "mode": "sequential"}
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, load_spec(spec))
+        ids = scheduler.start_study(session, study)
+        study_id = study.id
+    for evaluation_id in ids:
+        with sessions.begin() as session:
+            ev.claim(session, evaluation_id, "w", lease_s=60)
+            ev.record_result(session, evaluation_id, "w", [1e6, 1e6])
+    return study_id
+
+
+def test_a_completion_is_one_conditional_update_refused_after_any_change(sessions):
+    """A completing step is applied by the study's version alone: applied when nothing
+    changed, refused when the study changed after it was planned (here: paused and resumed,
+    so that it is running again, with a new version)."""
+    url = str(sessions.kw["bind"].url)
+    read_only = get_sessionmaker(url, read_only=True)
+    study_id = _external_study_at_its_budget(sessions)
+    with read_only() as session:
+        step = scheduler.plan_step(session, study_id, lock=False)
+    assert step.status == StudyStatus.COMPLETED and not step.candidates
+    with sessions.begin() as session:  # events between planning and applying
+        scheduler.pause_study(session, study_id)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)  # paused
+    with sessions.begin() as session:
+        scheduler.resume_study(session, study_id)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)  # running again, but not the planned version
+    with read_only() as session:
+        step = scheduler.plan_step(session, study_id, lock=False)
+    with sessions.begin() as session:
+        before = session.get(Study, study_id).version
+        assert scheduler.apply_step(session, step) == []
+        study = session.get(Study, study_id)  # the session's copy is refreshed too
+        assert study.status == StudyStatus.COMPLETED and study.version == before + 1
+        assert study.stop_reason == step.stop_reason and study.best_yaw == step.best["best_yaw"]
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)  # applied once only
