@@ -34,7 +34,7 @@ from typing import Any
 
 from kombu.transport.sqlalchemy import Channel as SQLAlchemyChannel
 from kombu.transport.sqlalchemy import Transport as SQLAlchemyTransport
-from sqlalchemy import Engine, event, select, update
+from sqlalchemy import Engine, and_, event, select, update
 
 #: polling interval while the broker is busy (someone committed in the last ACTIVE_S) [s]
 POLLING_INTERVAL_S = 0.002
@@ -81,12 +81,20 @@ class EmbeddedChannel(SQLAlchemyChannel):
         queue_id = self._queue_id(queue)
         engine, _ = self._open()
         table = self.message_cls.__table__
+        visible = and_(table.c.queue_id == queue_id, table.c.visible != False)  # noqa: E712
+        if engine.dialect.name == "sqlite":
+            # Every worker polls the same file: a worker whose queue is empty must not take
+            # the write lock (the others would wait for it). A read, in WAL mode, takes none.
+            with engine.connect() as connection:
+                waiting = connection.execute(select(table.c.id).where(visible).limit(1)).first()
+            if waiting is None:
+                raise Empty()
         with engine.begin() as connection:
             if engine.dialect.name == "sqlite":
                 connection.exec_driver_sql("BEGIN IMMEDIATE")
             row = connection.execute(
                 select(table.c.id, table.c.payload)
-                .where(table.c.queue_id == queue_id, table.c.visible != False)  # noqa: E712
+                .where(visible)
                 .order_by(table.c.timestamp, table.c.id)
                 .limit(1)
                 .with_for_update()
