@@ -197,14 +197,19 @@ def abl_figures(r: dict[str, Any]) -> list[Figure]:
     ]
 
 
+def _nearest(values: list[float], target: float) -> int:
+    return min(range(len(values)), key=lambda i: abs(values[i] - target))
+
+
 def wake_figures(r: dict[str, Any]) -> list[Figure]:
     lo, hi = r["k_star_target"]
     plo, phi = r["p2_over_p1_target"]
+    fit = r["wake_fit"]
     figures = [
         Figure(
-            f"hub TI of the inflow ({r['grid']})",
+            f"hub TI of the inflow ({r['grid']}; precursor planes, std over t and y)",
             f"{100 * r['inflow_hub_ti']:.1f} %",
-            "6 - 11 % (the precursor's)",
+            "6 - 11 %",
             None,
         ),
     ]
@@ -225,13 +230,31 @@ def wake_figures(r: dict[str, Any]) -> list[Figure]:
             bool(r["k_star_in_band"]),
         ),
         Figure(
+            "k* against a uniform U_inf: with a constant / without (the old fit)",
+            f"{r['k_star_uniform_offset']:.4f} / {r['k_star_uniform_no_offset']:.4f}",
+            "-",
+            None,
+        )
+        if "k_star_uniform_offset" in r
+        else None,
+        Figure(
+            "sigma/D at the stations nearest x/D = 4, 7, 10 (fit against the upstream profile)",
+            ", ".join(
+                f"{fit['sigma_over_D'][_nearest(fit['x_over_D'], d)]:.3f} at "
+                f"{fit['x_over_D'][_nearest(fit['x_over_D'], d)]:.2f}"
+                for d in (4.0, 7.0, 10.0)
+            ),
+            f"intercept eps = {r['epsilon_sigma0_over_D']:.3f}",
+            None,
+        ),
+        Figure(
             f"P2/P1 at {r['spacing_D']:.0f}D, zero yaw",
             r["p2_over_p1"],
             f"{plo} - {phi}",
             bool(r["p2_over_p1_in_band"]),
         ),
     ]
-    return figures
+    return [f for f in figures if f is not None]
 
 
 def throughput_figures(r: dict[str, Any]) -> list[Figure]:

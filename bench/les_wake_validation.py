@@ -10,7 +10,7 @@ behind its cached ABL precursor, through the same `run_case` as the CLI:
    8.6 % the Gaussian wake model's k* is about 0.03 - 0.04). The reference ``u_ref(y)`` is the
    run's own mean hub-height profile 2D upstream of the disc, not a uniform U_inf: a 20-minute
    mean of the ABL is not uniform in y (streaks stay put for longer than that; at D/8 the
-   upstream profile varies by 0.3 m/s, at D/5 the uniform-reference fit needed a constant of
+   upstream profile spans 0.7 m/s, at D/5 the uniform-reference fit needed a constant of
    -0.5 m/s), and against a uniform U_inf the fitted width follows those streaks. The
    constant b takes what is left (the faster bypass flow of a 7D-wide periodic domain).
    Two fits against the uniform U_inf of the precursor are reported beside it
