@@ -9,7 +9,8 @@
 
 * ``power_timeseries.csv``: time, power [W], thrust [N] and u_d [m/s] of every turbine, every
   ``output.sample_every`` steps (the values of the step's last Runge-Kutta stage);
-* ``hub_slice.npz``: the mean velocity on the plane at the (mean) hub height, its coordinates;
+* ``hub_slice.npz``: the mean velocity on the plane at the (mean) hub height, its coordinates,
+  and ``u_std``, the standard deviation in time of u there (hub TI = u_std / u);
 * ``result.json`` (last, atomically): per turbine mean power [W], thrust [N], u_d [m/s] and
   yaw [deg], and the run's wall_time [s], core_seconds, cells, steps, dt [s], version and
   case_hash. This is what the service's LES worker harvests.
