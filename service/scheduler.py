@@ -21,9 +21,10 @@ import json
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from datetime import timedelta
+from functools import cache
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -154,13 +155,6 @@ def start_study(session: Session, study: Study) -> list[int]:
     return _add(session, rows)
 
 
-def _get(session: Session, study_id: int) -> Study:
-    study = session.get(Study, study_id, populate_existing=True)
-    if study is None:
-        raise StudyNotFound(study_id)
-    return study
-
-
 def _lock(session: Session, study_id: int) -> Study:
     study = session.scalars(
         select(Study)
@@ -257,22 +251,63 @@ class Step:
         return self.status is None and not self.candidates
 
 
+_NOT_READ: Any = object()
+
+
 def _fingerprint(
-    session: Session, study: Study, rows: list[Evaluation] | None = None
+    session: Session,
+    study: Study,
+    rows: list[Evaluation] | None = None,
+    last: int | None = _NOT_READ,
 ) -> tuple[Any, ...]:
-    """What a step is computed from; ``rows`` (all the study's evaluations in id order) when
-    the caller has them already loaded."""
+    """What a step is computed from; ``rows`` (all the study's evaluations in id order) and
+    ``last`` (the last snapshot's iteration) when the caller has read them already."""
     if rows is None:
         rows = session.execute(
             select(Evaluation.id, Evaluation.status)
             .where(Evaluation.study_id == study.id)
             .order_by(Evaluation.id)
         ).all()
-    last = session.scalar(
-        select(func.max(SurrogateSnapshot.iteration)).where(SurrogateSnapshot.study_id == study.id)
-    )
+    if last is _NOT_READ:
+        last = session.scalar(
+            select(func.max(SurrogateSnapshot.iteration)).where(
+                SurrogateSnapshot.study_id == study.id
+            )
+        )
     statuses = tuple((row.id, str(row.status)) for row in rows)
     return (str(study.status), study.version, statuses, last)
+
+
+@cache
+def _study_with_last_iteration() -> Any:
+    # Built once (building and hashing a statement costs about as much as running it).
+    last = (
+        select(func.max(SurrogateSnapshot.iteration))
+        .where(SurrogateSnapshot.study_id == Study.id)
+        .correlate(Study)
+        .scalar_subquery()
+    )
+    return (
+        select(Study, last)
+        .where(Study.id == bindparam("p_study_id"))
+        .execution_options(populate_existing=True)
+    )
+
+
+def _read_study(session: Session, study_id: int, lock: bool) -> tuple[Study, Any]:
+    """The study and its last snapshot's iteration (``_NOT_READ`` when locked).
+
+    Unlocked: in one statement. Locked, the row lock comes first and the iteration is left to
+    a statement of its own: on PostgreSQL a ``SELECT ... FOR UPDATE`` that waited for the
+    lock re-reads the locked row but evaluates a subquery in its original snapshot, which
+    would pair the new version with the old iteration.
+    """
+    if lock:
+        return _lock(session, study_id), _NOT_READ
+    row = session.execute(_study_with_last_iteration(), {"p_study_id": study_id}).first()
+    if row is None:
+        raise StudyNotFound(study_id)
+    return row[0], row[1]
 
 
 def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
@@ -292,7 +327,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
     Raises:
         StudyNotFound: no study has this id.
     """
-    study = _lock(session, study_id) if lock else _get(session, study_id)
+    study, last_iteration = _read_study(session, study_id, lock)
     rows = list(
         session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
@@ -300,7 +335,8 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
     )
     # From the rows the step is computed from: one read, consistent even where each
     # statement sees its own snapshot (PostgreSQL's READ COMMITTED).
-    fingerprint = _fingerprint(session, study, rows)
+    fingerprint = _fingerprint(session, study, rows, last_iteration)
+    last_iteration = fingerprint[3]
     if study.status != StudyStatus.RUNNING:
         return Step(study_id, fingerprint)
     failed = [r for r in rows if r.status == EvaluationStatus.FAILED]
@@ -321,7 +357,9 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
 
     spec = study_spec(study)
     engine = _engine(spec, study)
-    last = _last_snapshot(session, study.id)
+    # No snapshot yet (the first step): no query for it. One written since the fingerprint
+    # was read changes the fingerprint, so apply_step refuses this step anyway.
+    last = _last_snapshot(session, study.id) if last_iteration is not None else None
     if last is not None:
         # Warm-start where the previous step's fit ended, as one long-lived engine would
         # (run_local): the same observations then give the same proposals.
