@@ -124,10 +124,17 @@ def get_sessionmaker(url: str | None = None, *, read_only: bool = False) -> sess
         url: database URL; default ``Settings.database_url``.
         read_only: for sessions that only read (API GETs, planning a scheduler step): on
             SQLite they begin ``DEFERRED`` and, in WAL mode, neither wait for nor block the
-            writers; a write in them fails. No effect on PostgreSQL.
+            writers; a write in them fails. On PostgreSQL they run in autocommit: no
+            ``BEGIN`` and ``COMMIT`` round trips around the reads, and every statement sees
+            its own snapshot, as it does in a READ COMMITTED transaction (the default) too.
     """
     engine = get_engine(url)
-    bind = engine.execution_options(**{READ_ONLY_OPTION: True}) if read_only else engine
+    bind = engine
+    if read_only:
+        options: dict[str, Any] = {READ_ONLY_OPTION: True}
+        if engine.dialect.name == "postgresql":
+            options["isolation_level"] = "AUTOCOMMIT"
+        bind = engine.execution_options(**options)
     return sessionmaker(bind=bind, expire_on_commit=False)
 
 
