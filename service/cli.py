@@ -207,6 +207,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Each queue's Celery pool where ``--pool`` is not given. The scheduler's tasks are short
+#: (database work, and a model fit that is one process's CPU anyway) and take one message
+#: at a time: ``solo`` runs them in the worker's own process, without prefork's hand-off to
+#: a child through pipes (measured: bench/orchestration_overhead.py). FLORIS and LES
+#: launches keep prefork (its hard time limit kills a stuck child).
+DEFAULT_POOLS: dict[str, str] = {"scheduler": "solo"}
+
+
 def cmd_worker(args: argparse.Namespace) -> int:
     from workers.celery_app import celery_app
 
@@ -223,8 +231,12 @@ def cmd_worker(args: argparse.Namespace) -> int:
         "--without-gossip",
         "--without-mingle",
     ]
-    if args.pool:
-        argv += ["--pool", args.pool]
+    pool = args.pool or DEFAULT_POOLS.get(args.queue, "prefork")
+    argv += ["--pool", pool]
+    if pool == "solo":  # Celery enforces time limits only in prefork
+        from workers.celery_app import limit_tasks_by_alarm
+
+        limit_tasks_by_alarm()
     if args.beat:  # schedule state file: MFBO_BEAT_SCHEDULE_PATH
         argv.append("--beat")
     celery_app.worker_main(argv)
@@ -475,7 +487,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("worker", cmd_worker, "Run a Celery worker that consumes one queue.")
     p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
     p.add_argument("--concurrency", type=int, default=1, help="worker processes")
-    p.add_argument("--pool", default=None, help="Celery pool (prefork, solo, threads)")
+    p.add_argument(
+        "--pool",
+        default=None,
+        help="Celery pool (prefork, solo, threads); default solo for the scheduler queue, "
+        "prefork for the others",
+    )
     p.add_argument(
         "--beat",
         action="store_true",

@@ -9,11 +9,14 @@ does no harm.
 
 from __future__ import annotations
 
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
 from celery import Celery
-from celery.signals import worker_process_init
+from celery.exceptions import SoftTimeLimitExceeded
+from celery.signals import task_postrun, task_prerun, worker_process_init
 from sqlalchemy.engine import make_url
 
 from service.settings import Settings, get_settings
@@ -88,6 +91,41 @@ def _fresh_connections(**_: Any) -> None:
     from service.db import dispose_engines
 
     dispose_engines()
+
+
+def limit_tasks_by_alarm() -> None:
+    """Enforce the soft time limit in a pool that runs tasks in the worker's main thread.
+
+    Celery enforces time limits only in its prefork pool (its parent kills a child that runs
+    too long). The scheduler queue's worker runs its tasks in the main process (``solo``: no
+    hand-off through the pool's pipes, ~4 ms less per message), so a stuck task is stopped
+    here instead: ``SIGALRM`` after the task's (or the app's) soft time limit raises
+    :class:`SoftTimeLimitExceeded` in the task, which fails; nothing is half-written (the
+    task's transaction rolls back), and the reconcile pass advances the study again, since it
+    is left with nothing in flight. Code that never returns to the interpreter (a blocked C
+    call) is not interrupted: the worker is then stuck until it is restarted, where prefork
+    would have killed and replaced the child.
+    """
+    task_prerun.connect(_arm_alarm, weak=False)
+    task_postrun.connect(_disarm_alarm, weak=False)
+
+
+def _on_alarm(_signum: int, _frame: Any) -> None:
+    raise SoftTimeLimitExceeded("the task ran past its soft time limit")
+
+
+def _arm_alarm(task: Any = None, **_: Any) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return  # signals reach the main thread only (a threads pool has no alarm)
+    limit = getattr(task, "soft_time_limit", None) or task.app.conf.task_soft_time_limit
+    if limit:
+        signal.signal(signal.SIGALRM, _on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, float(limit))
+
+
+def _disarm_alarm(**_: Any) -> None:
+    if threading.current_thread() is threading.main_thread():
+        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 celery_app = create_celery_app()
