@@ -44,13 +44,12 @@ bench: $(STAMP)
 	$(BIN)/python bench/wake_steering.py row --json $(BENCH_OUT)/wake_row.json
 	$(BIN)/python bench/wake_steering.py mf --json $(BENCH_OUT)/wake_mf.json
 
-## LES throughput and physics validations (tens of minutes to hours on one core)
+## LES throughput and physics validations (hours on one core): every figure of docs/validation.md,
+## its plots in docs/validation/ and the per-part JSON in bench/out/les_validation/
 bench-les: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[bench]'
 	mkdir -p $(BENCH_OUT)
-	$(BIN)/python bench/les_throughput.py --json $(BENCH_OUT)/les_throughput.json
-	$(BIN)/python bench/les_disc_validation.py --json $(BENCH_OUT)/les_disc.json
-	$(BIN)/python bench/les_abl_validation.py --json $(BENCH_OUT)/les_abl.json
-	$(BIN)/python bench/les_wake_validation.py --json $(BENCH_OUT)/les_wake.json
+	$(BIN)/python bench/les_validation.py --out $(BENCH_OUT)/les_validation --json $(BENCH_OUT)/les_validation.json
 
 clean:
 	rm -rf $(VENV) var .pytest_cache
