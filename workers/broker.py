@@ -25,6 +25,7 @@ goes to ``create_engine``), hence this subclass, selected by ``workers.celery_ap
 
 from __future__ import annotations
 
+import fcntl
 import json
 import sqlite3
 import time
@@ -34,7 +35,9 @@ from typing import Any
 
 from kombu.transport.sqlalchemy import Channel as SQLAlchemyChannel
 from kombu.transport.sqlalchemy import Transport as SQLAlchemyTransport
+from kombu.transport.sqlalchemy.models import metadata as kombu_metadata
 from sqlalchemy import Engine, and_, event, select, update
+from sqlalchemy.exc import IntegrityError
 
 #: polling interval while the broker is busy (someone committed in the last ACTIVE_S) [s]
 POLLING_INTERVAL_S = 0.002
@@ -56,6 +59,24 @@ def _prepare_sqlite(engine: Engine) -> None:
         cursor.close()
 
 
+def _initialise_once(engine: Engine) -> None:
+    """Create kombu's tables (and switch a new file to WAL) while holding an exclusive lock on
+    ``FILE.init-lock``, so that processes starting together on a brand-new broker file take
+    turns. Unserialised, one process's first connect or ``CREATE TABLE`` could fail with
+    "database is locked" while another initialised the file; kombu then retried the publish on
+    a channel it had just closed (``'NoneType' object has no attribute 'client'``), and the
+    message was lost until the reconcile pass re-sent it a minute later."""
+    database = engine.url.database
+    if not database or database == ":memory:":
+        return
+    with open(f"{database}.init-lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            kombu_metadata.create_all(engine)  # no-op once the tables exist
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 class EmbeddedChannel(SQLAlchemyChannel):
     """kombu's SQLAlchemy channel with WAL and a cheap empty-queue check."""
 
@@ -74,6 +95,17 @@ class EmbeddedChannel(SQLAlchemyChannel):
             queue_id = self._queue_ids[queue] = self._get_or_create(queue).id
             self.session.commit()  # end the read transaction the lookup began
         return queue_id
+
+    def _get_or_create(self, queue: str) -> Any:
+        """kombu's, safe across processes: kombu serialises the INSERT of a queue's row with a
+        lock of its own process only, so two processes declaring a new queue at once made one
+        fail on the row's UNIQUE name (and kombu then retried on a closed channel). Here the
+        loser rolls back and reads the winner's row."""
+        try:
+            return super()._get_or_create(queue)
+        except IntegrityError:
+            self.session.rollback()
+            return self.session.query(self.queue_cls).filter(self.queue_cls.name == queue).one()
 
     def _take(self, queue: str) -> Any:
         """kombu's ``_get`` in Core statements: the oldest visible message of the queue, marked
@@ -129,6 +161,7 @@ class EmbeddedChannel(SQLAlchemyChannel):
         engine = super()._engine_from_config()  # once per broker URL and process
         if engine.dialect.name == "sqlite":
             _prepare_sqlite(engine)
+            _initialise_once(engine)
         return engine
 
     def _data_version(self) -> int | None:
