@@ -117,7 +117,9 @@ def _ping_when_idle(engine: Engine) -> None:
 
 
 @lru_cache(maxsize=64)
-def get_sessionmaker(url: str | None = None, *, read_only: bool = False) -> sessionmaker[Session]:
+def get_sessionmaker(
+    url: str | None = None, *, read_only: bool = False, autocommit: bool = False
+) -> sessionmaker[Session]:
     """A session factory bound to :func:`get_engine` (``expire_on_commit=False``).
 
     Args:
@@ -127,31 +129,43 @@ def get_sessionmaker(url: str | None = None, *, read_only: bool = False) -> sess
             writers; a write in them fails. On PostgreSQL they run in autocommit: no
             ``BEGIN`` and ``COMMIT`` round trips around the reads, and every statement sees
             its own snapshot, as it does in a READ COMMITTED transaction (the default) too.
+        autocommit: for sessions whose every write is one self-contained statement (a
+            claim, a result: conditional ``UPDATE ... RETURNING``s that need no other row to
+            stay as they read it). On PostgreSQL each statement then commits by itself:
+            no ``BEGIN`` and ``COMMIT`` round trips, two of the three of a one-statement
+            transaction. On SQLite nothing changes (one ``BEGIN IMMEDIATE`` transaction):
+            its round trips stay inside the process and cost next to nothing.
     """
     engine = get_engine(url)
     bind = engine
+    options: dict[str, Any] = {}
     if read_only:
-        options: dict[str, Any] = {READ_ONLY_OPTION: True}
-        if engine.dialect.name == "postgresql":
-            options["isolation_level"] = "AUTOCOMMIT"
+        options[READ_ONLY_OPTION] = True
+    if (read_only or autocommit) and engine.dialect.name == "postgresql":
+        options["isolation_level"] = "AUTOCOMMIT"
+    if options:
         bind = engine.execution_options(**options)
     return sessionmaker(bind=bind, expire_on_commit=False)
 
 
 @contextmanager
-def session_scope(url: str | None = None, *, read_only: bool = False) -> Iterator[Session]:
+def session_scope(
+    url: str | None = None, *, read_only: bool = False, autocommit: bool = False
+) -> Iterator[Session]:
     """One unit of work: commit when the block succeeds, roll back when it raises.
 
     Args:
         url: database URL; default ``Settings.database_url``.
-        read_only: see :func:`get_sessionmaker`.
+        read_only, autocommit: see :func:`get_sessionmaker`. With ``autocommit`` on
+            PostgreSQL every statement is durable as soon as it ran, even if the block
+            raises later.
 
     Example:
         >>> with session_scope() as session:  # doctest: +SKIP
         ...     ids = scheduler.advance(session, study_id)
         >>> send_evaluations(ids)  # only after the commit  # doctest: +SKIP
     """
-    session = get_sessionmaker(url, read_only=read_only)()
+    session = get_sessionmaker(url, read_only=read_only, autocommit=autocommit)()
     try:
         yield session
         session.commit()

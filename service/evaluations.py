@@ -185,22 +185,6 @@ def _at_capacity(session: Session, evaluation_id: int, max_running: int) -> bool
     return (running or 0) >= max_running
 
 
-def _claimable_ids(session: Session, study_id: int, fidelity: str, limit: int) -> list[int]:
-    now = utcnow()
-    return list(
-        session.scalars(
-            select(Evaluation.id)
-            .where(
-                Evaluation.study_id == study_id,
-                Evaluation.fidelity == fidelity,
-                _claimable(now),
-            )
-            .order_by(Evaluation.id)
-            .limit(limit)
-        ).all()
-    )
-
-
 def claim_next(
     session: Session,
     study_id: int,
@@ -223,8 +207,17 @@ def claim_next(
         The evaluation, now running for ``worker``, or None when nothing of this fidelity is
         claimable (or every claimable row is being taken by concurrent claimants right now).
     """
+    rows = session.scalars(
+        _claim_statement(), _claim_params(study_id, fidelity, worker, lease_s, external)
+    ).all()
+    return rows[0] if rows else None
+
+
+def _claim_params(
+    study_id: int, fidelity: str, worker: str, lease_s: float | None, external: bool
+) -> dict[str, Any]:
     now = utcnow()
-    params = {
+    return {
         "p_study_id": study_id,
         "p_fidelity": fidelity,
         "p_now": now,
@@ -232,8 +225,6 @@ def claim_next(
         "p_external": external,
         "p_lease_expires_at": now + timedelta(seconds=_check_lease(lease_s)),
     }
-    rows = session.scalars(_claim_next_statement(), params).all()
-    return rows[0] if rows else None
 
 
 def _timestamp(name: str) -> Any:
@@ -242,9 +233,10 @@ def _timestamp(name: str) -> Any:
 
 
 @cache
-def _claim_next_statement() -> Any:
-    """The claim of :func:`claim_next`, built once (building and hashing a statement of this
-    size costs more CPU than running it); its values are bound per call. It sets what
+def _claim_statement(batch: bool = False) -> Any:
+    """The claim of :func:`claim_next` (the oldest claimable row) or, with ``batch``, of
+    :func:`claim_batch` (the ``p_limit`` oldest), built once (building and hashing a statement
+    of this size costs more CPU than running it); its values are bound per call. It sets what
     :func:`_claim_values` sets."""
     now = _timestamp("p_now")
     of_fidelity = and_(
@@ -255,13 +247,21 @@ def _claim_next_statement() -> Any:
         select(Evaluation.id)
         .where(of_fidelity, _claimable(now))
         .order_by(Evaluation.id)
-        .limit(1)
+        .limit(bindparam("p_limit") if batch else 1)
         .with_for_update(skip_locked=True, of=Evaluation)
-        .scalar_subquery()
     )
+    if batch:
+        # A CTE, computed once: under ``id IN (SELECT ... LIMIT n FOR UPDATE SKIP LOCKED)``
+        # PostgreSQL may run the subquery again for later rows (each run skipping the rows
+        # the earlier ones locked) and so claim more than n rows. The one-row claim's scalar
+        # subquery is an init plan, run once.
+        chosen = oldest.cte("chosen").prefix_with("MATERIALIZED", dialect="postgresql")
+        picked = Evaluation.id.in_(select(chosen.c.id))
+    else:
+        picked = Evaluation.id == oldest.scalar_subquery()
     return (
         update(Evaluation)
-        .where(Evaluation.id == oldest, of_fidelity, _claimable(now))
+        .where(picked, of_fidelity, _claimable(now))
         .values(
             status=EvaluationStatus.RUNNING,
             worker=bindparam("p_worker"),
@@ -287,13 +287,17 @@ def claim_batch(
 ) -> list[Evaluation]:
     """Lease up to ``limit`` claimable evaluations of a study at one fidelity, in id order.
 
-    One conditional UPDATE takes them all; rows that a concurrent claimant took first are
-    simply not in the result. Used by the FLORIS worker to evaluate a whole batch in one call.
+    One statement takes them all, as :func:`claim_next` takes one (``UPDATE ... WHERE id IN
+    (SELECT the oldest claimable ids ... FOR UPDATE SKIP LOCKED) RETURNING``): rows that a
+    concurrent claimant is taking are simply not in the result. Used by the FLORIS worker to
+    evaluate a whole batch in one call; being one statement, it is safe in an ``autocommit``
+    session (``service.db``).
     """
     if limit < 1:
         raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
-    ids = _claimable_ids(session, study_id, fidelity, limit)
-    return _claim_ids(session, ids, worker, lease_s, external=False)
+    params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
+    rows = session.scalars(_claim_statement(batch=True), {**params, "p_limit": limit}).all()
+    return sorted(rows, key=lambda row: row.id)
 
 
 def _explain(session: Session, evaluation_id: int, worker: str) -> EvaluationError:
@@ -377,6 +381,7 @@ def record_result(
     wall_time: float | None = None,
     core_seconds: float | None = None,
     extra: dict[str, Any] | None = None,
+    n_turbines: int | None = None,
 ) -> Evaluation:
     """Store the result of a running evaluation held by ``worker``; exactly once.
 
@@ -386,25 +391,30 @@ def record_result(
         wall_time: wall-clock time of the run [s].
         core_seconds: cores x seconds it used [core s] (the measured cost).
         extra: evaluator-specific details kept with the row (JSON-serialisable).
+        n_turbines: how many turbines the evaluation has, when the caller knows it (a worker
+            that claimed the row): the result is then one statement, without reading the
+            row first.
 
     Raises:
         InvalidResult: non-finite or wrong-length powers, negative times (nothing stored).
         ResultAlreadyRecorded: a result was already stored (the first one is kept).
         EvaluationNotRunning, LeaseNotHeld, EvaluationNotFound.
     """
-    row = session.get(Evaluation, evaluation_id)
-    if row is None:
-        raise EvaluationNotFound(evaluation_id, "no such evaluation")
+    if n_turbines is None:
+        row = session.get(Evaluation, evaluation_id)
+        if row is None:
+            raise EvaluationNotFound(evaluation_id, "no such evaluation")
+        n_turbines = len(row.yaw)
     try:
         powers = [float(p) for p in turbine_powers]
     except (TypeError, ValueError):
         raise InvalidResult(
             evaluation_id, f"turbine_powers must be a list of numbers [W], got {turbine_powers!r}"
         ) from None
-    if len(powers) != len(row.yaw):
+    if len(powers) != n_turbines:
         raise InvalidResult(
             evaluation_id,
-            f"turbine_powers has {len(powers)} values, expected one per turbine ({len(row.yaw)})",
+            f"turbine_powers has {len(powers)} values, expected one per turbine ({n_turbines})",
         )
     bad = [i for i, p in enumerate(powers) if not math.isfinite(p)]
     if bad:

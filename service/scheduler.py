@@ -24,7 +24,7 @@ from datetime import timedelta
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import bindparam, func, select, update
+from sqlalchemy import bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -114,21 +114,26 @@ def _engine(spec: StudySpec, study: Study) -> Engine:
     return Engine(spec.to_problem(seed=study.seed))
 
 
-def _new_evaluation(study: Study, spec: StudySpec, candidate: Candidate) -> Evaluation:
+def _evaluation_values(study_id: int, spec: StudySpec, candidate: Candidate) -> dict[str, Any]:
+    """The columns of a new queued evaluation for ``candidate`` (``queued_at`` is set when it
+    is written)."""
     fidelity = spec.fidelities[candidate.fidelity]
     x = [float(v) for v in candidate.x]
-    return Evaluation(
-        study_id=study.id,
-        fidelity=fidelity.name,
-        fidelity_index=candidate.fidelity,
-        evaluator=fidelity.evaluator,
-        x=x,
-        yaw=[float(v) for v in spec.full_yaw(x)],
-        source=EvaluationSource(candidate.source),
-        acquisition=candidate.acquisition,
-        status=EvaluationStatus.QUEUED,
-        queued_at=utcnow(),
-    )
+    return {
+        "study_id": study_id,
+        "fidelity": fidelity.name,
+        "fidelity_index": candidate.fidelity,
+        "evaluator": fidelity.evaluator,
+        "x": x,
+        "yaw": [float(v) for v in spec.full_yaw(x)],
+        "source": EvaluationSource(candidate.source),
+        "acquisition": candidate.acquisition,
+        "status": EvaluationStatus.QUEUED,
+    }
+
+
+def _new_evaluation(study: Study, spec: StudySpec, candidate: Candidate) -> Evaluation:
+    return Evaluation(**_evaluation_values(study.id, spec, candidate), queued_at=utcnow())
 
 
 def _add(session: Session, rows: list[Evaluation]) -> list[int]:
@@ -229,6 +234,11 @@ class Step:
         candidates: new evaluations to create (in this order).
         best: ``best_yaw``, ``best_efficiency``, ``baseline_power`` to store (None: keep).
         snapshot: the ``SurrogateSnapshot`` columns to store with the candidates.
+        settled: nothing was queued or running when it was planned. Such a step's inputs are
+            finished evaluations, which never change again, so whether it still applies is
+            told by the study's ``version`` alone (:func:`apply_step` then writes it without
+            a lock or a re-read).
+        rows: the columns of the candidates' new evaluations (in ``candidates``' order).
     """
 
     study_id: int
@@ -240,6 +250,13 @@ class Step:
     candidates: tuple[Candidate, ...] = ()
     best: dict[str, Any] | None = None
     snapshot: dict[str, Any] | None = None
+    settled: bool = False
+    rows: tuple[dict[str, Any], ...] = ()
+
+    @property
+    def targets(self) -> list[tuple[str, str]]:
+        """``(fidelity, evaluator)`` of each candidate: where its evaluation is sent."""
+        return [(row["fidelity"], row["evaluator"]) for row in self.rows]
 
     @property
     def empty(self) -> bool:
@@ -378,6 +395,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
             stop_reason=decision.reason,
             converged=decision.converged,
             best=best,
+            settled=True,
         )
     k = 1 if sequential else _free_slots(spec, pending)
     candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
@@ -391,7 +409,15 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
         "best_efficiency": best["best_efficiency"],
         "counts": _counts(spec, rows),
     }
-    return Step(study_id, fingerprint, candidates=candidates, best=best, snapshot=snapshot)
+    return Step(
+        study_id,
+        fingerprint,
+        candidates=candidates,
+        best=best,
+        snapshot=snapshot,
+        settled=not pending_rows,
+        rows=tuple(_evaluation_values(study_id, spec, c) for c in candidates),
+    )
 
 
 def apply_step(session: Session, step: Step) -> list[int]:
@@ -404,8 +430,8 @@ def apply_step(session: Session, step: Step) -> list[int]:
         StepOutdated: the study changed since the step was planned (nothing written).
         StudyNotFound: the study was deleted.
     """
-    if step.status == StudyStatus.COMPLETED and not step.candidates:
-        return _apply_completion(session, step)
+    if step.settled:
+        return _apply_settled(session, step)
     study = _lock(session, step.study_id)
     if _fingerprint(session, study) != step.fingerprint:
         raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
@@ -430,23 +456,27 @@ def apply_step(session: Session, step: Step) -> list[int]:
     return new_ids
 
 
-def _apply_completion(session: Session, step: Step) -> list[int]:
-    """Write a step that completes the study: one conditional UPDATE, no lock, no re-read.
+def _apply_settled(session: Session, step: Step) -> list[int]:
+    """Write a settled step (see ``Step.settled``): a version-guarded UPDATE of the study,
+    then its new evaluations and snapshot; no lock, no re-read.
 
-    A completion is planned only when every evaluation is finished, and a finished evaluation
-    never changes again; whatever else changes a study (a new step's evaluations, pause,
-    cancel) bumps its ``version``. So "the version the step was planned at is still the
-    study's" is the whole fingerprint check here.
+    Everything a settled step was computed from is finished, and a finished evaluation never
+    changes again; whatever else changes a study (another step's evaluations or snapshot,
+    pause, resume, cancel, delete) bumps its ``version``. So "the study is still running at
+    the version the step was planned at" is the whole fingerprint check. The UPDATE takes
+    the study's row lock until the commit: a concurrent step planned at the same version
+    waits for it, then matches nothing (PostgreSQL re-checks the condition on the new row;
+    SQLite's writers are serialised) and is told :class:`StepOutdated`.
     """
+    now = utcnow()
     values: dict[str, Any] = dict(step.best or {})
-    values.update(
-        status=step.status,
-        stop_reason=step.stop_reason,
-        converged=step.converged,
-        error=step.error,
-        version=Study.version + 1,
-        updated_at=utcnow(),
-    )
+    if step.status is not None:
+        values.update(
+            status=step.status,
+            stop_reason=step.stop_reason,
+            converged=step.converged,
+            error=step.error,
+        )
     done = session.execute(
         update(Study)
         .where(
@@ -454,15 +484,25 @@ def _apply_completion(session: Session, step: Step) -> list[int]:
             Study.version == step.fingerprint[1],
             Study.status == StudyStatus.RUNNING,
         )
-        .values(**values)
+        .values(**values, version=Study.version + 1, updated_at=now)
         .returning(Study.id)
         .execution_options(synchronize_session="fetch")  # the session's copy, if any, too
     ).first()
     if done is None:
         if session.get(Study, step.study_id) is None:
             raise StudyNotFound(step.study_id)
-        raise StepOutdated(f"study {step.study_id} changed while its completion was planned")
-    return []
+        raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
+    if not step.rows:
+        return []
+    new_ids = list(
+        session.scalars(
+            insert(Evaluation).returning(Evaluation.id, sort_by_parameter_order=True),
+            [{**row, "queued_at": now} for row in step.rows],
+        )
+    )
+    assert step.snapshot is not None
+    session.execute(insert(SurrogateSnapshot), [{"study_id": step.study_id, **step.snapshot}])
+    return new_ids
 
 
 def advance(session: Session, study_id: int) -> list[int]:

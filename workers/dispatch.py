@@ -10,7 +10,7 @@ imports FLORIS or the LES code.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from celery import Celery
 from sqlalchemy import select
@@ -19,7 +19,17 @@ from service.db import session_scope
 from service.models import Evaluation
 from workers.queues import Task
 
-Row = Any  # (id, study_id, fidelity) rows of the evaluations table
+
+class Queued(NamedTuple):
+    """What sending an evaluation needs to know of it (a row of the evaluations table)."""
+
+    id: int
+    study_id: int
+    fidelity: str
+    evaluator: str
+
+
+Row = Queued | Any  # or a result row with these four columns
 
 
 def _send(app: Celery | None, task: Task, *args: Any) -> None:
@@ -65,12 +75,22 @@ def send_evaluations(
     """
     if not evaluation_ids:
         return
-    with session_scope(url) as session:
+    with session_scope(url, read_only=True) as session:
         rows = session.execute(
             select(Evaluation.id, Evaluation.study_id, Evaluation.fidelity, Evaluation.evaluator)
             .where(Evaluation.id.in_(list(evaluation_ids)))
             .order_by(Evaluation.id)
         ).all()
+    send_rows(rows, app)
+
+
+def send_rows(rows: Sequence[Row], app: Celery | None = None) -> None:
+    """Wake the workers of these (committed) evaluations, described by the caller (who
+    created them and knows where they go: no read of the database).
+
+    Raises:
+        KeyError: an evaluation's evaluator has no sender.
+    """
     by_kind: dict[str, list[Row]] = {}
     for row in rows:
         by_kind.setdefault(row.evaluator, []).append(row)

@@ -9,6 +9,7 @@ import time
 import pytest
 
 from service import evaluations as ev
+from service.db import get_sessionmaker
 from service.models import Evaluation, EvaluationStatus, StudyStatus
 
 pytestmark = pytest.mark.integration
@@ -190,12 +191,29 @@ def test_claim_batch_and_claim_next_take_one_fidelity_in_id_order(
         assert ev.claim_next(session, sid, "les", "x", lease_s=60) is None
 
 
-def test_concurrent_claim_next_hands_out_every_evaluation_exactly_once(
-    sessions, add_study, add_evaluation
+@pytest.mark.parametrize("how", ["next", "batch"])
+def test_concurrent_claims_hand_out_every_evaluation_exactly_once(
+    sessions, add_study, add_evaluation, how
 ):
-    """The single-statement claim (FOR UPDATE SKIP LOCKED on PostgreSQL, BEGIN IMMEDIATE on
-    SQLite): racing claimants never share a row and none is left behind."""
+    """The single-statement claims (FOR UPDATE SKIP LOCKED on PostgreSQL, BEGIN IMMEDIATE on
+    SQLite): racing claimants never share a row, none is left behind, and a batch claim
+    never takes more than its limit (``batch`` runs in the FLORIS worker's ``autocommit``
+    sessions, where on PostgreSQL the statement is its own transaction)."""
     ids = _queued(sessions, add_study, add_evaluation, n=12)
+    if how == "batch":
+        claim_sessions = get_sessionmaker(str(sessions.kw["bind"].url), autocommit=True)
+
+        def take(session, study_id, name):
+            rows = ev.claim_batch(session, study_id, "gch", name, limit=3, lease_s=60)
+            assert len(rows) <= 3 and [r.id for r in rows] == sorted(r.id for r in rows)
+            return rows
+    else:
+        claim_sessions = sessions
+
+        def take(session, study_id, name):
+            row = ev.claim_next(session, study_id, "gch", name, lease_s=60)
+            return [] if row is None else [row]
+
     with sessions.begin() as session:
         study_id = session.get(Evaluation, ids[0]).study_id
         other = add_study(session)
@@ -209,16 +227,17 @@ def test_concurrent_claim_next_hands_out_every_evaluation_exactly_once(
         try:
             barrier.wait(timeout=10)
             while True:
-                with sessions.begin() as session:
-                    row = ev.claim_next(session, study_id, "gch", name, lease_s=60)
-                    if row is None:
+                with claim_sessions.begin() as session:
+                    rows = take(session, study_id, name)
+                    if not rows:
                         return
-                    assert (row.status, row.worker, row.attempts) == (
-                        EvaluationStatus.RUNNING,
-                        name,
-                        1,
-                    )
-                    claimed[name].append(row.id)
+                    for row in rows:
+                        assert (row.status, row.worker, row.attempts) == (
+                            EvaluationStatus.RUNNING,
+                            name,
+                            1,
+                        )
+                        claimed[name].append(row.id)
         except BaseException as exc:  # surfaced below
             errors.append(exc)
 

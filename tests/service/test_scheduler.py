@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from service import evaluations as ev
 from service import scheduler
@@ -202,11 +202,12 @@ def test_a_step_planned_on_stale_data_is_refused(sessions):
         assert scheduler.apply_step(session, fresh) == []  # still waiting for the design
 
 
-def _external_study_at_its_budget(sessions) -> int:
-    """A study of one external fidelity whose every evaluation has its result (budget spent)."""
+def _external_study_at_its_budget(sessions, budget: int = 4) -> int:
+    """A study of one external fidelity whose 4 design evaluations (3 + the baseline) have
+    their results: at its budget with the default ``budget``, one step short of it with 5."""
     spec = tiny_spec().model_dump()
     spec["fidelities"] = [{"name": "ext", "evaluator": "external", "initial_points": 3}]
-    spec["optimizer"] = {"max_evaluations": {"ext": 4}, "mode": "sequential"}
+    spec["optimizer"] = {"max_evaluations": {"ext": budget}, "mode": "sequential"}
     with sessions.begin() as session:
         study = scheduler.create_study(session, load_spec(spec))
         ids = scheduler.start_study(session, study)
@@ -246,3 +247,49 @@ def test_a_completion_is_one_conditional_update_refused_after_any_change(session
         assert study.stop_reason == step.stop_reason and study.best_yaw == step.best["best_yaw"]
     with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
         scheduler.apply_step(session, step)  # applied once only
+
+
+def test_a_settled_step_is_written_by_the_study_version_alone(sessions):
+    """A step planned with nothing in flight (every sequential step) is applied without the
+    row lock and the re-read: one version-guarded UPDATE, then its evaluation and snapshot.
+    Refused when the study changed since (a pause and a resume), applied once only, and the
+    study is left as the locked path leaves it."""
+    read_only = get_sessionmaker(str(sessions.kw["bind"].url), read_only=True)
+    study_id = _external_study_at_its_budget(sessions, budget=5)
+    with read_only() as session:
+        step = scheduler.plan_step(session, study_id, lock=False)
+    assert step.settled and len(step.candidates) == 1 and step.targets == [("ext", "external")]
+    with sessions.begin() as session:
+        scheduler.pause_study(session, study_id)
+    with sessions.begin() as session:
+        scheduler.resume_study(session, study_id)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)  # running again, at another version
+    with sessions.begin() as session:
+        assert (
+            session.scalar(
+                select(func.count()).select_from(Evaluation).where(Evaluation.study_id == study_id)
+            )
+            == 4
+        ), "a refused step wrote nothing"
+    with read_only() as session:
+        step = scheduler.plan_step(session, study_id, lock=False)
+    with sessions.begin() as session:
+        before = session.get(Study, study_id).version
+        (new_id,) = scheduler.apply_step(session, step)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, step)  # applied once only
+    with sessions.begin() as session:
+        study = session.get(Study, study_id)
+        row = session.get(Evaluation, new_id)
+        snapshots = session.scalars(
+            select(SurrogateSnapshot).where(SurrogateSnapshot.study_id == study_id)
+        ).all()
+        assert study.version == before + 1 and study.best_yaw == step.best["best_yaw"]
+        assert row.status == EvaluationStatus.QUEUED and row.queued_at is not None
+        assert (row.fidelity, row.evaluator, row.source) == ("ext", "external", "acquisition")
+        assert row.x == pytest.approx(list(step.candidates[0].x))
+        assert [s.iteration for s in snapshots] == [1] and snapshots[0].state
+        # Nothing is pending but the new row: the next plan waits (sequential).
+        again = scheduler.plan_step(session, study_id, lock=True)
+        assert again.empty

@@ -27,20 +27,23 @@ def evaluate(study_id: int, fidelity: str) -> int:
     """Claim every claimable evaluation of ``study_id`` at ``fidelity``, run them in one
     evaluator call, record the results, then ask for the study's next step.
 
-    The claims are committed before FLORIS runs (others see them running), and the results in
-    a second transaction; a message for a batch that another worker took finds nothing.
+    The claims are committed before FLORIS runs (others see them running), and the results
+    after it; a message for a batch that another worker took finds nothing. Both are
+    single conditional statements, so they run in ``autocommit`` sessions (on PostgreSQL no
+    ``BEGIN``/``COMMIT`` round trips; ``service.db.get_sessionmaker``).
 
     Returns:
         How many evaluations succeeded.
     """
     worker = worker_name()
-    with session_scope() as session:
+    with session_scope(autocommit=True) as session:
         rows = evaluations.claim_batch(session, study_id, fidelity, worker)
         if not rows:
             return 0
         spec = study_spec(rows[0].study)
         ids = [row.id for row in rows]
         yaw_sets = np.array([row.yaw for row in rows], dtype=float)
+    n_turbines = yaw_sets.shape[1]
     fid = spec.fidelity(fidelity)
     try:
         results = get_evaluator(fid.evaluator).evaluate(spec, fid, yaw_sets)
@@ -52,7 +55,7 @@ def evaluate(study_id: int, fidelity: str) -> int:
         _fail(study_id, ids, worker, f"{type(exc).__name__}: {exc}", retry=retry)
         return 0
     succeeded = 0
-    with session_scope() as session:
+    with session_scope(autocommit=True) as session:  # each result is one UPDATE
         for evaluation_id, result in zip(ids, results, strict=True):
             try:
                 evaluations.record_result(
@@ -63,6 +66,7 @@ def evaluate(study_id: int, fidelity: str) -> int:
                     wall_time=result.wall_time,
                     core_seconds=result.core_seconds,
                     extra=result.extra,
+                    n_turbines=n_turbines,
                 )
                 succeeded += 1
             except evaluations.InvalidResult as exc:

@@ -8,7 +8,7 @@ from service import scheduler
 from service.db import session_scope
 from workers.base import RETRY_POLICY, TRANSIENT_ERRORS
 from workers.celery_app import celery_app
-from workers.dispatch import send_advance, send_evaluations
+from workers.dispatch import Queued, send_advance, send_evaluations, send_rows
 from workers.queues import Task
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,13 @@ def advance(study_id: int) -> list[int]:
         # Results keep arriving faster than a step is planned: the next event steps again.
         log.warning("study %s: no step applied after %d plans", study_id, MAX_PLANS)
         return []
-    send_evaluations(ids)
+    # The step says where its evaluations go: sent without reading them back.
+    send_rows(
+        [
+            Queued(evaluation_id, study_id, fidelity, evaluator)
+            for evaluation_id, (fidelity, evaluator) in zip(ids, step.targets, strict=True)
+        ]
+    )
     return ids
 
 
