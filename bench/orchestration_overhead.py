@@ -17,10 +17,13 @@ a FLORIS worker, as subprocesses) on a fresh database and measures two paths.
    ``GET /healthz`` and one bare INSERT + COMMIT on the same database.
 2. The worker path (BO steps of a sequential Gauss -> GCH study run by the FLORIS and
    scheduler workers): the wall time from one result to the next, read from the evaluations'
-   timestamps, minus the engine's time (``should_stop`` + ``suggest``, replayed in this
-   process on the same observations and warm-start state, least of three) and minus the
-   FLORIS time the evaluator recorded. The remainder is two broker hops, the database work
-   and the commits of one BO step. ``--no-full-steps`` skips it.
+   timestamps, minus the engine's time (``should_stop`` + ``best`` + ``suggest``, as the
+   scheduler recorded it in the step's snapshot) and minus the FLORIS time the evaluator
+   recorded. The remainder is two broker hops, the database work and the commits of one BO
+   step. The engine's work is also replayed in this process on the same observations and
+   warm-start state (least of three): a check that the service proposed what the engine
+   proposes, and a second, more conservative remainder (the engine's jitter lands in it).
+   ``--no-full-steps`` skips this path.
 
 The target is a median under 20 ms per evaluation.
 
@@ -124,12 +127,19 @@ class Backend:
             broker.close()
 
 
-def replay_engine_seconds(database_url: str, study_id: int) -> dict[int, float]:
-    """Time the engine's work of every scheduling step of a finished sequential study.
+def replay_engine_seconds(
+    database_url: str, study_id: int
+) -> tuple[dict[int, float], dict[int, float]]:
+    """The engine's time in every scheduling step of a finished sequential study, twice: as
+    the scheduler recorded it (``surrogate_snapshots.engine_seconds``, measured around the
+    same calls in the step itself), and replayed here on the same observations and
+    warm-start state (least of three; the replay also checks that it proposes the same
+    points).
 
     Returns:
-        ``{evaluation id: seconds}`` for every acquisition (the step that proposed it), plus
-        ``{0: seconds}`` for the final step that decided to stop.
+        ``(recorded, replayed)``: ``{evaluation id: seconds}`` for every acquisition (the
+        step that proposed it); ``replayed`` also has ``{0: seconds}`` for the final step
+        that decided to stop (it writes no snapshot).
     """
     from sqlalchemy import create_engine, select
     from sqlalchemy.orm import Session
@@ -186,7 +196,11 @@ def replay_engine_seconds(database_url: str, study_id: int) -> dict[int, float]:
         else:
             assert decision.stop, "replay of the final step did not stop"
         seconds[row.id if row is not None else 0] = min(timings)
-    return seconds
+    recorded = {
+        row.id: snapshot.engine_seconds
+        for row, snapshot in zip(acquisitions, snapshots, strict=True)
+    }
+    return recorded, seconds
 
 
 EXTERNAL_DESIGN = 8  # design points per ask/tell study (plus the baseline)
@@ -406,7 +420,7 @@ def run_backend(
         if not full_steps:
             backend.close()
 
-    engine_s = replay_engine_seconds(backend.database_url, study["id"])
+    engine_s, replayed_s = replay_engine_seconds(backend.database_url, study["id"])
     backend.close()
 
     from datetime import datetime
@@ -420,13 +434,15 @@ def run_backend(
     steps = []
     for e in acquisitions:
         wall = ts(e["finished_at"]) - previous_finish
-        overhead = wall - engine_s[e["id"]] - (e["wall_time"] or 0.0)
+        floris = e["wall_time"] or 0.0
         steps.append(
             {
                 "step_ms": 1e3 * wall,
                 "engine_ms": 1e3 * engine_s[e["id"]],
-                "floris_ms": 1e3 * (e["wall_time"] or 0.0),
-                "overhead_ms": 1e3 * overhead,
+                "engine_replayed_ms": 1e3 * replayed_s[e["id"]],
+                "floris_ms": 1e3 * floris,
+                "overhead_ms": 1e3 * (wall - engine_s[e["id"]] - floris),
+                "overhead_replayed_ms": 1e3 * (wall - replayed_s[e["id"]] - floris),
             }
         )
         previous_finish = ts(e["finished_at"])
@@ -438,6 +454,8 @@ def run_backend(
         "p90_overhead_ms": sorted(overheads)[int(0.9 * (len(overheads) - 1))],
         "median_step_ms": statistics.median(s["step_ms"] for s in steps),
         "median_engine_ms": statistics.median(s["engine_ms"] for s in steps),
+        "median_engine_replayed_ms": statistics.median(s["engine_replayed_ms"] for s in steps),
+        "median_overhead_replayed_ms": statistics.median(s["overhead_replayed_ms"] for s in steps),
         "median_floris_ms": statistics.median(s["floris_ms"] for s in steps),
         "submit_ms": submit_ms,
         "median_get_study_ms": statistics.median(get_ms),
@@ -510,10 +528,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         rows += [
             ("worker path, per BO step [ms]:", None),
             ("  median step wall time", ("median_step_ms",)),
-            ("  - engine (replayed, least of 3)", ("median_engine_ms",)),
-            ("  - FLORIS (recorded)", ("median_floris_ms",)),
-            ("  median remainder (2 hops, DB, commits)", ("median_overhead_ms",)),
+            ("  - engine (recorded by the scheduler)", ("median_engine_ms",)),
+            ("  - FLORIS (recorded by the worker)", ("median_floris_ms",)),
+            ("  MEDIAN REMAINDER (2 hops, DB, commits)", ("median_overhead_ms",)),
             ("  p90 remainder", ("p90_overhead_ms",)),
+            ("  engine replayed here (least of 3)", ("median_engine_replayed_ms",)),
+            ("  remainder with the replayed engine", ("median_overhead_replayed_ms",)),
             ("  POST /studies", ("submit_ms",)),
             ("  median GET /studies/{id}", ("median_get_study_ms",)),
         ]
@@ -537,10 +557,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"target: median ask/tell overhead per evaluation < {TARGET_MS:g} ms -> "
         + ", ".join(f"{name}: {'met' if ok else 'NOT met'}" for name, ok in verdict.items())
     )
+    worker_verdict = {}
+    if not args.no_full_steps:
+        worker_verdict = {name: r["median_overhead_ms"] < TARGET_MS for name, r in results.items()}
+        print(
+            f"target: median worker-path remainder per BO step < {TARGET_MS:g} ms -> "
+            + ", ".join(
+                f"{name}: {'met' if ok else 'NOT met'}" for name, ok in worker_verdict.items()
+            )
+        )
     report(
         {
             "target_ms": TARGET_MS,
             "met": verdict,
+            "met_worker_path": worker_verdict,
             **{
                 name: {k: v for k, v in r.items() if k != "per_step"} for name, r in results.items()
             },

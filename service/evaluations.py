@@ -233,11 +233,11 @@ def _timestamp(name: str) -> Any:
 
 
 @cache
-def _claim_statement(batch: bool = False) -> Any:
+def _claim_statement(batch: bool = False, with_spec: bool = False) -> Any:
     """The claim of :func:`claim_next` (the oldest claimable row) or, with ``batch``, of
     :func:`claim_batch` (the ``p_limit`` oldest), built once (building and hashing a statement
     of this size costs more CPU than running it); its values are bound per call. It sets what
-    :func:`_claim_values` sets."""
+    :func:`_claim_values` sets. ``with_spec``: it also returns the study's spec."""
     now = _timestamp("p_now")
     of_fidelity = and_(
         Evaluation.study_id == bindparam("p_study_id"),
@@ -259,6 +259,14 @@ def _claim_statement(batch: bool = False) -> Any:
         picked = Evaluation.id.in_(select(chosen.c.id))
     else:
         picked = Evaluation.id == oldest.scalar_subquery()
+    extra = []
+    if with_spec:
+        extra.append(
+            select(Study.spec)
+            .where(Study.id == Evaluation.study_id)
+            .scalar_subquery()
+            .label("spec")
+        )
     return (
         update(Evaluation)
         .where(picked, of_fidelity, _claimable(now))
@@ -272,7 +280,7 @@ def _claim_statement(batch: bool = False) -> Any:
             started_at=now,
             handle=None,
         )
-        .returning(Evaluation)
+        .returning(Evaluation, *extra)
         .execution_options(synchronize_session=False, populate_existing=True)
     )
 
@@ -293,11 +301,28 @@ def claim_batch(
     evaluate a whole batch in one call; being one statement, it is safe in an ``autocommit``
     session (``service.db``).
     """
+    return claim_batch_with_spec(session, study_id, fidelity, worker, limit, lease_s)[0]
+
+
+def claim_batch_with_spec(
+    session: Session,
+    study_id: int,
+    fidelity: str,
+    worker: str,
+    limit: int = 1000,
+    lease_s: float | None = None,
+) -> tuple[list[Evaluation], dict[str, Any] | None]:
+    """:func:`claim_batch`, and the study's spec (its JSON) from the same statement: what an
+    evaluator needs to run the batch, in one round trip. The spec is None when nothing was
+    claimed."""
     if limit < 1:
         raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
     params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
-    rows = session.scalars(_claim_statement(batch=True), {**params, "p_limit": limit}).all()
-    return sorted(rows, key=lambda row: row.id)
+    found = session.execute(
+        _claim_statement(batch=True, with_spec=True), {**params, "p_limit": limit}
+    ).all()
+    rows = sorted((row[0] for row in found), key=lambda row: row.id)
+    return rows, (found[0][1] if found else None)
 
 
 def _explain(session: Session, evaluation_id: int, worker: str) -> EvaluationError:

@@ -18,13 +18,14 @@ pending and proposes nothing more.
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from datetime import timedelta
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import bindparam, func, insert, select, update
+from sqlalchemy import and_, bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -94,10 +95,16 @@ def study_spec(study: Study) -> StudySpec:
     included, costs about a millisecond; every scheduling step and FLORIS batch needs it).
     Keyed by the spec's content, not the study id, which SQLite may reuse after a delete.
     """
-    key = json.dumps(study.spec, sort_keys=True)
+    return parsed_spec(study.spec)
+
+
+def parsed_spec(spec_json: dict[str, Any]) -> StudySpec:
+    """A stored spec (a study's ``spec`` column) as a :class:`StudySpec`, cached as
+    :func:`study_spec` says."""
+    key = json.dumps(spec_json, sort_keys=True)
     spec = _SPECS.get(key)
     if spec is None:
-        spec = StudySpec.model_validate(study.spec)  # frozen: safe to share
+        spec = StudySpec.model_validate(spec_json)  # frozen: safe to share
         _SPECS[key] = spec
         while len(_SPECS) > _SPEC_CACHE_SIZE:
             _SPECS.popitem(last=False)
@@ -296,7 +303,7 @@ def _fingerprint(
 
 
 @cache
-def _study_with_last_iteration() -> Any:
+def _study_with_last_snapshot() -> Any:
     # Built once (building and hashing a statement costs about as much as running it).
     last = (
         select(func.max(SurrogateSnapshot.iteration))
@@ -305,23 +312,30 @@ def _study_with_last_iteration() -> Any:
         .scalar_subquery()
     )
     return (
-        select(Study, last)
+        select(Study, SurrogateSnapshot)
+        .outerjoin(
+            SurrogateSnapshot,
+            and_(SurrogateSnapshot.study_id == Study.id, SurrogateSnapshot.iteration == last),
+        )
         .where(Study.id == bindparam("p_study_id"))
         .execution_options(populate_existing=True)
     )
 
 
-def _read_study(session: Session, study_id: int, lock: bool) -> tuple[Study, Any]:
-    """The study and its last snapshot's iteration (``_NOT_READ`` when locked).
+def _read_study(
+    session: Session, study_id: int, lock: bool
+) -> tuple[Study, SurrogateSnapshot | None | Any]:
+    """The study and its last snapshot (``_NOT_READ`` when locked).
 
-    Unlocked: in one statement. Locked, the row lock comes first and the iteration is left to
-    a statement of its own: on PostgreSQL a ``SELECT ... FOR UPDATE`` that waited for the
-    lock re-reads the locked row but evaluates a subquery in its original snapshot, which
-    would pair the new version with the old iteration.
+    Unlocked: in one statement (the snapshot is the warm start of the step's fit). Locked,
+    the row lock comes first and the snapshot is left to statements of their own: on
+    PostgreSQL a ``SELECT ... FOR UPDATE`` that waited for the lock re-reads the locked row
+    but evaluates a subquery in its original snapshot, which would pair the new version with
+    the old iteration.
     """
     if lock:
         return _lock(session, study_id), _NOT_READ
-    row = session.execute(_study_with_last_iteration(), {"p_study_id": study_id}).first()
+    row = session.execute(_study_with_last_snapshot(), {"p_study_id": study_id}).first()
     if row is None:
         raise StudyNotFound(study_id)
     return row[0], row[1]
@@ -344,7 +358,8 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
     Raises:
         StudyNotFound: no study has this id.
     """
-    study, last_iteration = _read_study(session, study_id, lock)
+    study, last = _read_study(session, study_id, lock)
+    last_iteration = _NOT_READ if last is _NOT_READ else (last.iteration if last else None)
     rows = list(
         session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
@@ -374,15 +389,18 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
 
     spec = study_spec(study)
     engine = _engine(spec, study)
-    # No snapshot yet (the first step): no query for it. One written since the fingerprint
-    # was read changes the fingerprint, so apply_step refuses this step anyway.
-    last = _last_snapshot(session, study.id) if last_iteration is not None else None
+    # Unlocked, the last snapshot came with the study. Locked, it is read here (no query on
+    # the first step, which has none); one written since the fingerprint was read changes
+    # the fingerprint, so apply_step refuses this step anyway.
+    if last is _NOT_READ:
+        last = _last_snapshot(session, study.id) if last_iteration is not None else None
     if last is not None:
         # Warm-start where the previous step's fit ended, as one long-lived engine would
         # (run_local): the same observations then give the same proposals.
         engine.load_state_dict(last.state)
     observations = [_observation(r) for r in rows if r.status == EvaluationStatus.SUCCEEDED]
     pending = [_pending(r) for r in pending_rows]
+    engine_started = time.perf_counter()
     decision = engine.should_stop(observations, pending)
     best, best_obs = _best(spec, engine, rows, observations)
     if decision.stop:
@@ -399,6 +417,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
         )
     k = 1 if sequential else _free_slots(spec, pending)
     candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
+    engine_seconds = time.perf_counter() - engine_started
     if not candidates:
         return Step(study_id, fingerprint)
     snapshot = {
@@ -408,6 +427,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
         "best_power": best_obs.y if best_obs is not None else None,
         "best_efficiency": best["best_efficiency"],
         "counts": _counts(spec, rows),
+        "engine_seconds": engine_seconds,
     }
     return Step(
         study_id,

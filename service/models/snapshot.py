@@ -32,6 +32,9 @@ class SurrogateSnapshot(Base):
     best_efficiency: Mapped[float | None] = mapped_column(Float, default=None)
     #: succeeded evaluations per fidelity name
     counts: Mapped[dict[str, int]] = mapped_column(JSON)
+    #: time the step spent in the engine (stopping test, best point, proposal with its
+    #: surrogate fit) [s], measured where the step ran; None for steps from before 0002
+    engine_seconds: Mapped[float | None] = mapped_column(Float, default=None)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
     study: Mapped[Study] = relationship(back_populates="snapshots")

@@ -7,10 +7,11 @@ import threading
 import time
 
 import pytest
+from sqlalchemy import update
 
 from service import evaluations as ev
 from service.db import get_sessionmaker
-from service.models import Evaluation, EvaluationStatus, StudyStatus
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 
 pytestmark = pytest.mark.integration
 
@@ -185,6 +186,15 @@ def test_claim_batch_and_claim_next_take_one_fidelity_in_id_order(
         ]
         assert [r.id for r in ev.claim_batch(session, sid, "gch", "w", lease_s=60)] == gch[2:]
         assert ev.claim_batch(session, sid, "gch", "w", lease_s=60) == []
+    with sessions.begin() as session:
+        assert ev.claim_batch_with_spec(session, sid, "gch", "w", lease_s=60) == ([], None)
+    with sessions.begin() as session:  # the claim brings the study's spec along
+        session.execute(
+            update(Evaluation).where(Evaluation.id == gch[0]).values(status="queued", worker=None)
+        )
+    with sessions.begin() as session:
+        rows, spec = ev.claim_batch_with_spec(session, sid, "gch", "w", lease_s=60)
+        assert [r.id for r in rows] == gch[:1] and spec == session.get(Study, sid).spec
     with sessions.begin() as session:
         assert ev.claim_next(session, sid, "les", "x", lease_s=60).id == les[0]
         assert ev.claim_next(session, sid, "les", "x", lease_s=60).id == les[1]

@@ -32,4 +32,7 @@ def test_upgrade_downgrade_upgrade(db_url):
     assert _tables(db_url) == TABLES
     upgrade_database(db_url)  # already at head: a no-op, not an error
     with get_engine(db_url).connect() as connection:
-        assert MigrationContext.configure(connection).get_current_revision() == "0001_initial"
+        assert (
+            MigrationContext.configure(connection).get_current_revision()
+            == "0002_snapshot_engine_seconds"
+        )

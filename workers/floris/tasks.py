@@ -10,7 +10,7 @@ from service import evaluations
 from service.db import session_scope
 from service.evaluators import EvaluatorUnavailable, get_evaluator
 from service.models import EvaluationStatus
-from service.scheduler import study_spec
+from service.scheduler import parsed_spec
 from workers.base import RETRY_POLICY, worker_name
 from workers.celery_app import celery_app
 from workers.dispatch import send_advance, send_evaluations
@@ -37,10 +37,10 @@ def evaluate(study_id: int, fidelity: str) -> int:
     """
     worker = worker_name()
     with session_scope(autocommit=True) as session:
-        rows = evaluations.claim_batch(session, study_id, fidelity, worker)
+        rows, spec_json = evaluations.claim_batch_with_spec(session, study_id, fidelity, worker)
         if not rows:
             return 0
-        spec = study_spec(rows[0].study)
+        spec = parsed_spec(spec_json)
         ids = [row.id for row in rows]
         yaw_sets = np.array([row.yaw for row in rows], dtype=float)
     n_turbines = yaw_sets.shape[1]
