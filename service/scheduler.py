@@ -25,7 +25,7 @@ from datetime import timedelta
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import and_, bindparam, func, insert, select, update
+from sqlalchemy import and_, bindparam, func, insert, literal, select, union_all, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -443,6 +443,10 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
 def apply_step(session: Session, step: Step) -> list[int]:
     """Write a planned step, under the study's row lock, if the study has not changed since.
 
+    A settled step (``Step.settled``) needs no lock: its version-guarded UPDATE and its
+    INSERTs are one statement on PostgreSQL (safe in an ``autocommit`` session) and three in
+    the caller's transaction on SQLite.
+
     Returns:
         The new evaluation ids, to send after the commit.
 
@@ -497,7 +501,7 @@ def _apply_settled(session: Session, step: Step) -> list[int]:
             converged=step.converged,
             error=step.error,
         )
-    done = session.execute(
+    guard = (
         update(Study)
         .where(
             Study.id == step.study_id,
@@ -506,12 +510,20 @@ def _apply_settled(session: Session, step: Step) -> list[int]:
         )
         .values(**values, version=Study.version + 1, updated_at=now)
         .returning(Study.id)
-        .execution_options(synchronize_session="fetch")  # the session's copy, if any, too
+    )
+    if step.rows and session.get_bind().dialect.name == "postgresql":
+        new_ids = _apply_settled_in_one_statement(session, step, guard, now)
+        if new_ids:
+            cached = session.identity_map.get(session.identity_key(Study, step.study_id))
+            if cached is not None:  # the caller's copy of the study: read again when used
+                session.expire(cached)
+            return new_ids
+        _explain_outdated(session, step)
+    done = session.execute(
+        guard.execution_options(synchronize_session="fetch")  # the session's copy, if any, too
     ).first()
     if done is None:
-        if session.get(Study, step.study_id) is None:
-            raise StudyNotFound(step.study_id)
-        raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
+        _explain_outdated(session, step)
     if not step.rows:
         return []
     new_ids = list(
@@ -523,6 +535,71 @@ def _apply_settled(session: Session, step: Step) -> list[int]:
     assert step.snapshot is not None
     session.execute(insert(SurrogateSnapshot), [{"study_id": step.study_id, **step.snapshot}])
     return new_ids
+
+
+def _explain_outdated(session: Session, step: Step) -> None:
+    """Raise why a version-guarded write matched no study row."""
+    if session.get(Study, step.study_id) is None:
+        raise StudyNotFound(step.study_id)
+    raise StepOutdated(f"study {step.study_id} changed while its next step was planned")
+
+
+def _apply_settled_in_one_statement(
+    session: Session, step: Step, guard: Any, now: Any
+) -> list[int]:
+    """PostgreSQL: a settled step's three writes as one statement, data-modifying CTEs.
+
+    ``WITH guard AS (UPDATE studies ... RETURNING id), snapshot AS (INSERT ... SELECT ...
+    FROM guard) INSERT INTO evaluations ... SELECT ... FROM guard RETURNING id``: the
+    inserts select from the guard, so they write nothing unless the version-guarded UPDATE
+    matched. One statement is atomic by itself, so in an ``autocommit`` session (the
+    scheduler worker's, ``service.db``) the step costs one round trip instead of five
+    (BEGIN, UPDATE, two INSERTs, COMMIT).
+
+    Returns:
+        The new evaluation ids in the candidates' order (the rows are inserted in the order
+        of the ``UNION ALL``, so their serial ids increase in it), or [] when the guard
+        matched nothing (nothing written).
+    """
+    guarded = guard.cte("guard")
+    assert step.snapshot is not None
+    snapshot_values = {"study_id": step.study_id, **step.snapshot, "created_at": now}
+    snapshot_columns = [c for c in snapshot_values if c != "study_id"]
+    snapshot = (
+        insert(SurrogateSnapshot)
+        .from_select(
+            ["study_id", *snapshot_columns],
+            select(
+                guarded.c.id,
+                *(
+                    literal(snapshot_values[c], type_=SurrogateSnapshot.__table__.c[c].type)
+                    for c in snapshot_columns
+                ),
+            ),
+        )
+        .returning(SurrogateSnapshot.id)
+        .cte("snapshot")
+    )
+    table = Evaluation.__table__
+    columns = [c for c in step.rows[0] if c != "study_id"]
+    extra = {"queued_at": now, "created_at": now, "attempts": 0, "external": False}
+    columns += [c for c in extra if c not in columns]
+    rows = union_all(
+        *(
+            select(
+                guarded.c.id,
+                *(literal({**row, **extra}[c], type_=table.c[c].type) for c in columns),
+            )
+            for row in step.rows
+        )
+    )
+    statement = (
+        insert(Evaluation)
+        .from_select(["study_id", *columns], rows)
+        .returning(Evaluation.id)
+        .add_cte(snapshot)
+    )
+    return sorted(session.scalars(statement).all())
 
 
 def advance(session: Session, study_id: int) -> list[int]:

@@ -39,7 +39,9 @@ def advance(study_id: int) -> list[int]:
                 step = scheduler.plan_step(session, study_id, lock=False)
             if step.empty:
                 return []
-            with session_scope() as session:
+            # A settled step is written by one statement on PostgreSQL (see
+            # scheduler.apply_step): autocommit spares its BEGIN and COMMIT round trips.
+            with session_scope(autocommit=step.settled) as session:
                 ids = scheduler.apply_step(session, step)
             break
         except scheduler.StudyNotFound:
