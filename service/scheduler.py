@@ -341,6 +341,26 @@ def _read_study(
     return row[0], row[1]
 
 
+@cache
+def _plan_rows() -> Any:
+    """The study's evaluations, only the columns a step is planned from (plain rows with
+    these attributes, not ORM objects: a third less time for a study's worth of rows)."""
+    return (
+        select(
+            Evaluation.id,
+            Evaluation.status,
+            Evaluation.fidelity,
+            Evaluation.fidelity_index,
+            Evaluation.x,
+            Evaluation.farm_power,
+            Evaluation.source,
+            Evaluation.error,
+        )
+        .where(Evaluation.study_id == bindparam("p_study_id"))
+        .order_by(Evaluation.id)
+    )
+
+
 def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
     """Decide one scheduling step for a study, writing nothing.
 
@@ -360,11 +380,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
     """
     study, last = _read_study(session, study_id, lock)
     last_iteration = _NOT_READ if last is _NOT_READ else (last.iteration if last else None)
-    rows = list(
-        session.scalars(
-            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
-        ).all()
-    )
+    rows = list(session.execute(_plan_rows(), {"p_study_id": study_id}).all())
     # From the rows the step is computed from: one read, consistent even where each
     # statement sees its own snapshot (PostgreSQL's READ COMMITTED).
     fingerprint = _fingerprint(session, study, rows, last_iteration)
