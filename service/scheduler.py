@@ -22,10 +22,10 @@ import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from datetime import timedelta
-from functools import cache
+from functools import cache, lru_cache
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import and_, bindparam, func, insert, literal, select, union_all, update
+from sqlalchemy import and_, bindparam, func, insert, select, union_all, update
 from sqlalchemy.orm import Session
 
 from service.engine.records import Candidate, Observation
@@ -528,7 +528,7 @@ def _apply_settled(session: Session, step: Step) -> list[int]:
         .returning(Study.id)
     )
     if step.rows and session.get_bind().dialect.name == "postgresql":
-        new_ids = _apply_settled_in_one_statement(session, step, guard, now)
+        new_ids = _apply_settled_in_one_statement(session, step, values, now)
         if new_ids:
             cached = session.identity_map.get(session.identity_key(Study, step.study_id))
             if cached is not None:  # the caller's copy of the study: read again when used
@@ -561,7 +561,7 @@ def _explain_outdated(session: Session, step: Step) -> None:
 
 
 def _apply_settled_in_one_statement(
-    session: Session, step: Step, guard: Any, now: Any
+    session: Session, step: Step, values: dict[str, Any], now: Any
 ) -> list[int]:
     """PostgreSQL: a settled step's three writes as one statement, data-modifying CTEs.
 
@@ -570,52 +570,91 @@ def _apply_settled_in_one_statement(
     inserts select from the guard, so they write nothing unless the version-guarded UPDATE
     matched. One statement is atomic by itself, so in an ``autocommit`` session (the
     scheduler worker's, ``service.db``) the step costs one round trip instead of five
-    (BEGIN, UPDATE, two INSERTs, COMMIT).
+    (BEGIN, UPDATE, two INSERTs, COMMIT). The statement is built once per shape and its
+    values bound per call (building it cost more than running it).
 
     Returns:
         The new evaluation ids in the candidates' order (the rows are inserted in the order
         of the ``UNION ALL``, so their serial ids increase in it), or [] when the guard
         matched nothing (nothing written).
     """
-    guarded = guard.cte("guard")
     assert step.snapshot is not None
-    snapshot_values = {"study_id": step.study_id, **step.snapshot, "created_at": now}
-    snapshot_columns = [c for c in snapshot_values if c != "study_id"]
+    extra = {"queued_at": now, "created_at": now, "attempts": 0, "external": False}
+    rows = [{**row, **extra} for row in step.rows]
+    snapshot = {**step.snapshot, "created_at": now}
+    statement = _settled_statement(
+        tuple(values), tuple(snapshot), tuple(c for c in rows[0] if c != "study_id"), len(rows)
+    )
+    params: dict[str, Any] = {
+        "p_study_id": step.study_id,
+        "p_version": step.fingerprint[1],
+        "p_now": now,
+        **{f"p_study_{k}": v for k, v in values.items()},
+        **{f"p_snapshot_{k}": v for k, v in snapshot.items()},
+    }
+    for i, row in enumerate(rows):
+        params.update({f"p_row{i}_{k}": v for k, v in row.items() if k != "study_id"})
+    return sorted(session.execute(statement, params).scalars().all())
+
+
+@lru_cache(maxsize=64)
+def _settled_statement(
+    study_columns: tuple[str, ...],
+    snapshot_columns: tuple[str, ...],
+    row_columns: tuple[str, ...],
+    n_rows: int,
+) -> Any:
+    """The statement of :func:`_apply_settled_in_one_statement` for one shape of step, with
+    a ``p_...`` bound parameter for every value (``p_row{i}_{column}`` for the rows)."""
+
+    def bound(name: str, column: Any) -> Any:
+        return bindparam(name, type_=column.type)
+
+    studies, snapshots, evaluations = (
+        Study.__table__,
+        SurrogateSnapshot.__table__,
+        Evaluation.__table__,
+    )
+    # Core tables, not the ORM entities: with a dict of parameters the ORM would take an
+    # INSERT for a bulk insert of rows.
+    guard = (
+        update(studies)
+        .where(
+            studies.c.id == bindparam("p_study_id"),
+            studies.c.version == bindparam("p_version"),
+            studies.c.status == StudyStatus.RUNNING,
+        )
+        .values(
+            **{c: bound(f"p_study_{c}", studies.c[c]) for c in study_columns},
+            version=studies.c.version + 1,
+            updated_at=bound("p_now", studies.c.updated_at),
+        )
+        .returning(studies.c.id)
+        .cte("guard")
+    )
     snapshot = (
-        insert(SurrogateSnapshot)
+        insert(snapshots)
         .from_select(
             ["study_id", *snapshot_columns],
             select(
-                guarded.c.id,
-                *(
-                    literal(snapshot_values[c], type_=SurrogateSnapshot.__table__.c[c].type)
-                    for c in snapshot_columns
-                ),
+                guard.c.id, *(bound(f"p_snapshot_{c}", snapshots.c[c]) for c in snapshot_columns)
             ),
         )
-        .returning(SurrogateSnapshot.id)
+        .returning(snapshots.c.id)
         .cte("snapshot")
     )
-    table = Evaluation.__table__
-    columns = [c for c in step.rows[0] if c != "study_id"]
-    extra = {"queued_at": now, "created_at": now, "attempts": 0, "external": False}
-    columns += [c for c in extra if c not in columns]
     rows = union_all(
         *(
-            select(
-                guarded.c.id,
-                *(literal({**row, **extra}[c], type_=table.c[c].type) for c in columns),
-            )
-            for row in step.rows
+            select(guard.c.id, *(bound(f"p_row{i}_{c}", evaluations.c[c]) for c in row_columns))
+            for i in range(n_rows)
         )
     )
-    statement = (
-        insert(Evaluation)
-        .from_select(["study_id", *columns], rows)
-        .returning(Evaluation.id)
+    return (
+        insert(evaluations)
+        .from_select(["study_id", *row_columns], rows)
+        .returning(evaluations.c.id)
         .add_cte(snapshot)
     )
-    return sorted(session.scalars(statement).all())
 
 
 def advance(session: Session, study_id: int) -> list[int]:
