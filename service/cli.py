@@ -212,7 +212,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
 #: at a time: ``solo`` runs them in the worker's own process, without prefork's hand-off to
 #: a child through pipes (measured: bench/orchestration_overhead.py). FLORIS and LES
 #: launches keep prefork (its hard time limit kills a stuck child).
-DEFAULT_POOLS: dict[str, str] = {"scheduler": "solo"}
+#: queues whose tasks are short (database work plus an engine or FLORIS call): one worker
+#: process runs them in its main process (``solo``) rather than behind a prefork pipe
+SOLO_WHEN_SINGLE = ("scheduler", "floris")
+
+
+def default_pool(queue: str, concurrency: int) -> str:
+    """The Celery pool of ``mfbo worker`` when ``--pool`` is not given.
+
+    ``solo`` for a one-process scheduler or FLORIS worker: prefork with one child runs the
+    same one task at a time, plus a hand-off through pipes per message (about a millisecond
+    on each BO step). ``prefork`` when more processes are asked for (parallel surrogate fits
+    or FLORIS batches of several studies), and for the LES queue. Under ``solo`` the time
+    limit is a SIGALRM (``workers.celery_app.limit_tasks_by_alarm``).
+    """
+    return "solo" if queue in SOLO_WHEN_SINGLE and concurrency == 1 else "prefork"
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
@@ -231,7 +245,9 @@ def cmd_worker(args: argparse.Namespace) -> int:
         "--without-gossip",
         "--without-mingle",
     ]
-    pool = args.pool or DEFAULT_POOLS.get(args.queue, "prefork")
+    if args.concurrency < 1:
+        raise MfboError(f"--concurrency must be at least 1, got {args.concurrency}")
+    pool = args.pool or default_pool(args.queue, args.concurrency)
     argv += ["--pool", pool]
     if pool == "solo":  # Celery enforces time limits only in prefork
         from workers.celery_app import limit_tasks_by_alarm
@@ -486,12 +502,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("worker", cmd_worker, "Run a Celery worker that consumes one queue.")
     p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
-    p.add_argument("--concurrency", type=int, default=1, help="worker processes")
+    p.add_argument(
+        "--concurrency", type=int, default=1, help="tasks at a time (prefork processes)"
+    )
     p.add_argument(
         "--pool",
         default=None,
-        help="Celery pool (prefork, solo, threads); default solo for the scheduler queue, "
-        "prefork for the others",
+        help="Celery pool (prefork, solo, threads); default: solo for a scheduler or floris "
+        "worker with --concurrency 1 (no hand-off per task), prefork otherwise",
     )
     p.add_argument(
         "--beat",

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from service.cli import QUEUES, build_parser, main
+from service.cli import QUEUES, build_parser, default_pool, main
 
 pytestmark = pytest.mark.unit
 
@@ -117,3 +117,26 @@ def test_docker_compose_runs_only_real_commands() -> None:
     assert 'mfbo = "service.cli:main"' in pyproject
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert "pip install ." in dockerfile
+
+
+@pytest.mark.parametrize(
+    ("queue", "concurrency", "pool"),
+    [
+        ("scheduler", 1, "solo"),
+        ("floris", 1, "solo"),
+        ("floris", 4, "prefork"),
+        ("scheduler", 2, "prefork"),
+        ("les", 1, "prefork"),
+    ],
+)
+def test_worker_pool_default_follows_queue_and_concurrency(
+    queue: str, concurrency: int, pool: str
+) -> None:
+    """One scheduler or FLORIS process runs its tasks in-process (no prefork hand-off);
+    asking for more processes, or the LES queue, gets prefork."""
+    assert default_pool(queue, concurrency) == pool
+
+
+def test_worker_refuses_a_concurrency_below_one(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["worker", "--queue", "floris", "--concurrency", "0"]) != 0
+    assert "--concurrency must be at least 1" in capsys.readouterr().err
