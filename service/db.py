@@ -13,6 +13,7 @@ for the writer nor block it.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -76,16 +77,27 @@ def get_engine(url: str | None = None) -> Engine:
     return _engines[url]
 
 
+def json_dumps(value: Any) -> str:
+    """How JSON columns are written: numpy and torch scalars (``float(x)`` works on them)
+    are stored as numbers, so engine state can be stored as it comes."""
+    return json.dumps(value, default=float)
+
+
 def _create_engine(url: str, echo: bool) -> Engine:
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         database = parsed.database
         if database and database != ":memory:":
             Path(database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, echo=echo, connect_args={"check_same_thread": False})
+        engine = create_engine(
+            url,
+            echo=echo,
+            connect_args={"check_same_thread": False},
+            json_serializer=json_dumps,
+        )
         _prepare_sqlite(engine)
         return engine
-    engine = create_engine(url, echo=echo)
+    engine = create_engine(url, echo=echo, json_serializer=json_dumps)
     _ping_when_idle(engine)
     return engine
 

@@ -438,7 +438,7 @@ def plan_step(session: Session, study_id: int, *, lock: bool = True) -> Step:
         return Step(study_id, fingerprint)
     snapshot = {
         "iteration": (last.iteration if last is not None else 0) + 1,
-        "state": json.loads(json.dumps(engine.state_dict(), default=float)),
+        "state": engine.state_dict(),  # numpy scalars are written as numbers (db.json_dumps)
         "best_yaw": best["best_yaw"],
         "best_power": best_obs.y if best_obs is not None else None,
         "best_efficiency": best["best_efficiency"],

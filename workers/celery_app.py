@@ -97,9 +97,9 @@ def limit_tasks_by_alarm() -> None:
     """Enforce the soft time limit in a pool that runs tasks in the worker's main thread.
 
     Celery enforces time limits only in its prefork pool (its parent kills a child that runs
-    too long). The scheduler queue's worker runs its tasks in the main process (``solo``: no
-    hand-off through the pool's pipes, ~4 ms less per message), so a stuck task is stopped
-    here instead: ``SIGALRM`` after the task's (or the app's) soft time limit raises
+    too long). One-process scheduler and FLORIS workers run their tasks in the main process
+    (``solo``: no hand-off through the pool's pipes; ``service.cli.default_pool``), so a stuck
+    task is stopped here instead: ``SIGALRM`` after the task's (or the app's) soft time limit raises
     :class:`SoftTimeLimitExceeded` in the task, which fails; nothing is half-written (the
     task's transaction rolls back), and the reconcile pass advances the study again, since it
     is left with nothing in flight. Code that never returns to the interpreter (a blocked C
