@@ -502,9 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("worker", cmd_worker, "Run a Celery worker that consumes one queue.")
     p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
-    p.add_argument(
-        "--concurrency", type=int, default=1, help="tasks at a time (prefork processes)"
-    )
+    p.add_argument("--concurrency", type=int, default=1, help="tasks at a time (prefork processes)")
     p.add_argument(
         "--pool",
         default=None,

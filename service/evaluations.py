@@ -259,14 +259,10 @@ def _claim_statement(batch: bool = False, with_spec: bool = False) -> Any:
         picked = Evaluation.id.in_(select(chosen.c.id))
     else:
         picked = Evaluation.id == oldest.scalar_subquery()
-    extra = []
-    if with_spec:
-        extra.append(
-            select(Study.spec)
-            .where(Study.id == Evaluation.study_id)
-            .scalar_subquery()
-            .label("spec")
-        )
+    extra: list[Any] = [Evaluation]
+    if with_spec:  # plain columns (nothing to hydrate), and the spec
+        spec = select(Study.spec).where(Study.id == Evaluation.study_id).scalar_subquery()
+        extra = [Evaluation.id, Evaluation.yaw, spec.label("spec")]
     return (
         update(Evaluation)
         .where(picked, of_fidelity, _claimable(now))
@@ -280,7 +276,7 @@ def _claim_statement(batch: bool = False, with_spec: bool = False) -> Any:
             started_at=now,
             handle=None,
         )
-        .returning(Evaluation, *extra)
+        .returning(*extra)
         .execution_options(synchronize_session=False, populate_existing=True)
     )
 
@@ -301,7 +297,11 @@ def claim_batch(
     evaluate a whole batch in one call; being one statement, it is safe in an ``autocommit``
     session (``service.db``).
     """
-    return claim_batch_with_spec(session, study_id, fidelity, worker, limit, lease_s)[0]
+    if limit < 1:
+        raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
+    params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
+    rows = session.scalars(_claim_statement(batch=True), {**params, "p_limit": limit}).all()
+    return sorted(rows, key=lambda row: row.id)
 
 
 def claim_batch_with_spec(
@@ -311,18 +311,19 @@ def claim_batch_with_spec(
     worker: str,
     limit: int = 1000,
     lease_s: float | None = None,
-) -> tuple[list[Evaluation], dict[str, Any] | None]:
-    """:func:`claim_batch`, and the study's spec (its JSON) from the same statement: what an
-    evaluator needs to run the batch, in one round trip. The spec is None when nothing was
-    claimed."""
+) -> tuple[list[Any], dict[str, Any] | None]:
+    """:func:`claim_batch` for a worker that runs the batch: the claimed rows as plain rows
+    with ``id`` and ``yaw`` (no ORM objects to build), and the study's spec (its JSON) from
+    the same statement: what an evaluator needs, in one round trip. The spec is None when
+    nothing was claimed."""
     if limit < 1:
         raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
     params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
     found = session.execute(
         _claim_statement(batch=True, with_spec=True), {**params, "p_limit": limit}
     ).all()
-    rows = sorted((row[0] for row in found), key=lambda row: row.id)
-    return rows, (found[0][1] if found else None)
+    rows = sorted(found, key=lambda row: row.id)
+    return rows, (found[0].spec if found else None)
 
 
 def _explain(session: Session, evaluation_id: int, worker: str) -> EvaluationError:
@@ -407,7 +408,8 @@ def record_result(
     core_seconds: float | None = None,
     extra: dict[str, Any] | None = None,
     n_turbines: int | None = None,
-) -> Evaluation:
+    load: bool = True,
+) -> Evaluation | None:
     """Store the result of a running evaluation held by ``worker``; exactly once.
 
     Args:
@@ -419,6 +421,8 @@ def record_result(
         n_turbines: how many turbines the evaluation has, when the caller knows it (a worker
             that claimed the row): the result is then one statement, without reading the
             row first.
+        load: return the stored evaluation (False: return None, without loading the row
+            back, for a worker that only writes).
 
     Raises:
         InvalidResult: non-finite or wrong-length powers, negative times (nothing stored).
@@ -457,10 +461,10 @@ def record_result(
         "p_extra": extra,
         "p_finished_at": utcnow(),
     }
-    rows = session.scalars(_result_statement(), params).all()
+    rows = session.execute(_result_statement(load), params).all()
     if not rows:
         raise _explain(session, evaluation_id, worker)
-    return rows[0]
+    return rows[0][0] if load else None
 
 
 def _bound(name: str, column: Any) -> Any:
@@ -469,8 +473,9 @@ def _bound(name: str, column: Any) -> Any:
 
 
 @cache
-def _result_statement() -> Any:
-    """:func:`record_result`'s conditional UPDATE ... RETURNING, built once."""
+def _result_statement(load: bool = True) -> Any:
+    """:func:`record_result`'s conditional UPDATE ... RETURNING (the row, or with ``load``
+    False only its id), built once."""
     return (
         update(Evaluation)
         .where(
@@ -489,7 +494,7 @@ def _result_statement() -> Any:
             lease_expires_at=None,
             finished_at=_bound("p_finished_at", Evaluation.finished_at),
         )
-        .returning(Evaluation)
+        .returning(Evaluation if load else Evaluation.id)
         .execution_options(synchronize_session=False, populate_existing=True)
     )
 

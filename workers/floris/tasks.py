@@ -67,6 +67,7 @@ def evaluate(study_id: int, fidelity: str) -> int:
                     core_seconds=result.core_seconds,
                     extra=result.extra,
                     n_turbines=n_turbines,
+                    load=False,
                 )
                 succeeded += 1
             except evaluations.InvalidResult as exc:
