@@ -38,6 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
     app.state.read_sessionmaker = get_sessionmaker(settings.database_url, read_only=True)
+    app.state.autocommit_sessionmaker = get_sessionmaker(settings.database_url, autocommit=True)
     app.include_router(api_router)
     install_error_handlers(app)
 

@@ -35,7 +35,21 @@ async def get_db(request: Request) -> AsyncIterator[Session]:
     :func:`_commit` in a worker thread. A rollback (an error answer) runs on the event loop:
     it is short, and awaiting there might be cancelled, leaving the connection checked out.
     """
-    session: Session = request.app.state.sessionmaker()
+    async for session in _session(request.app.state.sessionmaker()):
+        yield session
+
+
+async def get_autocommit_db(request: Request) -> AsyncIterator[Session]:
+    """:func:`get_db` for requests whose only write is one self-contained statement (an
+    external evaluator's claim or result): on PostgreSQL the session runs in autocommit, so
+    the statement commits by itself, without ``BEGIN``/``COMMIT`` round trips
+    (``service.db.get_sessionmaker``); after-commit actions run once it has. On SQLite it is
+    :func:`get_db`."""
+    async for session in _session(request.app.state.autocommit_sessionmaker()):
+        yield session
+
+
+async def _session(session: Session) -> AsyncIterator[Session]:
     try:
         yield session
     except BaseException:
@@ -84,5 +98,6 @@ async def get_settings_dep(request: Request) -> Settings:
 # ``scope="function"``: the commit happens before the response is sent, so an answer of 2xx
 # always means the rows are stored.
 SessionDep = Annotated[Session, Depends(get_db, scope="function")]
+AutocommitSessionDep = Annotated[Session, Depends(get_autocommit_db, scope="function")]
 ReadSessionDep = Annotated[Session, Depends(get_read_db, scope="function")]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]

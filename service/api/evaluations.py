@@ -16,7 +16,13 @@ from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session, joinedload
 
 from service import evaluations
-from service.api.deps import ReadSessionDep, SessionDep, SettingsDep, after_commit
+from service.api.deps import (
+    AutocommitSessionDep,
+    ReadSessionDep,
+    SessionDep,
+    SettingsDep,
+    after_commit,
+)
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
 from service.api.errors import InvalidRequest, InvalidState, NotFound
 from service.api.studies import find_study
@@ -90,7 +96,7 @@ def read_evaluation(
 def claim_evaluation(
     body: ClaimRequest,
     study_id: int,
-    session: SessionDep,
+    session: AutocommitSessionDep,
 ) -> EvaluationOut | Response:
     """Lease the oldest queued evaluation of one fidelity (204 when none is queued now).
 
@@ -130,7 +136,9 @@ def heartbeat(
 
 
 @router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
-def post_result(body: ResultRequest, evaluation_id: int, session: SessionDep) -> EvaluationOut:
+def post_result(
+    body: ResultRequest, evaluation_id: int, session: AutocommitSessionDep
+) -> EvaluationOut:
     """Store the result of a running evaluation, once; then the study takes its next step."""
     # Looked up here rather than by a dependency: one hop to the threadpool less.
     evaluation = _find_evaluation(session, evaluation_id)

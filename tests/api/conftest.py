@@ -1,4 +1,5 @@
-"""A real API server (``mfbo serve`` in a subprocess) on a SQLite file, with no workers.
+"""A real API server (``mfbo serve`` in a subprocess), with no workers, on each backend: a
+SQLite file with the embedded broker, and a PostgreSQL schema of its own with Redis.
 
 Without workers nothing gets evaluated unless a test claims it through the REST ask/tell
 endpoints, so every state an evaluation goes through is the test's doing.
@@ -6,13 +7,15 @@ endpoints, so every state an evaluation goes through is the test's doing.
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+import redis
 import yaml
-from sqlalchemy import Engine, create_engine
+from sqlalchemy import Engine, create_engine, text
 
 from service.cli import Cluster, free_port
 from service.client import MfboClient
@@ -20,19 +23,43 @@ from service.client import MfboClient
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
-    """``{"url": ..., "database_url": ...}`` of a fresh server (module scope)."""
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def server(
+    request: pytest.FixtureRequest,
+    tmp_path_factory: pytest.TempPathFactory,
+    postgres_url: str,
+    redis_url: str,
+) -> Iterator[dict[str, str]]:
+    """``{"url": ..., "database_url": ...}`` of a fresh server (module scope), per backend."""
     state = tmp_path_factory.mktemp("api")
-    database_url = f"sqlite:///{state / 'mfbo.sqlite3'}"
-    env = {
-        "MFBO_DATABASE_URL": database_url,
-        "MFBO_BROKER_URL": f"sqla+sqlite:///{state / 'broker.sqlite3'}",
-        "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
-    }
+    schema = None
+    env = {"MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule")}
+    if request.param == "sqlite":
+        database_url = f"sqlite:///{state / 'mfbo.sqlite3'}"
+        env["MFBO_BROKER_URL"] = f"sqla+sqlite:///{state / 'broker.sqlite3'}"
+    else:
+        schema = f"api_{uuid.uuid4().hex[:12]}"
+        admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+        with admin.connect() as connection:
+            connection.execute(text(f'CREATE SCHEMA "{schema}"'))
+        sep = "&" if "?" in postgres_url else "?"
+        database_url = f"{postgres_url}{sep}options=-csearch_path%3D{schema}"
+        env["MFBO_BROKER_URL"] = redis_url
+        env["MFBO_BROKER_KEY_PREFIX"] = f"{schema}:"
+    env["MFBO_DATABASE_URL"] = database_url
     cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state, queues=())
-    with cluster:
-        yield {"url": cluster.url, "database_url": database_url}
+    try:
+        with cluster:
+            yield {"url": cluster.url, "database_url": database_url}
+    finally:
+        if schema is not None:
+            with admin.connect() as connection:
+                connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+            admin.dispose()
+            broker = redis.Redis.from_url(redis_url)
+            for key in broker.scan_iter(match=f"{schema}:*"):
+                broker.delete(key)
+            broker.close()
 
 
 @pytest.fixture

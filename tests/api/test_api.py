@@ -212,7 +212,8 @@ def test_a_second_result_is_refused_and_the_first_is_kept(
     with pytest.raises(MfboError, match="already succeeded"):
         client.heartbeat(claimed["id"], "evaluator-a")
     stored = row(db, claimed["id"])
-    assert json.loads(stored["turbine_powers"]) == [2.0e6, 1.0e6]
+    powers = stored["turbine_powers"]  # text on SQLite, decoded JSON on PostgreSQL
+    assert (json.loads(powers) if isinstance(powers, str) else powers) == [2.0e6, 1.0e6]
     assert stored["farm_power"] == 3.0e6 and stored["attempts"] == 1
 
 
@@ -349,7 +350,8 @@ def test_metrics_health_and_openapi(
         if line.startswith('mfbo_queue_depth{evaluator="floris"}')
     )
     assert float(depth.split()[-1]) >= 10
-    assert client.health() == {"status": "ok", "database": "sqlite"}
+    backend = "sqlite" if server["database_url"].startswith("sqlite") else "postgresql"
+    assert client.health() == {"status": "ok", "database": backend}
     document = httpx.get(server["url"] + "/openapi.json", timeout=60).json()
     paths = document["paths"]
     # Every reference resolves (the study spec's parts included).
