@@ -133,6 +133,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--precursor-spinup", type=float, default=None, help="override the precursor spin-up [s]"
     )
+    parser.add_argument(
+        "--precursor-seed",
+        type=int,
+        default=None,
+        help="override the precursor's seed (another realisation of the same inflow)",
+    )
     parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
     parser.add_argument("--out", type=Path, default=ROOT / "var" / "wake_validation")
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
@@ -160,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         spinup=config.inflow.precursor.spinup
         if args.precursor_spinup is None
         else args.precursor_spinup,
+        seed=config.inflow.precursor.seed if args.precursor_seed is None else args.precursor_seed,
     )
     config = config.replace(
         time=time_cfg, inflow=dataclasses.replace(config.inflow, precursor=precursor)
@@ -216,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         "spinup_s": config.time.spinup,
         "average_s": config.time.average,
         "precursor_spinup_s": config.inflow.precursor.spinup,
+        "precursor_seed": config.inflow.precursor.seed,
         "precursor_cache": str(precursor_path(config, dtype=dtype)),
         "precursor_wall_s": precursor_s,
         "inflow_hub_speed": u_inf,
