@@ -46,6 +46,9 @@ class Settings(BaseSettings):
             ``{python}``, ``{case}``, ``{yaw}`` (comma separated degrees), ``{out}``.
         les_ranks: MPI ranks of one LES run (``{ranks}``).
         les_run_dir: folder under which every LES run gets its own folder.
+        les_precursor_dir: the precursor cache shared by every LES run whose case file gives
+            a relative ``inflow.precursor.cache_dir`` (resolved from the worker's working
+            directory; ``var/precursors``, the benchmarks' cache, by default).
         beat_schedule_path: where Celery beat keeps its schedule state.
         sql_echo: log every SQL statement.
     """
@@ -72,6 +75,7 @@ class Settings(BaseSettings):
     les_command: str = "mpirun -n {ranks} {python} -m les_solver run {case} --yaw={yaw} --out {out}"
     les_ranks: int = Field(default=1, ge=1, le=100_000)
     les_run_dir: Path = Path("var/les_runs")
+    les_precursor_dir: Path = Path("var/precursors")
     beat_schedule_path: Path = Path("var/celerybeat-schedule")
     sql_echo: bool = False
 

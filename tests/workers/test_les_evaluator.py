@@ -116,3 +116,30 @@ def test_spec_problems_are_reported_per_field(kit):
     problems = dict(evaluator.check_fidelity(spec, bad))
     assert set(problems) == {"case", "options.ranks", "options.nodes"}
     assert "integer >= 1" in problems["options.ranks"]
+
+
+def test_runs_of_a_case_share_one_precursor_cache(tmp_path, monkeypatch):
+    """Each run works in its own folder: a relative precursor cache (the case files' default)
+    is made absolute in the run's copy, so every run of the case reuses one precursor."""
+    import yaml
+
+    monkeypatch.setenv("MFBO_LES_PRECURSOR_DIR", str(tmp_path / "shared"))
+    get_settings.cache_clear()
+    try:
+        root = Path(__file__).resolve().parents[2]
+        case = root / "les_solver" / "examples" / "two_turbines_coarse.yaml"
+        copies = [tmp_path / f"run{i}.yaml" for i in range(2)]
+        for copy in copies:
+            les._copy_case(case, copy)
+        caches = [yaml.safe_load(c.read_text())["inflow"]["precursor"]["cache_dir"] for c in copies]
+        assert caches == [str(tmp_path / "shared")] * 2
+        original = yaml.safe_load(case.read_text())
+        copied = yaml.safe_load(copies[0].read_text())
+        copied["inflow"]["precursor"].pop("cache_dir")
+        original["inflow"].setdefault("precursor", {}).pop("cache_dir", None)
+        assert copied == original  # nothing else changed
+        uniform = root / "les_solver" / "examples" / "disc_uniform.yaml"
+        les._copy_case(uniform, tmp_path / "disc.yaml")  # no precursor: copied as it is
+        assert (tmp_path / "disc.yaml").read_text() == uniform.read_text()
+    finally:
+        get_settings.cache_clear()
