@@ -13,8 +13,6 @@ import json
 import os
 import shutil
 import signal
-import socket
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -22,8 +20,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from service.client import MfboClient, MfboError, default_url
+from service.supervisor import Cluster, free_port
 
-QUEUES = ("floris", "les", "scheduler")
 DEMO_SPEC = Path("cases/two_turbines_mf.yaml")
 DEMO_DIR = Path("var/demo")
 
@@ -70,115 +68,6 @@ def _wait_with_progress(client: MfboClient, study_id: int, timeout_s: float | No
         return client.wait(study_id, poll_s=0.25, timeout_s=timeout_s, progress=progress)
 
 
-def free_port(host: str) -> int:
-    """A TCP port that is free on ``host`` right now."""
-    with socket.socket() as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
-
-
-def _wait_for_server(url: str, processes: Sequence[subprocess.Popen], timeout_s: float) -> None:
-    """Poll ``/healthz`` until the server answers; fail early if a child process died."""
-    deadline = time.monotonic() + timeout_s
-    with MfboClient(url, timeout=2.0) as client:
-        while True:
-            for proc in processes:
-                if proc.poll() is not None:
-                    raise MfboError(f"`{' '.join(proc.args)}` exited with code {proc.returncode}")
-            try:
-                client.health()
-                return
-            except MfboError:
-                if time.monotonic() > deadline:
-                    raise MfboError(
-                        f"server at {url} did not answer within {timeout_s:g} s"
-                    ) from None
-                time.sleep(0.2)
-
-
-class Cluster:
-    """The server and one worker per queue as child processes (what ``mfbo up`` runs).
-
-    Args:
-        host, port: where the API listens.
-        env: environment overrides for the children (e.g. database and broker URLs).
-        log_dir: where each child's output goes (``None``: inherit this terminal).
-        queues: which queues get a worker (the scheduler's also runs the periodic passes).
-    """
-
-    def __init__(
-        self,
-        host: str,
-        port: int,
-        env: dict[str, str] | None = None,
-        log_dir: Path | None = None,
-        queues: Sequence[str] = QUEUES,
-    ) -> None:
-        self.url = f"http://{host}:{port}"
-        self.env = {**os.environ, **(env or {})}
-        self.log_dir = log_dir
-        self.commands = [
-            ["serve", "--host", host, "--port", str(port), "--no-migrate"],
-            *(
-                ["worker", "--queue", queue, *(["--beat"] if queue == "scheduler" else [])]
-                for queue in queues
-            ),
-        ]
-        self.processes: list[subprocess.Popen] = []
-
-    def start(self, timeout_s: float = 60.0) -> None:
-        """Upgrade the schema, start every child and wait until the API answers."""
-        migrate = subprocess.run(
-            [sys.executable, "-m", "service", "migrate"],
-            env=self.env,
-            capture_output=True,
-            text=True,
-        )
-        if migrate.returncode != 0:
-            raise MfboError(f"`mfbo migrate` failed:\n{migrate.stdout}{migrate.stderr}")
-        for args in self.commands:
-            out = None
-            if self.log_dir is not None:
-                self.log_dir.mkdir(parents=True, exist_ok=True)
-                name = "-".join(a for a in args if not a.startswith("-"))[:40]
-                out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - owned by child
-            self.processes.append(
-                subprocess.Popen(
-                    [sys.executable, "-m", "service", *args],
-                    env=self.env,
-                    stdout=out,
-                    stderr=subprocess.STDOUT if out else None,
-                    start_new_session=True,
-                )
-            )
-        _wait_for_server(self.url, self.processes, timeout_s)
-
-    def stop(self, grace_s: float = 10.0) -> None:
-        """Ask every child to stop (SIGTERM to its process group), then kill stragglers."""
-        for proc in self.processes:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for proc in self.processes:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        self.processes.clear()
-
-    def __enter__(self) -> Cluster:
-        try:
-            self.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-
 # -- commands ---------------------------------------------------------------------------------
 def cmd_migrate(_: argparse.Namespace) -> int:
     from service.db import upgrade_database
@@ -207,56 +96,22 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Each queue's Celery pool where ``--pool`` is not given. The scheduler's tasks are short
-#: (database work, and a model fit that is one process's CPU anyway) and take one message
-#: at a time: ``solo`` runs them in the worker's own process, without prefork's hand-off to
-#: a child through pipes (measured: bench/orchestration_overhead.py). FLORIS and LES
-#: launches keep prefork (its hard time limit kills a stuck child).
-#: queues whose tasks are short (database work plus an engine or FLORIS call): one worker
-#: process runs them in its main process (``solo``) rather than behind a prefork pipe
-SOLO_WHEN_SINGLE = ("scheduler", "floris")
-
-
-def default_pool(queue: str, concurrency: int) -> str:
-    """The Celery pool of ``mfbo worker`` when ``--pool`` is not given.
-
-    ``solo`` for a one-process scheduler or FLORIS worker: prefork with one child runs the
-    same one task at a time, plus a hand-off through pipes per message (about a millisecond
-    on each BO step). ``prefork`` when more processes are asked for (parallel surrogate fits
-    or FLORIS batches of several studies), and for the LES queue. Under ``solo`` the time
-    limit is a SIGALRM (``workers.celery_app.limit_tasks_by_alarm``).
-    """
-    return "solo" if queue in SOLO_WHEN_SINGLE and concurrency == 1 else "prefork"
-
-
 def cmd_worker(args: argparse.Namespace) -> int:
-    from workers.celery_app import celery_app
+    """Become the worker process (``python -m workers``): the CLI stays free of Celery's
+    consumer side, and ``service`` never imports ``workers``."""
+    from service.dispatch import queues
 
-    argv = [
-        "worker",
-        "--queues",
-        args.queue,
-        "--concurrency",
-        str(args.concurrency),
-        "--hostname",
-        f"{args.queue}-{os.getpid()}@%h",
-        "--loglevel",
-        args.log_level.upper(),
-        "--without-gossip",
-        "--without-mingle",
-    ]
+    if args.queue not in queues():
+        raise MfboError(f"--queue {args.queue!r}: expected one of {', '.join(queues())}")
     if args.concurrency < 1:
         raise MfboError(f"--concurrency must be at least 1, got {args.concurrency}")
-    pool = args.pool or default_pool(args.queue, args.concurrency)
-    argv += ["--pool", pool]
-    if pool == "solo":  # Celery enforces time limits only in prefork
-        from workers.celery_app import limit_tasks_by_alarm
-
-        limit_tasks_by_alarm()
-    if args.beat:  # schedule state file: MFBO_BEAT_SCHEDULE_PATH
-        argv.append("--beat")
-    celery_app.worker_main(argv)
-    return 0
+    argv = [sys.executable, "-m", "workers", "--queue", args.queue]
+    argv += ["--concurrency", str(args.concurrency), "--log-level", args.log_level]
+    argv += [*(["--pool", args.pool] if args.pool else []), *(["--beat"] if args.beat else [])]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execv(sys.executable, argv)
+    return 0  # pragma: no cover - execv does not return
 
 
 def _raise_keyboard_interrupt(*_: object) -> None:
@@ -501,25 +356,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="info", help="uvicorn log level")
 
     p = add("worker", cmd_worker, "Run a Celery worker that consumes one queue.")
-    p.add_argument("--queue", required=True, choices=QUEUES, help="queue to consume")
+    p.add_argument(
+        "--queue",
+        required=True,
+        help="queue to consume: scheduler, or an evaluator's (floris, les, ...)",
+    )
     p.add_argument("--concurrency", type=int, default=1, help="tasks at a time (prefork processes)")
     p.add_argument(
         "--pool",
         default=None,
-        help="Celery pool (prefork, solo, threads); default: solo for a scheduler or floris "
-        "worker with --concurrency 1 (no hand-off per task), prefork otherwise",
+        help="Celery pool (prefork, solo, threads); default: solo for a scheduler or batch "
+        "(floris) worker with --concurrency 1 (no hand-off per task), prefork otherwise",
     )
     p.add_argument(
         "--beat",
         action="store_true",
-        help="also run the periodic reconcile and LES harvest passes (in ONE process only)",
+        help="also run the periodic reconcile and harvest passes (in ONE process only)",
     )
     p.add_argument("--log-level", default="info", help="Celery log level")
 
     p = add(
         "up",
         cmd_up,
-        "Run the server and one worker per queue (floris, les, scheduler) together; "
+        "Run the server and one worker per queue (scheduler, floris, les) together; "
         "Ctrl-C stops them all. Uses the configured database and broker (embedded SQLite "
         "by default).",
     )

@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from datetime import timedelta
+from datetime import datetime, timedelta
 from functools import cache
 from typing import Any
 
 from sqlalchemy import ColumnElement, and_, bindparam, func, or_, select, update
 from sqlalchemy.orm import Session
 
+from service.evaluators import farm_power
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
 from service.settings import get_settings
 
@@ -104,10 +105,11 @@ def _claim_ids(
     worker: str,
     lease_s: float | None,
     external: bool,
+    now: datetime | None = None,
 ) -> list[Evaluation]:
     if not ids:
         return []
-    now = utcnow()
+    now = now or utcnow()
     rows = _returning_rows(
         session,
         update(Evaluation)
@@ -140,6 +142,7 @@ def claim(
     *,
     external: bool = False,
     max_running: int | None = None,
+    now: datetime | None = None,
 ) -> Evaluation | None:
     """Lease one evaluation for ``worker``.
 
@@ -152,6 +155,7 @@ def claim(
         max_running: the fidelity's concurrency (``max_in_flight``): refuse the claim while
             this many evaluations of the same study and fidelity run. The study row is locked
             while counting, so concurrent claimants cannot both pass.
+        now: the time of the claim (default: the clock's); leases are measured from it.
 
     Returns:
         The evaluation, now running for ``worker``, or None when it is not claimable: it does
@@ -160,7 +164,7 @@ def claim(
     """
     if max_running is not None and _at_capacity(session, evaluation_id, max_running):
         return None
-    rows = _claim_ids(session, [evaluation_id], worker, lease_s, external)
+    rows = _claim_ids(session, [evaluation_id], worker, lease_s, external, now)
     return rows[0] if rows else None
 
 
@@ -455,7 +459,7 @@ def record_result(
         "p_id": evaluation_id,
         "p_worker": worker,
         "p_turbine_powers": powers,
-        "p_farm_power": math.fsum(powers),
+        "p_farm_power": farm_power(powers),
         "p_wall_time": _check_number(evaluation_id, "wall_time", wall_time),
         "p_core_seconds": _check_number(evaluation_id, "core_seconds", core_seconds),
         "p_extra": extra,

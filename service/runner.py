@@ -18,7 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from service.evaluators import get_evaluator
+from service import loop
+from service.engine.records import Candidate
+from service.evaluators import farm_power, get_evaluator
+from service.loop import Record
 from service.spec import StudySpec, load_spec
 
 __all__ = ["ProgressCallback", "run_local", "stderr_progress", "summarize"]
@@ -32,7 +35,9 @@ def stderr_progress(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _evaluate(spec: StudySpec, candidates: Sequence[Any], start_index: int) -> list[dict[str, Any]]:
+def _evaluate(
+    spec: StudySpec, candidates: Sequence[Candidate], start_index: int
+) -> list[dict[str, Any]]:
     """Evaluate candidates, one evaluator call per fidelity, and return history records.
 
     Records come back in the candidates' order, whatever order the fidelity groups ran in.
@@ -58,12 +63,18 @@ def _evaluate(spec: StudySpec, candidates: Sequence[Any], start_index: int) -> l
                 "level": level,
                 "source": c.source,
                 "acquisition": c.acquisition,
-                "y": result.farm_power,
+                "y": farm_power(result.turbine_powers),
                 "turbine_powers": list(result.turbine_powers),
                 "wall_time": result.wall_time,
                 "cost": fidelity.cost,
             }
     return [r for r in records if r is not None]
+
+
+def _record(r: Mapping[str, Any]) -> Record:
+    return Record(
+        level=r["level"], x=tuple(r["x"]), source=r["source"], farm_power=r["y"], key=r["index"]
+    )
 
 
 def run_local(
@@ -74,6 +85,10 @@ def run_local(
     max_iterations: int | None = None,
 ) -> dict[str, Any]:
     """Run a study to its end in-process and return its summary.
+
+    Each step is :func:`service.loop.plan` on the records so far, as the service's scheduler
+    takes it on its database rows, with the engine state carried between steps as the
+    scheduler stores it: so the service reproduces this run.
 
     Args:
         spec: a :class:`StudySpec`, a path to a spec file, YAML text or a dict.
@@ -92,57 +107,45 @@ def run_local(
         SpecError: the spec is invalid.
         EvaluatorUnavailable: a fidelity's evaluator cannot run in this process.
     """
-    from service.engine.suggest import Engine, Observation
-
     spec = load_spec(spec)
-    problem = spec.to_problem(seed)
-    engine = Engine(problem)
     say = progress or (lambda _line: None)
     started = time.perf_counter()
 
-    history: list[dict[str, Any]] = []
-    observations: list[Observation] = []
-
-    def run_batch(candidates: Sequence[Any]) -> None:
-        records = _evaluate(spec, candidates, len(history))
-        history.extend(records)
-        observations.extend(
-            Observation(x=tuple(r["x"]), fidelity=r["level"], y=r["y"], source=r["source"])
-            for r in records
+    history = _evaluate(spec, loop.initial_design(spec, seed), 0)
+    records = [_record(r) for r in history]
+    first = loop.summarize(spec, records)
+    if first.baseline_power is None:
+        raise RuntimeError(
+            f"no zero-yaw baseline at the highest fidelity {spec.highest.name!r} in the "
+            "initial design"
         )
-
-    design = engine.initial_design()
-    run_batch(design)
-    baseline = _baseline_power(history, spec)
-    counts = {f.name: sum(r["fidelity"] == f.name for r in history) for f in spec.fidelities}
     say(
         f"[{spec.name}] initial design: "
-        + ", ".join(f"{n} {name}" for name, n in counts.items())
-        + f"; zero-yaw {spec.highest.name} farm power {baseline / 1e6:.4f} MW"
+        + ", ".join(f"{n} {name}" for name, n in first.counts.items())
+        + f"; zero-yaw {spec.highest.name} farm power {first.baseline_power / 1e6:.4f} MW"
     )
 
     iterations, stop_reason, converged = 0, "", False
-    k = problem.batch_size if spec.optimizer.mode == "async" else 1
+    state: dict[str, Any] | None = None
     while True:
-        decision = engine.should_stop(observations, [])
-        if decision.stop:
-            stop_reason, converged = decision.reason, decision.converged
-            break
         if max_iterations is not None and iterations >= max_iterations:
             stop_reason = "max_iterations"
             break
-        candidates = engine.suggest(observations, [], k=k)
-        if not candidates:
-            stop_reason = "the engine proposed no further candidates"
+        step = loop.plan(spec, records, state, seed=seed)
+        if step.action != loop.Action.PROPOSE:
+            stop_reason = step.reason
+            converged = bool(step.decision and step.decision.converged)
             break
-        run_batch(candidates)
+        state = step.state
+        new = _evaluate(spec, step.candidates, len(history))
+        history.extend(new)
+        records.extend(_record(r) for r in new)
         iterations += 1
-        best = _best_record(history, spec)
-        last = history[-1]
+        best, last = loop.summarize(spec, records), new[-1]
         say(
             f"[{spec.name}] iteration {iterations}: {last['fidelity']} at "
             f"[{', '.join(f'{v:.2f}' for v in last['x'])}] deg -> eta "
-            f"{last['y'] / baseline:.5f}; best eta {best['y'] / baseline:.5f}"
+            f"{last['y'] / first.baseline_power:.5f}; best eta {best.best_efficiency:.5f}"
         )
 
     summary = summarize(
@@ -151,7 +154,7 @@ def run_local(
         iterations=iterations,
         converged=converged,
         stop_reason=stop_reason,
-        seed=problem.seed,
+        seed=spec.seed if seed is None else int(seed),
     )
     summary["wall_time_s"] = time.perf_counter() - started
     say(
@@ -163,25 +166,6 @@ def run_local(
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
-
-
-def _baseline_power(history: Sequence[Mapping[str, Any]], spec: StudySpec) -> float:
-    """Zero-yaw farm power at the highest fidelity [W]: the normaliser of eta."""
-    top = len(spec.fidelities) - 1
-    for r in history:
-        if r["level"] == top and r["source"] == "baseline":
-            return float(r["y"])
-    for r in history:  # a design that happens to contain x = 0 at the top fidelity
-        if r["level"] == top and not any(r["x"]):
-            return float(r["y"])
-    raise RuntimeError(
-        f"no zero-yaw baseline at the highest fidelity {spec.highest.name!r} in the initial design"
-    )
-
-
-def _best_record(history: Sequence[Mapping[str, Any]], spec: StudySpec) -> Mapping[str, Any]:
-    top = len(spec.fidelities) - 1
-    return max((r for r in history if r["level"] == top), key=lambda r: r["y"])
 
 
 def summarize(
@@ -211,17 +195,20 @@ def summarize(
         ``best_turbine_powers_w``, ``evaluations`` and ``cost`` per fidelity name,
         ``iterations``, ``converged``, ``stop_reason``, ``history`` (each record with its eta).
     """
-    baseline = _baseline_power(history, spec)
-    best = _best_record(history, spec)
-    eta = float(best["y"]) / baseline
+    result = loop.summarize(spec, [_record(r) for r in history])
+    if result.best is None or result.baseline_power is None:
+        raise RuntimeError(f"study {spec.name!r}: no highest-fidelity result to summarise")
+    baseline = result.baseline_power
+    best = history[result.best.key]
+    eta = result.best_efficiency
     return {
         "name": spec.name,
         "seed": seed,
         "fidelities": [f.name for f in spec.fidelities],
-        "best_yaw_deg": [float(v) for v in spec.full_yaw(best["x"])],
+        "best_yaw_deg": result.best_yaw,
         "best_controlled_yaw_deg": [float(v) for v in best["x"]],
         "best_efficiency": eta,
-        "gain_percent": 100.0 * (eta - 1.0),
+        "gain_percent": result.gain_percent,
         "best_farm_power_w": float(best["y"]),
         "best_turbine_powers_w": list(best["turbine_powers"]),
         "baseline_power_w": baseline,

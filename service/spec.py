@@ -20,7 +20,9 @@ Example (``cases/two_turbines_mf.yaml``)::
 
 from __future__ import annotations
 
+import json
 import math
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
@@ -44,6 +46,7 @@ __all__ = [
     "SpecError",
     "StudySpec",
     "load_spec",
+    "parsed_spec",
 ]
 
 #: Two turbines closer than this [m] are reported as duplicates.
@@ -524,6 +527,27 @@ def load_spec(source: str | Path | Mapping[str, Any] | StudySpec) -> StudySpec:
         return StudySpec.model_validate(dict(data))
     except ValidationError as exc:
         raise SpecError(_dedupe(_translate(exc)), origin) from None
+
+
+def parsed_spec(spec_json: Mapping[str, Any]) -> StudySpec:
+    """A stored spec (a study's ``spec`` column, validated when the study was made), cached.
+
+    Parsed once per process and spec: validating a spec, its layout and turbine checks
+    included, costs about a millisecond, and every scheduling step and evaluator batch needs
+    it. Keyed by the spec's content, not the study id, which SQLite may reuse after a delete.
+    """
+    key = json.dumps(spec_json, sort_keys=True)
+    spec = _PARSED.get(key)
+    if spec is None:
+        spec = StudySpec.model_validate(dict(spec_json))  # frozen: safe to share
+        _PARSED[key] = spec
+        while len(_PARSED) > _PARSED_CACHE_SIZE:
+            _PARSED.popitem(last=False)
+    return spec
+
+
+_PARSED_CACHE_SIZE = 128
+_PARSED: OrderedDict[str, StudySpec] = OrderedDict()
 
 
 def _non_finite_paths(data: Any, prefix: str = "") -> list[tuple[str, str]]:

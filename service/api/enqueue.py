@@ -2,7 +2,7 @@
 
 The broker only wakes workers; the database holds the state. If sending fails, the
 scheduler's reconcile pass re-sends what is still queued. Messages go through
-``workers.dispatch`` and its Celery app, which is configured from the environment
+``service.dispatch`` and its Celery app, which is configured from the environment
 (``MFBO_BROKER_URL`` / ``BROKER_URL``).
 """
 
@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 def enqueue_advance(study_id: int) -> None:
     """Send ``study.advance(study_id)`` to the scheduler queue."""
-    from workers.dispatch import send_advance
+    from service.dispatch import send_advance
 
     send_advance(study_id)
 
@@ -27,6 +27,6 @@ def enqueue_evaluations(evaluation_ids: Sequence[int], database_url: str) -> Non
     """
     if not evaluation_ids:
         return
-    from workers.dispatch import send_evaluations
+    from service.dispatch import send_evaluations
 
     send_evaluations(list(evaluation_ids), url=database_url)

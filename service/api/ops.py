@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from sqlalchemy import func, select, text
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
@@ -13,7 +15,7 @@ from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 
 router = APIRouter(tags=["operations"])
 
-PROMETHEUS_CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
+PROMETHEUS_CONTENT_TYPE = CONTENT_TYPE_LATEST
 
 
 @router.get("/healthz")
@@ -31,32 +33,15 @@ def healthz(request: Request) -> Response:
     return JSONResponse({"status": "ok", "database": backend})
 
 
-def _labels(**labels: str) -> str:
-    inner = ",".join(
-        f'{key}="{value.replace(chr(92), chr(92) * 2).replace(chr(34), chr(92) + chr(34))}"'
-        for key, value in labels.items()
-    )
-    return "{" + inner + "}"
-
-
 def render_metrics(session: Session) -> str:
-    """The Prometheus text exposition (format 0.0.4) of studies, evaluations and queues."""
-    lines: list[str] = []
-
-    def family(name: str, kind: str, doc: str, samples: list[tuple[dict[str, str], float]]):
-        lines.append(f"# HELP {name} {doc}")
-        lines.append(f"# TYPE {name} {kind}")
-        lines.extend(f"{name}{_labels(**labels)} {value:g}" for labels, value in samples)
-
+    """The Prometheus text exposition of studies, evaluations and queues (read per scrape
+    from the database, the source of truth; ``prometheus_client`` writes the format)."""
     by_status = dict(
         session.execute(select(Study.status, func.count()).group_by(Study.status)).tuples().all()
     )
-    family(
-        "mfbo_studies",
-        "gauge",
-        "Studies by status.",
-        [({"status": s.value}, by_status.get(s, 0)) for s in StudyStatus],
-    )
+    studies = GaugeMetricFamily("mfbo_studies", "Studies by status.", labels=["status"])
+    for status in StudyStatus:
+        studies.add_metric([status.value], by_status.get(status, 0))
 
     rows = session.execute(
         select(
@@ -67,29 +52,28 @@ def render_metrics(session: Session) -> str:
             func.coalesce(func.sum(Evaluation.wall_time), 0.0),
         ).group_by(Evaluation.fidelity, Evaluation.status)
     ).all()
-    family(
-        "mfbo_evaluations",
-        "gauge",
-        "Evaluations by fidelity and status.",
-        [({"fidelity": f, "status": str(s)}, n) for f, s, n, _, _ in rows],
+    evaluations = GaugeMetricFamily(
+        "mfbo_evaluations", "Evaluations by fidelity and status.", labels=["fidelity", "status"]
     )
     cost: dict[str, list[float]] = {}
-    for fidelity, _, _, core_s, wall_s in rows:
+    for fidelity, status, n, core_s, wall_s in rows:
+        evaluations.add_metric([fidelity, str(status)], n)
         totals = cost.setdefault(fidelity, [0.0, 0.0])
         totals[0] += core_s
         totals[1] += wall_s
-    family(
-        "mfbo_evaluation_core_seconds_total",
-        "counter",
+    core = CounterMetricFamily(
+        "mfbo_evaluation_core_seconds",
         "Cost of finished evaluations by fidelity [core s].",
-        [({"fidelity": f}, c) for f, (c, _) in sorted(cost.items())],
+        labels=["fidelity"],
     )
-    family(
-        "mfbo_evaluation_wall_seconds_total",
-        "counter",
+    wall = CounterMetricFamily(
+        "mfbo_evaluation_wall_seconds",
         "Wall time of finished evaluations by fidelity [s].",
-        [({"fidelity": f}, w) for f, (_, w) in sorted(cost.items())],
+        labels=["fidelity"],
     )
+    for fidelity, (core_s, wall_s) in sorted(cost.items()):
+        core.add_metric([fidelity], core_s)
+        wall.add_metric([fidelity], wall_s)
 
     depth = session.execute(
         select(Evaluation.evaluator, func.count())
@@ -97,13 +81,27 @@ def render_metrics(session: Session) -> str:
         .where(Evaluation.status == EvaluationStatus.QUEUED, Study.status == StudyStatus.RUNNING)
         .group_by(Evaluation.evaluator)
     ).all()
-    family(
+    queue = GaugeMetricFamily(
         "mfbo_queue_depth",
-        "gauge",
         "Queued evaluations of running studies, by evaluator (floris, les, external).",
-        [({"evaluator": e}, n) for e, n in sorted(depth)],
+        labels=["evaluator"],
     )
-    return "\n".join(lines) + "\n"
+    for evaluator, n in sorted(depth):
+        queue.add_metric([evaluator], n)
+
+    registry = CollectorRegistry(auto_describe=False)
+    registry.register(_Families([studies, evaluations, core, wall, queue]))
+    return generate_latest(registry).decode()
+
+
+class _Families:
+    """A collector of metric families computed once (one scrape's)."""
+
+    def __init__(self, families: list[Metric]) -> None:
+        self.families = families
+
+    def collect(self) -> list[Metric]:
+        return self.families
 
 
 @router.get("/metrics", response_class=PlainTextResponse)

@@ -8,6 +8,7 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
+from service import loop
 from service.models import Evaluation, EvaluationStatus, Study
 from service.schemas import (
     BestPoint,
@@ -38,10 +39,20 @@ EXPORT_COLUMNS = (
 
 
 def _efficiency(evaluation: Evaluation, baseline_power: float | None, highest: int) -> float | None:
-    """eta = farm power / zero-yaw farm power at the highest fidelity (highest fidelity only)."""
-    if evaluation.farm_power is None or not baseline_power or evaluation.fidelity_index != highest:
-        return None
-    return evaluation.farm_power / baseline_power
+    return loop.efficiency(
+        evaluation.farm_power, evaluation.fidelity_index, baseline_power, highest
+    )
+
+
+def _record(evaluation: Evaluation) -> loop.Record:
+    return loop.Record(
+        level=evaluation.fidelity_index,
+        x=tuple(evaluation.x),
+        source=str(evaluation.source),
+        status=str(evaluation.status),
+        farm_power=evaluation.farm_power,
+        key=evaluation.id,
+    )
 
 
 def _highest_index(study: Study) -> int:
@@ -99,21 +110,15 @@ def study_summary(study: Study, n_evaluations: int) -> StudySummary:
     )
 
 
-def best_evaluation(study: Study, evaluations: Sequence[Evaluation]) -> Evaluation | None:
-    """The succeeded highest-fidelity evaluation with the most farm power (earliest on ties)."""
-    highest = _highest_index(study)
-    best: Evaluation | None = None
-    for evaluation in evaluations:
-        if evaluation.status != EvaluationStatus.SUCCEEDED or evaluation.fidelity_index != highest:
-            continue
-        if best is None or evaluation.farm_power > best.farm_power:
-            best = evaluation
-    return best
-
-
 def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail:
-    """A study's full state, from its row and all its evaluations (in id order)."""
+    """A study's full state, from its row and all its evaluations (in id order).
+
+    Baseline, best point and gain are :func:`service.loop.summarize`'s, as everywhere.
+    """
+    from service.spec import parsed_spec
+
     highest = _highest_index(study)
+    summary = loop.summarize(parsed_spec(study.spec), [_record(e) for e in evaluations])
     stats = {
         f["name"]: {
             "name": f["name"],
@@ -126,13 +131,16 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     }
     convergence: list[ConvergencePoint] = []
     running_best: float | None = None
+    best: Evaluation | None = None
     for evaluation in evaluations:
         row = stats[evaluation.fidelity]
         row[str(evaluation.status)] += 1
         row["wall_time"] += evaluation.wall_time or 0.0
         row["core_seconds"] += evaluation.core_seconds or 0.0
+        if summary.best is not None and evaluation.id == summary.best.key:
+            best = evaluation
         if evaluation.fidelity_index == highest and evaluation.status == EvaluationStatus.SUCCEEDED:
-            eta = _efficiency(evaluation, study.baseline_power, highest)
+            eta = _efficiency(evaluation, summary.baseline_power, highest)
             if eta is not None:
                 running_best = eta if running_best is None else max(running_best, eta)
             convergence.append(
@@ -143,7 +151,6 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
                     best_efficiency=running_best,
                 )
             )
-    best = best_evaluation(study, evaluations)
     best_point = None
     if best is not None:
         best_point = BestPoint(
@@ -151,18 +158,15 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
             x=list(best.x),
             yaw_deg=list(best.yaw),
             farm_power=best.farm_power,
-            efficiency=_efficiency(best, study.baseline_power, highest),
+            efficiency=summary.best_efficiency,
         )
-    gain = None
-    if best_point is not None and best_point.efficiency is not None:
-        gain = 100.0 * (best_point.efficiency - 1.0)
     return StudyDetail(
         **study_summary(study, len(evaluations)).model_dump(),
         spec=study.spec,
         mode=str(study.mode) if study.mode is not None else None,
         best=best_point,
-        baseline_power=study.baseline_power,
-        gain_percent=gain,
+        baseline_power=summary.baseline_power,
+        gain_percent=summary.gain_percent,
         fidelities=[FidelityStats(**row) for row in stats.values()],
         convergence=convergence,
         converged=study.converged,

@@ -7,18 +7,25 @@ An evaluator is looked up by the ``evaluator`` name of a study fidelity (``flori
     ev = get_evaluator(fidelity.evaluator)
     results = ev.evaluate(spec, fidelity, yaw_sets)   # yaw_sets: (n, n_turbines) [deg]
 
-Evaluators register themselves with :func:`register_evaluator`. Modules that provide an
-evaluator but are heavy to import (FLORIS takes seconds) or owned by another part of the project
-(the LES) are listed in :data:`_LAZY_MODULES` and imported the first time their name is asked
-for, so that importing this package (and validating a study spec) stays cheap and works before
-every evaluator exists.
+Each evaluator is one module of this package that registers itself with
+:func:`register_evaluator`, giving with its name how the service runs it
+(:class:`Runs`: in a worker process, batch by batch; as a detached run that is launched and
+harvested; or outside, by an external evaluator over the REST API) and on which queue. That
+entry is everything the rest of the service needs: the dispatcher (``service.dispatch``)
+sends its work by it, ``mfbo worker --queue`` accepts its queue, and the workers' generic
+tasks run it. Adding an evaluator is adding one module here. The modules are imported the
+first time any name is asked for; they import their heavy libraries (FLORIS) only when they
+evaluate, so validating a study spec stays cheap.
 """
 
 from __future__ import annotations
 
 import importlib
+import math
+import pkgutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -31,10 +38,25 @@ __all__ = [
     "Evaluator",
     "EvaluatorUnavailable",
     "ExternalEvaluator",
+    "Route",
+    "Runs",
     "evaluator_names",
+    "farm_power",
     "get_evaluator",
     "register_evaluator",
+    "route",
+    "routes",
 ]
+
+
+def farm_power(turbine_powers: Sequence[float]) -> float:
+    """The objective: the farm's power [W], the exactly rounded sum of its turbines' powers.
+
+    The one definition on every path (workers, the REST results, ``run-local``): ``math.fsum``
+    does not depend on the order or blocking of the summation, as numpy's pairwise sum does,
+    so the service and ``run-local`` see the same bits for the same turbine powers.
+    """
+    return math.fsum(float(p) for p in turbine_powers)
 
 
 @dataclass(frozen=True)
@@ -93,20 +115,38 @@ class EvaluatorUnavailable(LookupError):
     """Raised when an evaluator name is unknown or its module cannot be imported."""
 
 
+class Runs(StrEnum):
+    """How the service runs an evaluator's work."""
+
+    BATCH = "batch"  # in a worker process: every queued yaw set of a study's fidelity, one call
+    LAUNCH = "launch"  # a detached run per evaluation, launched, then harvested periodically
+    EXTERNAL = "external"  # claimed and posted by an outside evaluator over the REST API
+
+
+@dataclass(frozen=True)
+class Route:
+    """Where an evaluator's work goes: how it runs and on which queue (None: no queue)."""
+
+    name: str
+    runs: Runs
+    queue: str | None
+
+
 _REGISTRY: dict[str, Evaluator] = {}
-# name -> module that registers it on import. Imported on first use only.
-_LAZY_MODULES: dict[str, str] = {
-    "floris": "service.evaluators.floris",
-    "les": "service.evaluators.les",
-}
+_ROUTES: dict[str, Route] = {}
 _IMPORT_ERRORS: dict[str, str] = {}
+_discovered = False
 
 
-def register_evaluator(name: str) -> Callable[[type], type]:
+def register_evaluator(
+    name: str, *, runs: Runs = Runs.BATCH, queue: str | None = None
+) -> Callable[[type], type]:
     """Class decorator: instantiate the class (no arguments) and register it under ``name``.
 
     Args:
         name: the ``evaluator`` value that selects it in a study spec.
+        runs: how the service runs it (:class:`Runs`).
+        queue: the queue its work is sent to (default: ``name``; none for external ones).
 
     Returns:
         The decorator; the class itself is returned unchanged.
@@ -124,47 +164,70 @@ def register_evaluator(name: str) -> Callable[[type], type]:
         instance = cls()
         instance.name = name
         _REGISTRY[name] = instance
+        _ROUTES[name] = Route(name, runs, None if runs == Runs.EXTERNAL else (queue or name))
         return cls
 
     return decorator
 
 
+def _discover() -> None:
+    """Import every evaluator module of this package once (each registers itself)."""
+    global _discovered
+    if _discovered:
+        return
+    _discovered = True
+    for module in pkgutil.iter_modules(__path__):
+        try:
+            importlib.import_module(f"{__name__}.{module.name}")
+        except ImportError as exc:
+            _IMPORT_ERRORS[module.name] = f"{__name__}.{module.name}: {type(exc).__name__}: {exc}"
+
+
 def evaluator_names() -> list[str]:
-    """All evaluator names a spec may use: registered ones and lazily imported ones."""
-    return sorted(set(_REGISTRY) | set(_LAZY_MODULES))
+    """All evaluator names a spec may use."""
+    _discover()
+    return sorted(_REGISTRY)
+
+
+def routes() -> list[Route]:
+    """Every evaluator's route, by name."""
+    _discover()
+    return [_ROUTES[name] for name in sorted(_ROUTES)]
+
+
+def route(name: str) -> Route:
+    """The route of evaluator ``name``.
+
+    Raises:
+        EvaluatorUnavailable: no evaluator has this name.
+    """
+    get_evaluator(name)
+    return _ROUTES[name]
 
 
 def get_evaluator(name: str) -> Evaluator:
-    """Return the evaluator registered under ``name``, importing its module if needed.
+    """Return the evaluator registered under ``name``.
 
     Raises:
-        EvaluatorUnavailable: the name is unknown, or its module failed to import (the
-            message says which module and why).
+        EvaluatorUnavailable: the name is unknown (the message says which modules failed to
+            import, and why, if any did).
     """
+    _discover()
     if name in _REGISTRY:
         return _REGISTRY[name]
-    module = _LAZY_MODULES.get(name)
-    if module is None:
-        raise EvaluatorUnavailable(
-            f"unknown evaluator {name!r}; expected one of {', '.join(evaluator_names())}"
-        )
-    if name not in _IMPORT_ERRORS:
-        try:
-            importlib.import_module(module)
-        except ImportError as exc:
-            _IMPORT_ERRORS[name] = f"{type(exc).__name__}: {exc}"
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    reason = _IMPORT_ERRORS.get(name, f"{module} did not register an evaluator named {name!r}")
-    raise EvaluatorUnavailable(f"evaluator {name!r} is not available ({module}: {reason})")
+    broken = "; ".join(_IMPORT_ERRORS.values())
+    raise EvaluatorUnavailable(
+        f"unknown evaluator {name!r}; expected one of {', '.join(evaluator_names())}"
+        + (f" (modules that failed to import: {broken})" if broken else "")
+    )
 
 
 def find_loaded_evaluator(name: str) -> Evaluator | None:
-    """Return the evaluator for ``name`` only if it is already imported (never imports)."""
+    """Return the evaluator for ``name`` only if its module is already imported."""
     return _REGISTRY.get(name)
 
 
-@register_evaluator("external")
+@register_evaluator("external", runs=Runs.EXTERNAL)
 class ExternalEvaluator:
     """Evaluations done outside this process (someone's own cluster) and posted via the API.
 
@@ -206,7 +269,7 @@ def results_from_powers(
     return [
         EvaluationResult(
             turbine_powers=[float(p) for p in row],
-            farm_power=float(row.sum()),
+            farm_power=farm_power(row),
             wall_time=wall_time / n,
             core_seconds=core_seconds / n,
             extra=dict(extra or {}),

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from service.evaluators import EvaluationResult, register_evaluator
+from service.evaluators import EvaluationResult, Runs, farm_power, register_evaluator
 from service.settings import get_settings
 
 if TYPE_CHECKING:  # pragma: no cover - type hints only
@@ -202,7 +202,7 @@ def _read_result(path: Path) -> EvaluationResult:
     extra["run_dir"] = str(path.parent)
     return EvaluationResult(
         turbine_powers=powers,
-        farm_power=math.fsum(powers),
+        farm_power=farm_power(powers),
         wall_time=wall_time,
         core_seconds=core_seconds,
         extra=extra,
@@ -235,12 +235,34 @@ def is_alive(handle: dict[str, Any]) -> bool | None:
         return True
 
 
-@register_evaluator("les")
+@register_evaluator("les", runs=Runs.LAUNCH)
 class LESEvaluator:
-    """The ``les`` evaluator of the registry (one run per yaw set)."""
+    """The ``les`` evaluator of the registry (one run per yaw set).
+
+    In the service it is launched and harvested (``Runs.LAUNCH``: :meth:`launch`,
+    :meth:`harvest`, :meth:`is_alive`); :meth:`evaluate` runs and waits, for ``run-local``.
+    """
 
     name = "les"
     poll_s = 0.2
+    #: errors of a launch that the next attempt would meet again (not retried)
+    permanent_errors: tuple[type[Exception], ...] = (LESRunFailed,)
+    #: the error a harvest raises for a run that failed
+    run_failed = LESRunFailed
+
+    def launch(
+        self, spec: StudySpec, fidelity: FidelitySpec, yaw: Sequence[float], run_dir: str | Path
+    ) -> dict[str, Any]:
+        """Start one run; see :func:`launch`."""
+        return launch(spec, fidelity, yaw, run_dir)
+
+    def harvest(self, run_dir: str | Path) -> EvaluationResult | None:
+        """A finished run's result, None while it runs; see :func:`harvest`."""
+        return harvest(run_dir)
+
+    def is_alive(self, handle: dict[str, Any]) -> bool | None:
+        """Whether the run's process lives (None: on another host); see :func:`is_alive`."""
+        return is_alive(handle)
 
     def evaluate(
         self, spec: StudySpec, fidelity: FidelitySpec, yaw_sets: np.ndarray

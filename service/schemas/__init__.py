@@ -14,7 +14,7 @@ from service.schemas.studies import (
     ConvergencePoint,
     ErrorBody,
     FidelityStats,
-    Problem,
+    RequestProblem,
     StudyDetail,
     StudySummary,
 )
@@ -28,7 +28,7 @@ __all__ = [
     "FailureRequest",
     "FidelityStats",
     "HeartbeatRequest",
-    "Problem",
+    "RequestProblem",
     "ResultRequest",
     "StudyDetail",
     "StudySummary",

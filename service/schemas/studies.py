@@ -76,7 +76,7 @@ class StudyDetail(StudySummary):
     stop_reason: str | None = None
 
 
-class Problem(BaseModel):
+class RequestProblem(BaseModel):
     """One thing wrong with a request: where it is and what was expected."""
 
     path: str = Field(description="where: a dotted path into the body, or a parameter name")
@@ -98,4 +98,4 @@ class ErrorBody(BaseModel):
 
     error: ErrorKind = Field(description="machine-readable kind of error")
     message: str = Field(description="what was wrong, for a human")
-    problems: list[Problem] = Field(default_factory=list)
+    problems: list[RequestProblem] = Field(default_factory=list)

@@ -71,9 +71,13 @@ def test_unreadable_spec_is_422_and_stores_nothing(
 @pytest.mark.parametrize(
     ("change", "path", "words"),
     [
-        (lambda s: s["fidelities"][1].update(wake_model="gausss"), "fidelities[1].wake_model", ""),
+        (
+            lambda s: s["fidelities"][1].update(wake_model="gausss"),
+            "fidelities[1].wake_model",
+            "unknown FLORIS wake model 'gausss'; expected one of jensen, gauss, gch",
+        ),
         (lambda s: s["controls"].update(yaw_bound=120.0), "controls.yaw_bound", "90"),
-        (lambda s: s["farm"].update(layout_x=[]), "farm.layout_x", ""),
+        (lambda s: s["farm"].update(layout_x=[]), "farm.layout_x", "at least 1 item"),
         (lambda s: s["inflow"].update(wind_speed=float("nan")), "inflow.wind_speed", "finite"),
         (lambda s: s.update(colour="blue"), "colour", "unknown key"),
         (lambda s: s.pop("fidelities"), "fidelities", "required"),

@@ -10,7 +10,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from service.cli import QUEUES, build_parser, default_pool, main
+from service.cli import build_parser, main
+from service.dispatch import queues
+from workers.__main__ import default_pool
 
 pytestmark = pytest.mark.unit
 
@@ -106,12 +108,8 @@ def test_docker_compose_runs_only_real_commands() -> None:
         env = service["environment"]
         assert env["DATABASE_URL"].startswith("postgresql+psycopg://")
         assert env["BROKER_URL"].startswith("redis://")
-    assert seen_queues == set(QUEUES)
-    # ... and those are exactly the queues the Celery app routes tasks to.
-    from workers.queues import TASK_ROUTES, Queue
-
-    assert set(QUEUES) == {q.value for q in Queue}
-    assert {route["queue"] for route in TASK_ROUTES.values()} == set(QUEUES)
+    # ... and those are exactly the scheduler's and the registered evaluators' queues.
+    assert seen_queues == set(queues())
     # The entry point the compose commands call is the one pyproject installs.
     pyproject = (ROOT / "pyproject.toml").read_text()
     assert 'mfbo = "service.cli:main"' in pyproject
@@ -140,3 +138,8 @@ def test_worker_pool_default_follows_queue_and_concurrency(
 def test_worker_refuses_a_concurrency_below_one(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["worker", "--queue", "floris", "--concurrency", "0"]) != 0
     assert "--concurrency must be at least 1" in capsys.readouterr().err
+
+
+def test_worker_refuses_an_unknown_queue(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["worker", "--queue", "gpu"]) != 0
+    assert "--queue 'gpu': expected one of scheduler, floris, les" in capsys.readouterr().err

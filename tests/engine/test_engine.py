@@ -101,8 +101,13 @@ def test_pending_points_are_never_duplicated_and_batches_are_spread(mf_problem, 
                     (np.array(a.x) - lower) / span - (np.array(b.x) - lower) / span
                 )
                 assert gap > 1e-3, (a, b)
-    # without the pending point the engine would propose it again: the conditioning matters
+    # Without the pending point the engine proposes it again (deterministic); with it, the
+    # fantasy at that point flattens the acquisition around it, so the next proposal of its
+    # fidelity lands well away from it, not merely outside the duplicate filter's 1e-3.
     assert engine.suggest(obs, [], k=1) == first
+    same = [b for b in batch if b.fidelity == first[0].fidelity]
+    gaps = [np.linalg.norm((np.array(b.x) - np.array(first[0].x)) / span) for b in same]
+    assert same and min(gaps) > 0.05, gaps
 
 
 def test_max_in_flight_and_max_evaluations_limit_the_fidelities(mf_problem, analytic):
@@ -283,13 +288,13 @@ def test_noisy_high_fidelity_learns_its_noise_and_still_proposes(analytic):
     out = engine.suggest(obs, [], k=3)
     assert 1 <= len(out) <= 3 and all(-40.0 <= c.x[0] <= 40.0 for c in out)
     assert sum(c.fidelity == 1 for c in out) <= 3
-    # the LES level learned a noise level at least as large as its floor (0.002 W here)
-    model = engine._model
-    top = model._cores[-1]
-    noise_std = float(top.model.likelihood.noise.item()) ** 0.5 * model._stds[-1].std
-    assert noise_std >= 0.002 * 0.99
-    mean, std = engine.predict(np.array([[18.0], [-30.0]]))
-    assert mean.shape == (2,) and (std > 0).all()
+    # A noisy level is smoothed, not interpolated: at the observed LES points the posterior
+    # keeps an uncertainty of the declared noise (0.002) and its mean misses the noisy values
+    # by about the noise. (The same problem without noise: std 0.0011, misses by 0.0006.)
+    les = [o for o in obs if o.fidelity == 1]
+    mean, std = engine.predict(np.array([o.x for o in les]))
+    assert mean.shape == (len(les),) and (std > 0.0018).all(), std
+    assert np.abs(mean - np.array([o.y for o in les])).max() > 0.0015
 
 
 def test_proposals_do_not_depend_on_the_callers_thread_count(mf_problem, analytic):

@@ -5,13 +5,14 @@ from __future__ import annotations
 import math
 import threading
 import time
+from datetime import timedelta
 
 import pytest
 from sqlalchemy import update
 
 from service import evaluations as ev
 from service.db import get_sessionmaker
-from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
 
 pytestmark = pytest.mark.integration
 
@@ -64,11 +65,12 @@ def test_concurrent_claims_have_exactly_one_winner(sessions, add_study, add_eval
 
 def test_expired_lease_is_taken_over_and_old_holder_refused(sessions, add_study, add_evaluation):
     (eid,) = _queued(sessions, add_study, add_evaluation)
-    with sessions.begin() as session:
-        assert ev.claim(session, eid, "slow", lease_s=1.5) is not None
-    with sessions.begin() as session:
-        assert ev.claim(session, eid, "fast", lease_s=60) is None  # lease still live
-    time.sleep(1.6)
+    an_hour_ago = utcnow() - timedelta(hours=1)
+    with sessions.begin() as session:  # a 30-minute lease taken an hour ago
+        assert ev.claim(session, eid, "slow", lease_s=1800, now=an_hour_ago) is not None
+    with sessions.begin() as session:  # another minute-long one, 59 minutes ago: still live
+        later = an_hour_ago + timedelta(minutes=1)
+        assert ev.claim(session, eid, "fast", lease_s=60, now=later) is None
     with sessions.begin() as session:
         row = ev.claim(session, eid, "fast", lease_s=60)
         assert row is not None and row.attempts == 2
@@ -274,9 +276,9 @@ def test_claim_next_takes_over_an_expired_lease_and_respects_the_study_status(
     with sessions.begin() as session:
         study = session.get(Evaluation, a).study
         study_id = study.id
-        assert ev.claim_next(session, study_id, "gch", "lost", lease_s=0.05).id == a
-        assert ev.claim_next(session, study_id, "gch", "alive", lease_s=60).id == b
-    time.sleep(0.1)
+        # a lease that ran out long ago, and one that is live
+        assert ev.claim(session, b, "alive", lease_s=60) is not None
+        assert ev.claim(session, a, "lost", lease_s=60, now=utcnow() - timedelta(hours=1))
     with sessions.begin() as session:
         row = ev.claim_next(session, study_id, "gch", "new", lease_s=60)
         assert (row.id, row.worker, row.attempts) == (a, "new", 2)
@@ -293,16 +295,15 @@ def test_claim_next_takes_over_an_expired_lease_and_respects_the_study_status(
 
 def test_release_expired_requeues_then_fails(sessions, add_study, add_evaluation):
     a, b = _queued(sessions, add_study, add_evaluation, n=2)
+    an_hour_ago = utcnow() - timedelta(hours=1)
     with sessions.begin() as session:
-        ev.claim(session, a, "lost", lease_s=0.05)
+        ev.claim(session, a, "lost", lease_s=60, now=an_hour_ago)
         ev.claim(session, b, "alive", lease_s=60)
-    time.sleep(0.1)
     with sessions.begin() as session:
         assert [r.id for r in ev.release_expired(session, max_attempts=2)] == [a]
         assert session.get(Evaluation, b).status == EvaluationStatus.RUNNING
     with sessions.begin() as session:
-        ev.claim(session, a, "lost", lease_s=0.05)
-    time.sleep(0.1)
+        ev.claim(session, a, "lost", lease_s=60, now=an_hour_ago)
     with sessions.begin() as session:
         assert ev.release_expired(session, max_attempts=2) == []
         row = session.get(Evaluation, a)

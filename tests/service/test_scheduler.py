@@ -16,7 +16,7 @@ from service.db import get_sessionmaker, upgrade_database
 from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, SurrogateSnapshot
 from service.settings import get_settings
-from service.spec import load_spec
+from service.spec import load_spec, parsed_spec
 
 pytestmark = pytest.mark.integration
 
@@ -34,7 +34,7 @@ def evaluate_queued(sessions, study_id: int) -> int:
     """Act as a FLORIS worker: one batched call per fidelity for every claimable row."""
     done = 0
     with sessions.begin() as session:
-        spec = scheduler.study_spec(session.get(Study, study_id))
+        spec = parsed_spec(session.get(Study, study_id).spec)
     for fidelity in spec.fidelities:
         with sessions.begin() as session:
             rows = ev.claim_batch(session, study_id, fidelity.name, "test-worker")
@@ -97,7 +97,7 @@ def test_one_proposal_per_event_under_concurrent_advance(sessions):
             barrier.wait(timeout=10)
             with sessions.begin() as session:
                 proposed.append(scheduler.advance(session, study_id))
-        except BaseException as exc:  # a lost optimistic-lock race is allowed, nothing else
+        except BaseException as exc:  # losing the race to the study's version, nothing else
             errors.append(exc)
 
     threads = [threading.Thread(target=step) for _ in range(3)]
@@ -105,7 +105,7 @@ def test_one_proposal_per_event_under_concurrent_advance(sessions):
         t.start()
     for t in threads:
         t.join(timeout=120)
-    assert all(type(e).__name__ == "StaleDataError" for e in errors), errors
+    assert all(isinstance(e, scheduler.StepOutdated) for e in errors), errors
     assert sorted(len(p) for p in proposed)[-1] == 1
     assert sum(len(p) for p in proposed) == 1
     with sessions.begin() as session:
@@ -184,22 +184,27 @@ def test_a_failed_evaluation_fails_the_study(sessions):
         assert study.status == StudyStatus.FAILED and "FLORIS exploded" in study.error
 
 
-def test_a_step_planned_on_stale_data_is_refused(sessions):
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, tiny_spec())
-        ids = scheduler.start_study(session, study)
-        study_id = study.id
+def test_two_steps_planned_on_one_state_are_written_once(sessions):
+    """Two steps planned from the same state (two events, two scheduler processes): the
+    first written wins, the second is refused and writes nothing, and planned again it waits
+    for the first one's evaluation (sequential): one event, one proposal."""
     read_only = get_sessionmaker(str(sessions.kw["bind"].url), read_only=True)
+    study_id = _external_study_at_its_budget(sessions, budget=6)
     with read_only() as session:
-        step = scheduler.plan_step(session, study_id, lock=False)
-    with sessions.begin() as session:  # an event happens while the step is planned
-        ev.claim(session, ids[0], "w", lease_s=60)
-    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
-        scheduler.apply_step(session, step)
-    with read_only() as session:
-        fresh = scheduler.plan_step(session, study_id, lock=False)
+        first = scheduler.plan_step(session, study_id)
+        second = scheduler.plan_step(session, study_id)
+    assert len(first.rows) == len(second.rows) == 1
     with sessions.begin() as session:
-        assert scheduler.apply_step(session, fresh) == []  # still waiting for the design
+        (new_id,) = scheduler.apply_step(session, first)
+    with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
+        scheduler.apply_step(session, second)
+    with sessions.begin() as session:
+        count = session.scalar(
+            select(func.count()).select_from(Evaluation).where(Evaluation.study_id == study_id)
+        )
+        assert count == 5, "the refused step wrote nothing"
+    with read_only() as session:
+        assert scheduler.plan_step(session, study_id).empty
 
 
 def _external_study_at_its_budget(sessions, budget: int = 4) -> int:
@@ -227,8 +232,8 @@ def test_a_completion_is_one_conditional_update_refused_after_any_change(session
     read_only = get_sessionmaker(url, read_only=True)
     study_id = _external_study_at_its_budget(sessions)
     with read_only() as session:
-        step = scheduler.plan_step(session, study_id, lock=False)
-    assert step.status == StudyStatus.COMPLETED and not step.candidates
+        step = scheduler.plan_step(session, study_id)
+    assert step.status == StudyStatus.COMPLETED and not step.rows
     with sessions.begin() as session:  # events between planning and applying
         scheduler.pause_study(session, study_id)
     with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
@@ -238,7 +243,7 @@ def test_a_completion_is_one_conditional_update_refused_after_any_change(session
     with sessions.begin() as session, pytest.raises(scheduler.StepOutdated):
         scheduler.apply_step(session, step)  # running again, but not the planned version
     with read_only() as session:
-        step = scheduler.plan_step(session, study_id, lock=False)
+        step = scheduler.plan_step(session, study_id)
     with sessions.begin() as session:
         before = session.get(Study, study_id).version
         assert scheduler.apply_step(session, step) == []
@@ -249,16 +254,14 @@ def test_a_completion_is_one_conditional_update_refused_after_any_change(session
         scheduler.apply_step(session, step)  # applied once only
 
 
-def test_a_settled_step_is_written_by_the_study_version_alone(sessions):
-    """A step planned with nothing in flight (every sequential step) is applied without the
-    row lock and the re-read: one version-guarded UPDATE, then its evaluation and snapshot.
-    Refused when the study changed since (a pause and a resume), applied once only, and the
-    study is left as the locked path leaves it."""
+def test_a_step_is_written_by_the_study_version_alone(sessions):
+    """A step is one version-guarded UPDATE, then its evaluation and snapshot: refused when
+    the study changed since (a pause and a resume), applied once only."""
     read_only = get_sessionmaker(str(sessions.kw["bind"].url), read_only=True)
     study_id = _external_study_at_its_budget(sessions, budget=5)
     with read_only() as session:
-        step = scheduler.plan_step(session, study_id, lock=False)
-    assert step.settled and len(step.candidates) == 1 and step.targets == [("ext", "external")]
+        step = scheduler.plan_step(session, study_id)
+    assert len(step.rows) == 1 and step.targets == [("ext", "external")]
     with sessions.begin() as session:
         scheduler.pause_study(session, study_id)
     with sessions.begin() as session:
@@ -273,7 +276,7 @@ def test_a_settled_step_is_written_by_the_study_version_alone(sessions):
             == 4
         ), "a refused step wrote nothing"
     with read_only() as session:
-        step = scheduler.plan_step(session, study_id, lock=False)
+        step = scheduler.plan_step(session, study_id)
     with sessions.begin() as session:
         before = session.get(Study, study_id).version
         (new_id,) = scheduler.apply_step(session, step)
@@ -288,8 +291,8 @@ def test_a_settled_step_is_written_by_the_study_version_alone(sessions):
         assert study.version == before + 1 and study.best_yaw == step.best["best_yaw"]
         assert row.status == EvaluationStatus.QUEUED and row.queued_at is not None
         assert (row.fidelity, row.evaluator, row.source) == ("ext", "external", "acquisition")
-        assert row.x == pytest.approx(list(step.candidates[0].x))
+        assert row.x == pytest.approx(step.rows[0]["x"])
         assert [s.iteration for s in snapshots] == [1] and snapshots[0].state
         # Nothing is pending but the new row: the next plan waits (sequential).
-        again = scheduler.plan_step(session, study_id, lock=True)
+        again = scheduler.plan_step(session, study_id)
         assert again.empty

@@ -17,11 +17,11 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db import dispose_engines, get_sessionmaker, upgrade_database
+from service.dispatch import create_celery_app
 from service.models import Study
 from service.runner import run_local
 from service.settings import Settings
 from service.spec import load_spec
-from workers.celery_app import create_celery_app
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -164,14 +164,14 @@ def assert_same_trajectory(rows: Any, history: list[dict[str, Any]]) -> None:
 
 def purge(app: Any) -> int:
     """Delete every message waiting in the service's queues (what a broker loss would do)."""
-    from workers.queues import Queue
+    from service.dispatch import queues
 
     with app.connection_for_write() as connection:
         channel = connection.default_channel
         total = 0
-        for queue in Queue:
-            channel.queue_declare(queue.value, passive=False, durable=True, auto_delete=False)
-            total += channel.queue_purge(queue.value) or 0
+        for queue in queues():
+            channel.queue_declare(queue, passive=False, durable=True, auto_delete=False)
+            total += channel.queue_purge(queue) or 0
         return total
 
 

@@ -73,9 +73,8 @@ def test_registered_and_blocking_evaluate_matches_the_stand_in(kit, les_env):
 
 def test_launch_returns_at_once_and_harvest_waits(kit, les_env):
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml")  # sleeps 0.2 s
-    started = time.perf_counter()
     handle = les.launch(spec, fidelity, [20.0, 0.0], les_env / "runs" / "one")
-    assert time.perf_counter() - started < 0.15
+    # a launch that waited for its run would find the result here (no clock involved)
     assert les.harvest(handle["run_dir"]) is None and les.is_alive(handle) is True
     assert wait_for(handle["run_dir"]).farm_power > 0
     assert "--yaw=20.0,0.0" in handle["command"]

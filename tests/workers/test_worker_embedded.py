@@ -14,8 +14,8 @@ import pytest
 from sqlalchemy import select
 
 from service import scheduler
+from service.dispatch import send_evaluations
 from service.models import Evaluation, EvaluationStatus, StudyStatus
-from workers.dispatch import send_evaluations
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.mpi]
 

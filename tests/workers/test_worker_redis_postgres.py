@@ -9,8 +9,8 @@ import redis
 from sqlalchemy import select
 
 from service import scheduler
+from service.dispatch import send_evaluations
 from service.models import Evaluation, StudyStatus
-from workers.dispatch import send_evaluations
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

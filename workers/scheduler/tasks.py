@@ -6,10 +6,9 @@ import logging
 
 from service import scheduler
 from service.db import session_scope
+from service.dispatch import Queued, Task, send_advance, send_evaluations, send_rows
 from workers.base import RETRY_POLICY, TRANSIENT_ERRORS
 from workers.celery_app import celery_app
-from workers.dispatch import Queued, send_advance, send_evaluations, send_rows
-from workers.queues import Task
 
 log = logging.getLogger(__name__)
 
@@ -25,8 +24,8 @@ def advance(study_id: int) -> list[int]:
     """One scheduling step; its new evaluations are sent after the commit.
 
     The step is planned (the surrogate fitted) in a read-only transaction, so that a fit that
-    takes seconds blocks no request and no worker, then applied in a short locked one; if the
-    study changed in between, it is planned again. A step that writes nothing (the study
+    takes seconds blocks no request and no worker, then applied in a short second one,
+    guarded by the study's version; if the study changed in between, it is planned again. A step that writes nothing (the study
     waits for evaluations in flight) is not applied: no write transaction, no lock taken
     from the requests (see ``Step.empty``).
 
@@ -36,12 +35,10 @@ def advance(study_id: int) -> list[int]:
     for _ in range(MAX_PLANS):
         try:
             with session_scope(read_only=True) as session:
-                step = scheduler.plan_step(session, study_id, lock=False)
+                step = scheduler.plan_step(session, study_id)
             if step.empty:
                 return []
-            # A settled step is written by one statement on PostgreSQL (see
-            # scheduler.apply_step): autocommit spares its BEGIN and COMMIT round trips.
-            with session_scope(autocommit=step.settled) as session:
+            with session_scope() as session:
                 ids = scheduler.apply_step(session, step)
             break
         except scheduler.StudyNotFound:

@@ -19,7 +19,7 @@ Two things make kombu's transport slow as it comes, both measured with
   a study, and under 10 ms of CPU per second for an idle worker.
 
 The polling interval cannot be passed as a transport option to this transport (every option
-goes to ``create_engine``), hence this subclass, selected by ``workers.celery_app`` for
+goes to ``create_engine``), hence this subclass, selected by ``service.dispatch`` for
 ``sqla+...`` broker URLs.
 """
 

@@ -1,4 +1,8 @@
-"""``floris.evaluate``: every queued FLORIS evaluation of a study and fidelity, one call."""
+"""``evaluate.batch``: every queued evaluation of a study and fidelity, in one evaluator call.
+
+For evaluators that run in a worker process (``Runs.BATCH``, e.g. FLORIS, where one call
+evaluates hundreds of yaw sets in the time of one).
+"""
 
 from __future__ import annotations
 
@@ -8,26 +12,25 @@ import numpy as np
 
 from service import evaluations
 from service.db import session_scope
+from service.dispatch import Task, send_advance, send_evaluations
 from service.evaluators import EvaluatorUnavailable, get_evaluator
 from service.models import EvaluationStatus
-from service.scheduler import parsed_spec
+from service.spec import parsed_spec
 from workers.base import RETRY_POLICY, worker_name
 from workers.celery_app import celery_app
-from workers.dispatch import send_advance, send_evaluations
-from workers.queues import Task
 
 log = logging.getLogger(__name__)
 
 
 @celery_app.task(
-    name=Task.FLORIS_EVALUATE.value,
+    name=Task.EVALUATE_BATCH.value,
     **RETRY_POLICY,
 )
 def evaluate(study_id: int, fidelity: str) -> int:
     """Claim every claimable evaluation of ``study_id`` at ``fidelity``, run them in one
     evaluator call, record the results, then ask for the study's next step.
 
-    The claims are committed before FLORIS runs (others see them running), and the results
+    The claims are committed before the evaluator runs (others see them running), and the results
     after it; a message for a batch that another worker took finds nothing. Both are
     single conditional statements, so they run in ``autocommit`` sessions (on PostgreSQL no
     ``BEGIN``/``COMMIT`` round trips; ``service.db.get_sessionmaker``).
@@ -90,7 +93,7 @@ def _fail(study_id: int, ids: list[int], worker: str, error: str, retry: bool) -
                 continue
             if row.status == EvaluationStatus.QUEUED:
                 requeued.append(evaluation_id)
-    log.error("FLORIS batch %s of study %s failed: %s", ids, study_id, error)
+    log.error("batch %s of study %s failed: %s", ids, study_id, error)
     send_evaluations(requeued)
     if len(requeued) < len(ids):
         send_advance(study_id)

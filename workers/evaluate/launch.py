@@ -1,9 +1,11 @@
-"""``les.launch`` starts an LES run and returns; ``les.harvest`` collects finished runs.
+"""``evaluate.launch`` starts a detached run and returns; ``evaluate.harvest`` collects them.
 
-No task holds a broker message while an LES runs (that takes minutes to hours): ``launch``
-claims the evaluation, starts the command template detached and stores the run's handle;
-the periodic ``harvest`` pass (Celery beat) records results and failures through the same
-idempotent path as everyone else, and renews the leases of runs still alive.
+For evaluators whose runs take minutes to hours (``Runs.LAUNCH``, e.g. the LES): no task
+holds a broker message while one runs. ``launch`` claims the evaluation, starts the run
+through the evaluator (the LES: the settings' command template) and stores the run's handle;
+the periodic ``harvest`` pass (Celery beat, one per launch queue) records results and
+failures through the same idempotent path as everyone else, and renews the leases of runs
+still alive.
 """
 
 from __future__ import annotations
@@ -16,24 +18,23 @@ from sqlalchemy import select
 
 from service import evaluations
 from service.db import session_scope
-from service.evaluators import les
+from service.dispatch import Task, send_advance, send_evaluations
+from service.evaluators import Runs, get_evaluator, routes
 from service.models import Evaluation, EvaluationStatus
-from service.scheduler import study_spec
 from service.settings import get_settings
+from service.spec import parsed_spec
 from workers.base import RETRY_POLICY, TRANSIENT_ERRORS, worker_name
 from workers.celery_app import celery_app
-from workers.dispatch import send_advance, send_evaluations
-from workers.queues import Task
 
 log = logging.getLogger(__name__)
 
 
 @celery_app.task(
-    name=Task.LES_LAUNCH.value,
+    name=Task.EVALUATE_LAUNCH.value,
     **RETRY_POLICY,
 )
 def launch(evaluation_id: int) -> dict[str, Any] | None:
-    """Claim an LES evaluation and start its run in a fresh folder; return at once.
+    """Claim an evaluation and start its run in a fresh folder; return at once.
 
     At most the fidelity's ``max_in_flight`` runs of a study run at once; a launch beyond
     that leaves its evaluation queued, and the harvest of a finished run sends it again.
@@ -49,8 +50,9 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
         queued = session.get(Evaluation, evaluation_id)
         if queued is None:
             return None
-        spec = study_spec(queued.study)
+        spec = parsed_spec(queued.study.spec)
         fidelity = spec.fidelity(queued.fidelity)
+        evaluator = get_evaluator(queued.evaluator)
         row = evaluations.claim(
             session,
             evaluation_id,
@@ -68,17 +70,17 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
             / f"evaluation-{evaluation_id}-attempt-{row.attempts}-{uuid.uuid4().hex[:8]}"
         )
     try:
-        handle = les.launch(spec, fidelity, yaw, run_dir)
+        handle = evaluator.launch(spec, fidelity, yaw, run_dir)
     except Exception as exc:
         # A missing case file stays missing; an OS error starting the process may pass.
-        retry = not isinstance(exc, les.LESRunFailed)
+        retry = not isinstance(exc, evaluator.permanent_errors)
         _fail(evaluation_id, study_id, worker, f"launch failed: {exc}", retry=retry)
         return None
     with session_scope() as session:
         evaluations.heartbeat(
             session, evaluation_id, worker, lease_s=settings.les_lease_s, handle=handle
         )
-    log.info("LES evaluation %s launched: %s", evaluation_id, handle["command"])
+    log.info("evaluation %s launched: %s", evaluation_id, handle.get("command"))
     return handle
 
 
@@ -86,28 +88,30 @@ def _fail(evaluation_id: int, study_id: int, worker: str, error: str, retry: boo
     with session_scope() as session:
         row = evaluations.record_failure(session, evaluation_id, worker, error, retry=retry)
         requeued = row.status == EvaluationStatus.QUEUED
-    log.warning("LES evaluation %s failed (%s): %s", evaluation_id, row.status, error)
+    log.warning("evaluation %s failed (%s): %s", evaluation_id, row.status, error)
     if requeued:
         send_evaluations([evaluation_id])
     else:
         send_advance(study_id)
 
 
-def _harvest_one(evaluation_id: int, study_id: int, worker: str, handle: dict[str, Any]) -> str:
+def _harvest_one(
+    evaluator: Any, evaluation_id: int, study_id: int, worker: str, handle: dict[str, Any]
+) -> str:
     run_dir = handle["run_dir"]
     try:
-        result = les.harvest(run_dir)
-        if result is None and les.is_alive(handle) is False:
-            result = les.harvest(run_dir)  # it may have finished since the first look
+        result = evaluator.harvest(run_dir)
+        if result is None and evaluator.is_alive(handle) is False:
+            result = evaluator.harvest(run_dir)  # it may have finished since the first look
             if result is None:
-                raise les.LESRunFailed(
-                    f"LES process {handle.get('pid')} in {run_dir} is gone without a result"
+                raise evaluator.run_failed(
+                    f"process {handle.get('pid')} in {run_dir} is gone without a result"
                 )
-    except les.LESRunFailed as exc:
+    except evaluator.run_failed as exc:
         _fail(evaluation_id, study_id, worker, str(exc))
         return "failed"
     if result is None:
-        if les.is_alive(handle):
+        if evaluator.is_alive(handle):
             with session_scope() as session:
                 evaluations.heartbeat(
                     session, evaluation_id, worker, lease_s=get_settings().les_lease_s
@@ -128,17 +132,27 @@ def _harvest_one(evaluation_id: int, study_id: int, worker: str, handle: dict[st
     return "succeeded"
 
 
-@celery_app.task(name=Task.LES_HARVEST.value, autoretry_for=TRANSIENT_ERRORS, max_retries=3)
+@celery_app.task(name=Task.EVALUATE_HARVEST.value, autoretry_for=TRANSIENT_ERRORS, max_retries=3)
 def harvest() -> dict[str, str]:
-    """Look at every running LES evaluation's run folder once.
+    """Look at every running launched evaluation's run once.
 
     Returns:
         ``{evaluation id: "succeeded" | "failed" | "running" | "elsewhere"}``.
     """
+    launched = [r.name for r in routes() if r.runs == Runs.LAUNCH]
     with session_scope() as session:
         rows = session.execute(
-            select(Evaluation.id, Evaluation.study_id, Evaluation.worker, Evaluation.handle)
-            .where(Evaluation.evaluator == "les", Evaluation.status == EvaluationStatus.RUNNING)
+            select(
+                Evaluation.id,
+                Evaluation.study_id,
+                Evaluation.worker,
+                Evaluation.handle,
+                Evaluation.evaluator,
+            )
+            .where(
+                Evaluation.evaluator.in_(launched),
+                Evaluation.status == EvaluationStatus.RUNNING,
+            )
             .order_by(Evaluation.id)
         ).all()
     outcome: dict[str, str] = {}
@@ -146,22 +160,26 @@ def harvest() -> dict[str, str]:
         if not row.handle or not row.worker:  # claimed, not yet launched
             continue
         try:
-            outcome[str(row.id)] = _harvest_one(row.id, row.study_id, row.worker, row.handle)
+            outcome[str(row.id)] = _harvest_one(
+                get_evaluator(row.evaluator), row.id, row.study_id, row.worker, row.handle
+            )
         except evaluations.EvaluationError as exc:  # finished or taken over meanwhile
             log.info("harvest: %s", exc)
-    finished = {row.study_id for row in rows if outcome.get(str(row.id)) == "succeeded"}
-    for study_id in sorted(finished):
-        _send_waiting(study_id)
+    finished = {
+        (row.study_id, row.evaluator) for row in rows if outcome.get(str(row.id)) == "succeeded"
+    }
+    for study_id, evaluator in sorted(finished):
+        _send_waiting(study_id, evaluator)
     return outcome
 
 
-def _send_waiting(study_id: int) -> None:
-    """A run slot came free: send the study's LES evaluations that wait for one."""
+def _send_waiting(study_id: int, evaluator: str) -> None:
+    """A run slot came free: send the study's evaluations that wait for one."""
     with session_scope(read_only=True) as session:
         waiting = session.scalars(
             select(Evaluation.id).where(
                 Evaluation.study_id == study_id,
-                Evaluation.evaluator == "les",
+                Evaluation.evaluator == evaluator,
                 Evaluation.status == EvaluationStatus.QUEUED,
             )
         ).all()

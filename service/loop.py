@@ -1,0 +1,275 @@
+"""The one BO loop: from a study's evaluations to its next proposals, stop decision and summary.
+
+Every caller goes through here: ``service.runner.run_local`` (everything in one process), the
+scheduler (``service.scheduling``: it loads rows, calls :func:`plan`, persists the plan), the
+REST views and the dashboard (:func:`summarize`). So the meaning of a result, the zero-yaw
+baseline, the best point and the gain, is defined once, and the service and ``run-local``
+make the same proposals from the same evaluations by construction.
+
+A loop step is a pure function of ``(spec, records, engine state)``: no database, broker or
+clock. The engine state is the JSON warm-start of the previous step's fit; it goes through
+:func:`portable_state` (a JSON round trip) on every path, so that a state kept in memory and
+one read back from the database are the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
+
+from service.engine.records import Candidate, Observation, StopDecision
+from service.evaluators import farm_power
+
+if TYPE_CHECKING:
+    from service.spec import StudySpec
+
+__all__ = [
+    "Action",
+    "Plan",
+    "Record",
+    "Summary",
+    "efficiency",
+    "farm_power",
+    "initial_design",
+    "plan",
+    "portable_state",
+    "summarize",
+]
+
+SUCCEEDED, FAILED = "succeeded", "failed"
+PENDING_STATUSES = frozenset({"queued", "running"})
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """One evaluation of a study as the loop sees it (a database row or a local result).
+
+    Attributes:
+        level: fidelity index, 0 = lowest.
+        x: the controlled turbines' yaw angles [deg].
+        source: ``initial``, ``baseline`` or ``acquisition``.
+        status: ``queued``, ``running``, ``succeeded`` or ``failed``.
+        farm_power: the objective [W] once succeeded, else None.
+        key: the evaluation's id (service) or its index (``run_local``): how it is cited.
+        error: why it failed, if it did.
+    """
+
+    level: int
+    x: tuple[float, ...]
+    source: str
+    status: str = SUCCEEDED
+    farm_power: float | None = None
+    key: int | None = None
+    error: str | None = None
+
+    @property
+    def succeeded(self) -> bool:
+        return self.status == SUCCEEDED and self.farm_power is not None
+
+    @property
+    def pending(self) -> bool:
+        return self.status in PENDING_STATUSES
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What a study's evaluations say so far: the baseline, the best point and its gain.
+
+    Attributes:
+        baseline_power: zero-yaw farm power at the highest fidelity [W] (the normaliser of
+            eta), or None before it is in.
+        best: the succeeded highest-fidelity record with the most farm power (earliest on
+            ties), or None.
+        best_yaw: the best point's yaw of every turbine [deg] (uncontrolled ones at 0).
+        best_efficiency: eta of the best point, ``P / P_baseline``.
+        gain_percent: ``100 (eta - 1)``.
+        counts: succeeded evaluations per fidelity name.
+    """
+
+    baseline_power: float | None
+    best: Record | None
+    best_yaw: list[float] | None
+    best_efficiency: float | None
+    gain_percent: float | None
+    counts: dict[str, int]
+
+    def efficiency(self, record: Record, highest: int) -> float | None:
+        """eta of one record (None for lower fidelities or without a baseline)."""
+        return efficiency(record.farm_power, record.level, self.baseline_power, highest)
+
+
+def efficiency(
+    power: float | None, level: int, baseline_power: float | None, highest: int
+) -> float | None:
+    """eta = farm power / zero-yaw farm power, both at the highest fidelity (DESIGN.md 2);
+    None for a lower fidelity's power, a missing result or a missing baseline."""
+    if power is None or not baseline_power or level != highest:
+        return None
+    return power / baseline_power
+
+
+def baseline_record(records: Sequence[Record], highest: int) -> Record | None:
+    """The zero-yaw evaluation at the highest fidelity: the design's baseline point, else any
+    succeeded highest-fidelity point at zero yaw (a design that contains x = 0)."""
+    done = [r for r in records if r.level == highest and r.succeeded]
+    return next((r for r in done if r.source == "baseline"), None) or next(
+        (r for r in done if not any(r.x)), None
+    )
+
+
+def summarize(spec: StudySpec, records: Sequence[Record]) -> Summary:
+    """The study's summary from its records (any order of creation; ties go to the first)."""
+    highest = len(spec.fidelities) - 1
+    base = baseline_record(records, highest)
+    baseline = base.farm_power if base is not None else None
+    best: Record | None = None
+    for r in records:
+        if r.level == highest and r.succeeded and (best is None or r.farm_power > best.farm_power):
+            best = r
+    eta = best.farm_power / baseline if best is not None and baseline else None
+    done = Counter(r.level for r in records if r.succeeded)
+    return Summary(
+        baseline_power=baseline,
+        best=best,
+        best_yaw=[float(v) for v in spec.full_yaw(best.x)] if best is not None else None,
+        best_efficiency=eta,
+        gain_percent=100.0 * (eta - 1.0) if eta is not None else None,
+        counts={f.name: done.get(m, 0) for m, f in enumerate(spec.fidelities)},
+    )
+
+
+class Action(StrEnum):
+    """What a loop step tells its caller to do."""
+
+    PROPOSE = "propose"  # evaluate ``Plan.candidates``
+    WAIT = "wait"  # nothing to do until an evaluation in flight reports
+    STOP = "stop"  # the study is over: ``Plan.decision`` says why
+    FAIL = "fail"  # an evaluation failed for good: ``Plan.error`` says which and why
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The outcome of one loop step.
+
+    Attributes:
+        action: what to do (:class:`Action`).
+        summary: the study's summary from the records the step saw.
+        candidates: the new evaluations to create, in this order (``PROPOSE`` only).
+        decision: the engine's stop decision (None when the engine was not asked).
+        state: the engine's warm-start state after the step (``PROPOSE`` only): pass it to
+            the next step.
+        engine_seconds: time spent in the engine (stop test, fit and proposal) [s].
+        reason: why it waits or stops, in words.
+        error: the failure that ends the study (``FAIL`` only).
+    """
+
+    action: Action
+    summary: Summary
+    candidates: tuple[Candidate, ...] = ()
+    decision: StopDecision | None = None
+    state: dict[str, Any] | None = None
+    engine_seconds: float = 0.0
+    reason: str = ""
+    error: str | None = None
+
+
+def portable_state(state: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The engine state as it reads back from storage (JSON, numbers as Python floats)."""
+    if state is None:
+        return None
+    return json.loads(json.dumps(state, default=float))
+
+
+def _engine(spec: StudySpec, seed: int | None, state: dict[str, Any] | None) -> Any:
+    from service.engine.suggest import Engine  # torch and gpytorch: only where a step fits
+
+    engine = Engine(spec.to_problem(seed))
+    if state is not None:
+        engine.load_state_dict(state)
+    return engine
+
+
+def initial_design(spec: StudySpec, seed: int | None = None) -> list[Candidate]:
+    """Latin hypercube per fidelity plus the zero-yaw baseline at the highest fidelity."""
+    return _engine(spec, seed, None).initial_design()
+
+
+def free_slots(spec: StudySpec, pending: Sequence[Candidate]) -> int:
+    """How many more evaluations may be in flight now, summed over fidelities."""
+    in_flight = Counter(c.fidelity for c in pending)
+    return sum(max(f.max_in_flight - in_flight[m], 0) for m, f in enumerate(spec.fidelities))
+
+
+def plan(
+    spec: StudySpec,
+    records: Sequence[Record],
+    state: dict[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+    sequential: bool | None = None,
+    clock: Any = time.perf_counter,
+) -> Plan:
+    """One step of the BO loop.
+
+    ``sequential`` studies (the paper's loop) wait until nothing is in flight and then
+    propose one candidate; ``async`` studies wait for the initial design, then fill each
+    fidelity's free ``max_in_flight`` slots, the evaluations in flight passed to the engine
+    as pending points. A permanently failed evaluation ends the study.
+
+    Args:
+        spec: the study.
+        records: all its evaluations, in creation order (evaluation id order).
+        state: the engine state of the previous step's plan (None on the first step).
+        seed: overrides ``spec.seed``.
+        sequential: overrides ``spec.optimizer.mode``.
+        clock: returns seconds; times the engine.
+
+    Returns:
+        The :class:`Plan`.
+    """
+    summary = summarize(spec, records)
+    failed = [r for r in records if r.status == FAILED]
+    if failed:
+        name = spec.fidelities[failed[0].level].name
+        error = f"evaluation {failed[0].key} ({name}) failed: {failed[0].error}"
+        return Plan(Action.FAIL, summary, reason="evaluation failed", error=error)
+    if sequential is None:
+        sequential = spec.optimizer.mode == "sequential"
+    in_flight = [r for r in records if r.pending]
+    if sequential and in_flight:
+        return Plan(Action.WAIT, summary, reason="sequential: waiting for the evaluation in flight")
+    if any(r.source != "acquisition" for r in in_flight):
+        return Plan(Action.WAIT, summary, reason="waiting for the initial design")
+
+    observations = [
+        Observation(x=r.x, fidelity=r.level, y=r.farm_power, source=r.source)
+        for r in records
+        if r.succeeded
+    ]
+    pending = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in in_flight]
+    engine = _engine(spec, seed, state)
+    started = clock()
+    decision = engine.should_stop(observations, pending)
+    if decision.stop:
+        if pending:  # stop once what is in flight is in
+            return Plan(Action.WAIT, summary, decision=decision, reason="stopping: draining")
+        return Plan(Action.STOP, summary, decision=decision, reason=decision.reason)
+    k = 1 if sequential else free_slots(spec, pending)
+    candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
+    seconds = clock() - started
+    if not candidates:
+        reason = "no free slot" if k == 0 else "the engine proposed no further candidates"
+        return Plan(Action.WAIT, summary, decision=decision, engine_seconds=seconds, reason=reason)
+    return Plan(
+        Action.PROPOSE,
+        summary,
+        candidates=candidates,
+        decision=decision,
+        state=portable_state(engine.state_dict()),
+        engine_seconds=seconds,
+    )

@@ -1,0 +1,1 @@
+"""The evaluator queues: batches run in process, and launched runs with their harvest."""

@@ -1,1 +1,0 @@
-"""The ``floris`` queue: batched FLORIS evaluations."""

@@ -1,1 +1,0 @@
-"""The ``les`` queue: LES launches and the periodic harvest of their run folders."""
