@@ -24,7 +24,7 @@ from typing import Any
 from sqlalchemy import ColumnElement, and_, bindparam, func, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.evaluators import farm_power
+from service.evaluators import EvaluationResult, farm_power
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus, utcnow
 from service.settings import get_settings
 
@@ -79,13 +79,15 @@ def _claimable(now: Any) -> ColumnElement[bool]:
     )
 
 
-def _claim_values(worker: str, lease_s: float, external: bool, now: Any) -> dict[str, Any]:
+def _claim_set() -> dict[str, Any]:
+    """What every claim sets, as bound parameters (values from :func:`_claim_params`)."""
+    now = _timestamp("p_now")
     return {
         "status": EvaluationStatus.RUNNING,
-        "worker": worker,
-        "external": external,
+        "worker": bindparam("p_worker"),
+        "external": bindparam("p_external"),
         "attempts": Evaluation.attempts + 1,
-        "lease_expires_at": now + timedelta(seconds=lease_s),
+        "lease_expires_at": _timestamp("p_lease_expires_at"),
         "heartbeat_at": now,
         "started_at": now,
         "handle": None,
@@ -109,29 +111,27 @@ def _claim_ids(
 ) -> list[Evaluation]:
     if not ids:
         return []
-    now = now or utcnow()
-    rows = _returning_rows(
-        session,
+    statement = (
         update(Evaluation)
-        .where(Evaluation.id.in_(list(ids)), _claimable(now))
-        .values(**_claim_values(worker, _check_lease(lease_s), external, now)),
+        .where(Evaluation.id.in_(list(ids)), _claimable(_timestamp("p_now")))
+        .values(**_claim_set())
     )
-    return sorted(rows, key=lambda row: row.id)
+    params = _claim_params(worker, lease_s, external, now)
+    return sorted(_returning_rows(session, statement, params), key=lambda row: row.id)
 
 
-def _returning_rows(session: Session, statement: Any) -> list[Evaluation]:
+def _returning_rows(
+    session: Session, statement: Any, params: dict[str, Any] | None = None
+) -> list[Evaluation]:
     """Run a conditional UPDATE and return the rows it changed, as they are now.
 
     The rows come back through ``RETURNING`` (one round trip, no re-read); objects already
     in the session are refreshed with the returned values.
     """
-    return list(
-        session.scalars(
-            statement.returning(Evaluation).execution_options(
-                synchronize_session=False, populate_existing=True
-            )
-        ).all()
+    returning = statement.returning(Evaluation).execution_options(
+        synchronize_session=False, populate_existing=True
     )
+    return list(session.scalars(returning, params).all())
 
 
 def claim(
@@ -211,19 +211,22 @@ def claim_next(
         The evaluation, now running for ``worker``, or None when nothing of this fidelity is
         claimable (or every claimable row is being taken by concurrent claimants right now).
     """
-    rows = session.scalars(
-        _claim_statement(), _claim_params(study_id, fidelity, worker, lease_s, external)
-    ).all()
+    params = _claim_params(worker, lease_s, external, study_id=study_id, fidelity=fidelity)
+    rows = session.scalars(_claim_statement(), params).all()
     return rows[0] if rows else None
 
 
 def _claim_params(
-    study_id: int, fidelity: str, worker: str, lease_s: float | None, external: bool
+    worker: str,
+    lease_s: float | None,
+    external: bool,
+    now: datetime | None = None,
+    **where: Any,
 ) -> dict[str, Any]:
-    now = utcnow()
+    """The values of :func:`_claim_set` (and ``p_<name>`` for each keyword of ``where``)."""
+    now = now or utcnow()
     return {
-        "p_study_id": study_id,
-        "p_fidelity": fidelity,
+        **{f"p_{name}": value for name, value in where.items()},
         "p_now": now,
         "p_worker": worker,
         "p_external": external,
@@ -237,11 +240,11 @@ def _timestamp(name: str) -> Any:
 
 
 @cache
-def _claim_statement(batch: bool = False, with_spec: bool = False) -> Any:
+def _claim_statement(batch: bool = False) -> Any:
     """The claim of :func:`claim_next` (the oldest claimable row) or, with ``batch``, of
-    :func:`claim_batch` (the ``p_limit`` oldest), built once (building and hashing a statement
-    of this size costs more CPU than running it); its values are bound per call. It sets what
-    :func:`_claim_values` sets. ``with_spec``: it also returns the study's spec."""
+    :func:`claim_batch` (the ``p_limit`` oldest, returned as plain rows with the study's
+    spec), built once (building and hashing a statement of this size costs more CPU than
+    running it); its values are bound per call."""
     now = _timestamp("p_now")
     of_fidelity = and_(
         Evaluation.study_id == bindparam("p_study_id"),
@@ -263,24 +266,15 @@ def _claim_statement(batch: bool = False, with_spec: bool = False) -> Any:
         picked = Evaluation.id.in_(select(chosen.c.id))
     else:
         picked = Evaluation.id == oldest.scalar_subquery()
-    extra: list[Any] = [Evaluation]
-    if with_spec:  # plain columns (nothing to hydrate), and the spec
+    returned: list[Any] = [Evaluation]
+    if batch:  # plain columns (nothing to hydrate), and the spec
         spec = select(Study.spec).where(Study.id == Evaluation.study_id).scalar_subquery()
-        extra = [Evaluation.id, Evaluation.yaw, spec.label("spec")]
+        returned = [Evaluation.id, Evaluation.yaw, spec.label("spec")]
     return (
         update(Evaluation)
         .where(picked, of_fidelity, _claimable(now))
-        .values(
-            status=EvaluationStatus.RUNNING,
-            worker=bindparam("p_worker"),
-            external=bindparam("p_external"),
-            attempts=Evaluation.attempts + 1,
-            lease_expires_at=_timestamp("p_lease_expires_at"),
-            heartbeat_at=now,
-            started_at=now,
-            handle=None,
-        )
-        .returning(*extra)
+        .values(**_claim_set())
+        .returning(*returned)
         .execution_options(synchronize_session=False, populate_existing=True)
     )
 
@@ -292,40 +286,24 @@ def claim_batch(
     worker: str,
     limit: int = 1000,
     lease_s: float | None = None,
-) -> list[Evaluation]:
-    """Lease up to ``limit`` claimable evaluations of a study at one fidelity, in id order.
+) -> tuple[list[Any], dict[str, Any] | None]:
+    """Lease up to ``limit`` claimable evaluations of a study at one fidelity, in id order,
+    for a worker that evaluates them in one call.
 
     One statement takes them all, as :func:`claim_next` takes one (``UPDATE ... WHERE id IN
     (SELECT the oldest claimable ids ... FOR UPDATE SKIP LOCKED) RETURNING``): rows that a
-    concurrent claimant is taking are simply not in the result. Used by the FLORIS worker to
-    evaluate a whole batch in one call; being one statement, it is safe in an ``autocommit``
-    session (``service.db``).
+    concurrent claimant is taking are simply not in the result. Being one statement, it is
+    safe in an ``autocommit`` session (``service.db``).
+
+    Returns:
+        The claimed rows as plain rows with ``id`` and ``yaw`` (no ORM objects to build), and
+        the study's spec (its JSON) from the same statement: what an evaluator needs, in one
+        round trip. The spec is None when nothing was claimed.
     """
     if limit < 1:
         raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
-    params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
-    rows = session.scalars(_claim_statement(batch=True), {**params, "p_limit": limit}).all()
-    return sorted(rows, key=lambda row: row.id)
-
-
-def claim_batch_with_spec(
-    session: Session,
-    study_id: int,
-    fidelity: str,
-    worker: str,
-    limit: int = 1000,
-    lease_s: float | None = None,
-) -> tuple[list[Any], dict[str, Any] | None]:
-    """:func:`claim_batch` for a worker that runs the batch: the claimed rows as plain rows
-    with ``id`` and ``yaw`` (no ORM objects to build), and the study's spec (its JSON) from
-    the same statement: what an evaluator needs, in one round trip. The spec is None when
-    nothing was claimed."""
-    if limit < 1:
-        raise ValueError(f"claim_batch: limit must be >= 1, got {limit}")
-    params = _claim_params(study_id, fidelity, worker, lease_s, external=False)
-    found = session.execute(
-        _claim_statement(batch=True, with_spec=True), {**params, "p_limit": limit}
-    ).all()
+    params = _claim_params(worker, lease_s, False, study_id=study_id, fidelity=fidelity)
+    found = session.execute(_claim_statement(batch=True), {**params, "p_limit": limit}).all()
     rows = sorted(found, key=lambda row: row.id)
     return rows, (found[0].spec if found else None)
 
@@ -469,6 +447,30 @@ def record_result(
     if not rows:
         raise _explain(session, evaluation_id, worker)
     return rows[0][0] if load else None
+
+
+def record_evaluator_result(
+    session: Session,
+    evaluation_id: int,
+    worker: str,
+    result: EvaluationResult,
+    *,
+    n_turbines: int | None = None,
+    load: bool = True,
+) -> Evaluation | None:
+    """:func:`record_result` of an evaluator's :class:`EvaluationResult` (what workers
+    report: powers, times, cost and the evaluator's extra details)."""
+    return record_result(
+        session,
+        evaluation_id,
+        worker,
+        result.turbine_powers,
+        wall_time=result.wall_time,
+        core_seconds=result.core_seconds,
+        extra=result.extra,
+        n_turbines=n_turbines,
+        load=load,
+    )
 
 
 def _bound(name: str, column: Any) -> Any:

@@ -67,6 +67,20 @@ class Record:
     key: int | None = None
     error: str | None = None
 
+    @classmethod
+    def of_row(cls, row: Any) -> Record:
+        """The record of a row of the evaluations table (an ORM object or a plain row with
+        ``id, status, fidelity_index, x, farm_power, source, error``)."""
+        return cls(
+            level=row.fidelity_index,
+            x=tuple(row.x),
+            source=str(row.source),
+            status=str(row.status),
+            farm_power=row.farm_power,
+            key=row.id,
+            error=row.error,
+        )
+
     @property
     def succeeded(self) -> bool:
         return self.status == SUCCEEDED and self.farm_power is not None

@@ -44,17 +44,6 @@ def _efficiency(evaluation: Evaluation, baseline_power: float | None, highest: i
     )
 
 
-def _record(evaluation: Evaluation) -> loop.Record:
-    return loop.Record(
-        level=evaluation.fidelity_index,
-        x=tuple(evaluation.x),
-        source=str(evaluation.source),
-        status=str(evaluation.status),
-        farm_power=evaluation.farm_power,
-        key=evaluation.id,
-    )
-
-
 def _highest_index(study: Study) -> int:
     return len(study.spec["fidelities"]) - 1
 
@@ -118,7 +107,7 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     from service.spec import parsed_spec
 
     highest = _highest_index(study)
-    summary = loop.summarize(parsed_spec(study.spec), [_record(e) for e in evaluations])
+    summary = loop.summarize(parsed_spec(study.spec), [loop.Record.of_row(e) for e in evaluations])
     stats = {
         f["name"]: {
             "name": f["name"],

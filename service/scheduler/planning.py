@@ -102,18 +102,8 @@ def _record_rows() -> Any:
 
 def load_records(session: Session, study_id: int) -> list[loop.Record]:
     """The study's evaluations as loop records, in id (creation) order."""
-    return [
-        loop.Record(
-            level=r.fidelity_index,
-            x=tuple(r.x),
-            source=str(r.source),
-            status=str(r.status),
-            farm_power=r.farm_power,
-            key=r.id,
-            error=r.error,
-        )
-        for r in session.execute(_record_rows(), {"p_study_id": study_id})
-    ]
+    rows = session.execute(_record_rows(), {"p_study_id": study_id})
+    return [loop.Record.of_row(r) for r in rows]
 
 
 def best_columns(summary: loop.Summary) -> dict[str, Any]:

@@ -183,19 +183,18 @@ def test_claim_batch_and_claim_next_take_one_fidelity_in_id_order(
         les = [add_evaluation(session, study, "les").id for _ in range(2)]
         sid = study.id
     with sessions.begin() as session:
-        assert [r.id for r in ev.claim_batch(session, sid, "gch", "w", limit=2, lease_s=60)] == gch[
-            :2
-        ]
-        assert [r.id for r in ev.claim_batch(session, sid, "gch", "w", lease_s=60)] == gch[2:]
-        assert ev.claim_batch(session, sid, "gch", "w", lease_s=60) == []
+        rows, _ = ev.claim_batch(session, sid, "gch", "w", limit=2, lease_s=60)
+        assert [r.id for r in rows] == gch[:2]
+        rows, _ = ev.claim_batch(session, sid, "gch", "w", lease_s=60)
+        assert [r.id for r in rows] == gch[2:]
     with sessions.begin() as session:
-        assert ev.claim_batch_with_spec(session, sid, "gch", "w", lease_s=60) == ([], None)
+        assert ev.claim_batch(session, sid, "gch", "w", lease_s=60) == ([], None)
     with sessions.begin() as session:  # the claim brings the study's spec along
         session.execute(
             update(Evaluation).where(Evaluation.id == gch[0]).values(status="queued", worker=None)
         )
     with sessions.begin() as session:
-        rows, spec = ev.claim_batch_with_spec(session, sid, "gch", "w", lease_s=60)
+        rows, spec = ev.claim_batch(session, sid, "gch", "w", lease_s=60)
         assert [r.id for r in rows] == gch[:1] and spec == session.get(Study, sid).spec
     with sessions.begin() as session:
         assert ev.claim_next(session, sid, "les", "x", lease_s=60).id == les[0]
@@ -216,7 +215,7 @@ def test_concurrent_claims_hand_out_every_evaluation_exactly_once(
         claim_sessions = get_sessionmaker(str(sessions.kw["bind"].url), autocommit=True)
 
         def take(session, study_id, name):
-            rows = ev.claim_batch(session, study_id, "gch", name, limit=3, lease_s=60)
+            rows, _ = ev.claim_batch(session, study_id, "gch", name, limit=3, lease_s=60)
             assert len(rows) <= 3 and [r.id for r in rows] == sorted(r.id for r in rows)
             return rows
     else:
@@ -243,13 +242,7 @@ def test_concurrent_claims_hand_out_every_evaluation_exactly_once(
                     rows = take(session, study_id, name)
                     if not rows:
                         return
-                    for row in rows:
-                        assert (row.status, row.worker, row.attempts) == (
-                            EvaluationStatus.RUNNING,
-                            name,
-                            1,
-                        )
-                        claimed[name].append(row.id)
+                    claimed[name].extend(row.id for row in rows)  # checked in the database below
         except BaseException as exc:  # surfaced below
             errors.append(exc)
 

@@ -37,7 +37,7 @@ def evaluate_queued(sessions, study_id: int) -> int:
         spec = parsed_spec(session.get(Study, study_id).spec)
     for fidelity in spec.fidelities:
         with sessions.begin() as session:
-            rows = ev.claim_batch(session, study_id, fidelity.name, "test-worker")
+            rows, _ = ev.claim_batch(session, study_id, fidelity.name, "test-worker")
             ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
         if not ids:
             continue

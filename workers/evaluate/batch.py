@@ -40,7 +40,7 @@ def evaluate(study_id: int, fidelity: str) -> int:
     """
     worker = worker_name()
     with session_scope(autocommit=True) as session:
-        rows, spec_json = evaluations.claim_batch_with_spec(session, study_id, fidelity, worker)
+        rows, spec_json = evaluations.claim_batch(session, study_id, fidelity, worker)
         if not rows:
             return 0
         spec = parsed_spec(spec_json)
@@ -61,16 +61,8 @@ def evaluate(study_id: int, fidelity: str) -> int:
     with session_scope(autocommit=True) as session:  # each result is one UPDATE
         for evaluation_id, result in zip(ids, results, strict=True):
             try:
-                evaluations.record_result(
-                    session,
-                    evaluation_id,
-                    worker,
-                    result.turbine_powers,
-                    wall_time=result.wall_time,
-                    core_seconds=result.core_seconds,
-                    extra=result.extra,
-                    n_turbines=n_turbines,
-                    load=False,
+                evaluations.record_evaluator_result(
+                    session, evaluation_id, worker, result, n_turbines=n_turbines, load=False
                 )
                 succeeded += 1
             except evaluations.InvalidResult as exc:

@@ -119,15 +119,7 @@ def _harvest_one(
             return "running"
         return "elsewhere"  # launched on another host: that host's harvest looks after it
     with session_scope() as session:
-        evaluations.record_result(
-            session,
-            evaluation_id,
-            worker,
-            result.turbine_powers,
-            wall_time=result.wall_time,
-            core_seconds=result.core_seconds,
-            extra=result.extra,
-        )
+        evaluations.record_evaluator_result(session, evaluation_id, worker, result)
     send_advance(study_id)
     return "succeeded"
 
