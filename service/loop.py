@@ -232,8 +232,8 @@ def plan(
 
     ``sequential`` studies (the paper's loop) wait until nothing is in flight and then
     propose one candidate; ``async`` studies wait for the initial design, then fill each
-    fidelity's free ``max_in_flight`` slots, the evaluations in flight passed to the engine
-    as pending points. A permanently failed evaluation ends the study.
+    fidelity's free ``max_in_flight`` slots (at most ``optimizer.batch_size`` per step, if
+    set), the evaluations in flight passed to the engine as pending points. A permanently failed evaluation ends the study.
 
     Args:
         spec: the study.
@@ -274,6 +274,8 @@ def plan(
             return Plan(Action.WAIT, summary, decision=decision, reason="stopping: draining")
         return Plan(Action.STOP, summary, decision=decision, reason=decision.reason)
     k = 1 if sequential else free_slots(spec, pending)
+    if not sequential and spec.optimizer.batch_size is not None:
+        k = min(k, spec.optimizer.batch_size)
     candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
     seconds = clock() - started
     if not candidates:

@@ -256,7 +256,8 @@ class OptimizerSpec(_Frozen):
         max_evaluations: per-fidelity evaluation budgets, by fidelity name.
         max_cost: total cost budget (sum of fidelity costs), or ``None``.
         mode: ``sequential`` (the paper's loop, one evaluation at a time) or ``async``.
-        batch_size: candidates proposed per step in ``async`` mode.
+        batch_size: most candidates proposed per step in ``async`` mode; ``None`` (the
+            default) fills every fidelity's free ``max_in_flight`` slots.
         kernel: GP kernel, ``matern52`` or ``rbf`` (ARD).
         nested: whether higher-fidelity initial points are a subset of lower-fidelity ones.
         finish: the finishing phase after lambda (:class:`FinishSpec`).
@@ -270,7 +271,7 @@ class OptimizerSpec(_Frozen):
     )
     max_cost: float | None = Field(None, gt=0.0)
     mode: Literal["sequential", "async"] = "sequential"
-    batch_size: int = Field(1, ge=1, le=1000)
+    batch_size: int | None = Field(None, ge=1, le=1000)
     kernel: Literal["matern52", "rbf"] = "matern52"
     nested: bool = True
     finish: FinishSpec = Field(default_factory=FinishSpec)
@@ -423,7 +424,6 @@ class StudySpec(_Frozen):
             kernel=self.optimizer.kernel,
             seed=self.seed if seed is None else int(seed),
             nested=self.optimizer.nested,
-            batch_size=self.optimizer.batch_size,
             finish_evaluations=self.optimizer.finish.evaluations,
             finish_beta=self.optimizer.finish.beta,
             finish_tolerance_deg=self.optimizer.finish.tolerance_deg,
