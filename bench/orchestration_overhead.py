@@ -113,6 +113,7 @@ class Backend:
             "MFBO_BROKER_KEY_PREFIX": self.key_prefix,
             "MFBO_BEAT_SCHEDULE_PATH": str(self.state / "celerybeat-schedule"),
             "MFBO_LES_RUN_DIR": str(self.state / "les_runs"),
+            "MFBO_LOCAL_KEY_PATH": str(self.state / "api-key"),
             "OMP_NUM_THREADS": "1",
         }
 
@@ -391,7 +392,12 @@ def run_backend(
     )
     try:
         cluster.start(timeout_s=180)
-        with MfboClient(cluster.url, timeout=60) as client:
+        from service.auth import create_key
+        from service.db import session_scope
+
+        with session_scope(backend.database_url) as session:
+            _, key = create_key(session, scope="admin", owner="bench")
+        with MfboClient(cluster.url, timeout=60, api_key=key) as client:
             pids = [proc.pid for proc in cluster.processes]
             ask_tell = ask_tell_path(client, backend.database_url, repeats, pids)
             if not full_steps:

@@ -16,8 +16,13 @@ How an evaluation is computed:
   ``{out}/result.json`` with ``turbines: [{power: W}, ...]`` (the les_solver output format).
 - otherwise a FLORIS run with ``--wake-model`` stands in for the LES (useful to try the loop).
 
+It authenticates with a worker key of the study's owner in ``MFBO_API_KEY`` (``mfbo keys
+create --scope worker --owner NAME``): that key may claim and report, nothing else, and the
+leases it takes are its own.
+
 Example:
-    python examples/external_evaluator.py --study 7 --fidelity les --worker cluster-a/1
+    MFBO_API_KEY=mfbo_... python examples/external_evaluator.py --study 7 --fidelity les \
+        --worker cluster-a/1
 """
 
 from __future__ import annotations

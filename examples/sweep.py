@@ -4,6 +4,9 @@ The sweep varies the yaw bound and the high-fidelity wake model of a base spec; 
 combination becomes one study. All studies are submitted first (the server runs them side by
 side), then followed until each is finished.
 
+It authenticates with ``MFBO_API_KEY``, or the embedded default's ``var/api-key`` when run
+where ``mfbo up`` runs.
+
 Example:
     mfbo up &
     python examples/sweep.py --spec cases/two_turbines_mf.yaml --bounds 20 30 40 \

@@ -12,6 +12,7 @@ from fastapi import FastAPI
 
 from service.api import API_PREFIX, api_router
 from service.api.errors import install_error_handlers
+from service.api.limits import RequestLimits
 from service.db import get_sessionmaker
 from service.settings import Settings, get_settings
 from service.spec import StudySpec
@@ -41,6 +42,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.autocommit_sessionmaker = get_sessionmaker(settings.database_url, autocommit=True)
     app.include_router(api_router)
     install_error_handlers(app)
+    app.add_middleware(RequestLimits, max_body_bytes=settings.max_body_bytes)
 
     _document_study_spec(app)
 

@@ -1,6 +1,7 @@
 """``mfbo``: the one command-line entry point of the project.
 
-Server side: ``serve``, ``worker``, ``up`` (server + one worker per queue on one machine).
+Server side: ``serve``, ``worker``, ``up`` (server + one worker per queue on one machine),
+``keys`` (API keys in the configured database).
 Client side (talk to a running server over REST): ``submit``, ``status``, ``export``.
 In-process: ``run-local`` (the engine and evaluators, no server) and ``demo`` (``up`` on a fresh
 embedded state, one study through the API, compared with ``run-local``).
@@ -92,7 +93,60 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if not args.no_migrate:
         cmd_migrate(args)
+    _ensure_local_key()
     uvicorn.run(create_app(), host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def _ensure_local_key() -> None:
+    """The embedded default's first start makes the local admin key (see service.auth)."""
+    from service.auth import ensure_local_key
+    from service.db import session_scope
+    from service.settings import get_settings
+
+    settings = get_settings()
+    if not settings.is_sqlite:
+        return
+    with session_scope() as session:
+        key = ensure_local_key(session, settings.local_key_path)
+    if key is not None:
+        print(
+            f"made the local admin API key in {settings.local_key_path} (mode 0600): the mfbo "
+            "CLI and client started here use it by themselves; elsewhere send it as "
+            f"'Authorization: Bearer <key>' (export MFBO_API_KEY=$(cat "
+            f"{settings.local_key_path}))",
+            flush=True,
+        )
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    """``mfbo keys create|list|revoke``: API keys, straight in the configured database."""
+    from sqlalchemy import select
+
+    from service.auth import create_key, revoke_key
+    from service.db import session_scope
+    from service.models import ApiKey
+
+    with session_scope() as session:
+        if args.action == "create":
+            if not args.owner:
+                raise MfboError("keys create needs --owner (the user the key acts for)")
+            row, key = create_key(session, scope=args.scope, owner=args.owner, name=args.name)
+            print(f"key {row.id} ({row.name}, {row.scope} of {row.owner!r}); shown once:")
+            print(key)
+        elif args.action == "list":
+            for row in session.scalars(select(ApiKey).order_by(ApiKey.id)):
+                state = "revoked" if row.revoked_at is not None else "active"
+                print(
+                    f"{row.id:>4}  {row.prefix}...  {row.scope:<7} {row.owner:<20} "
+                    f"{row.name:<30} {state}"
+                )
+        else:
+            if args.id is None:
+                raise MfboError("keys revoke needs the key's id (see mfbo keys list)")
+            if revoke_key(session, args.id) is None:
+                raise MfboError(f"no API key has id {args.id}")
+            print(f"key {args.id} revoked")
     return 0
 
 
@@ -230,6 +284,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "MFBO_BROKER_URL": f"sqla+sqlite:///{(state / 'broker.sqlite3').resolve()}",
         "MFBO_BEAT_SCHEDULE_PATH": str((state / "celerybeat-schedule").resolve()),
         "MFBO_LES_RUN_DIR": str((state / "les_runs").resolve()),
+        "MFBO_LOCAL_KEY_PATH": str((state / "api-key").resolve()),
     }
     host = "127.0.0.1"
     port = args.port or free_port(host)
@@ -237,7 +292,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"starting server and workers on {host}:{port} (state and logs in {state}/)")
     with ThreadPoolExecutor(max_workers=1) as pool:
         with Cluster(host, port, env=env, log_dir=state / "logs") as cluster:
-            with MfboClient(cluster.url) as client:
+            key = (state / "api-key").read_text().strip()  # made by the server's first start
+            with MfboClient(cluster.url, api_key=key) as client:
                 study = client.submit(spec)
                 seed = study["seed"]
                 print(
@@ -384,6 +440,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on")
     p.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
+
+    p = add(
+        "keys",
+        cmd_keys,
+        "Create, list or revoke API keys in the configured database (server side). A user "
+        "key sees and steers its owner's studies only; a worker key only claims and reports "
+        "evaluations; an admin key does everything.",
+    )
+    p.add_argument("action", choices=("create", "list", "revoke"), help="what to do")
+    p.add_argument("id", nargs="?", type=int, default=None, help="key id (revoke)")
+    p.add_argument(
+        "--scope", choices=("user", "worker", "admin"), default="user", help="the key's scope"
+    )
+    p.add_argument("--owner", default=None, help="the user the key acts for (create)")
+    p.add_argument("--name", default=None, help="a label (default: owner-scope-xxxxxx)")
 
     p = add("submit", cmd_submit, "Submit a study spec (YAML or JSON file) to a server.")
     p.add_argument("spec", help="path to the study spec")

@@ -31,6 +31,19 @@ def default_url() -> str:
     return os.environ.get("MFBO_URL") or DEFAULT_URL
 
 
+def default_api_key() -> str | None:
+    """The API key to use when none is given: ``MFBO_API_KEY``, else the embedded default's
+    local key file (``MFBO_LOCAL_KEY_PATH``, default ``var/api-key``), if there is one."""
+    key = os.environ.get("MFBO_API_KEY")
+    if key:
+        return key.strip()
+    path = Path(os.environ.get("MFBO_LOCAL_KEY_PATH") or "var/api-key")
+    try:
+        return path.read_text().strip() or None
+    except OSError:
+        return None
+
+
 class MfboError(RuntimeError):
     """An error answered by the server (or no answer at all).
 
@@ -77,6 +90,8 @@ class MfboClient:
             server).
         timeout: per-request timeout [s].
         transport: optional httpx transport (e.g. for talking to an in-process ASGI app).
+        api_key: the key sent with every request (``Authorization: Bearer``); default
+            :func:`default_api_key`.
     """
 
     def __init__(
@@ -84,10 +99,13 @@ class MfboClient:
         url: str | None = None,
         timeout: float = 30.0,
         transport: httpx.BaseTransport | None = None,
+        api_key: str | None = None,
     ) -> None:
         self.url = (url or default_url()).rstrip("/")
+        key = api_key or default_api_key()
+        headers = {"Authorization": f"Bearer {key}"} if key else {}
         self._http = httpx.Client(
-            base_url=self.url + API_PREFIX, timeout=timeout, transport=transport
+            base_url=self.url + API_PREFIX, timeout=timeout, transport=transport, headers=headers
         )
 
     def close(self) -> None:
@@ -117,6 +135,11 @@ class MfboClient:
             message = body.get("message") if isinstance(body, dict) else None
             if not message and isinstance(body, dict) and "detail" in body:
                 message = str(body["detail"])
+            if response.status_code == 401:
+                message = (
+                    f"{message or 'unauthorized'}; give a key with MFBO_API_KEY (mfbo keys "
+                    "create makes one) or run where the embedded server wrote var/api-key"
+                )
             raise MfboError(
                 message or response.text or response.reason_phrase,
                 status_code=response.status_code,

@@ -319,10 +319,15 @@ def _explain(session: Session, evaluation_id: int, worker: str) -> EvaluationErr
         )
     if row.status != EvaluationStatus.RUNNING:
         return EvaluationNotRunning(evaluation_id, f"is {row.status}, not running: claim it first")
+    taken_over = (
+        f"; it is on attempt {row.attempts}: an earlier lease expired and was taken over"
+        if (row.attempts or 0) > 1
+        else ""
+    )
     return LeaseNotHeld(
         evaluation_id,
-        f"is running for worker {row.worker!r}, not {worker!r} (the lease expired and was "
-        "taken over)",
+        f"is held by {row.worker!r}, not {worker!r}: only the holder of its lease (the key and "
+        f"worker that claimed it) may renew it or report for it{taken_over}",
     )
 
 
@@ -427,11 +432,12 @@ def record_result(
             evaluation_id,
             f"turbine_powers has {len(powers)} values, expected one per turbine ({n_turbines})",
         )
-    bad = [i for i, p in enumerate(powers) if not math.isfinite(p)]
+    bad = [i for i, p in enumerate(powers) if not (math.isfinite(p) and p >= 0.0)]
     if bad:
         raise InvalidResult(
             evaluation_id,
-            f"turbine_powers must be finite; turbines {bad} are {[powers[i] for i in bad]}",
+            "turbine_powers must be finite and non-negative [W]; turbines "
+            f"{bad} are {[powers[i] for i in bad]}",
         )
     params = {
         "p_id": evaluation_id,

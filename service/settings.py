@@ -9,6 +9,7 @@ nothing has to be installed. Production sets ``DATABASE_URL=postgresql+psycopg:/
 
 from __future__ import annotations
 
+import importlib.util
 import string
 from functools import lru_cache
 from pathlib import Path
@@ -45,11 +46,18 @@ class Settings(BaseSettings):
         les_command: command template of one LES run; placeholders ``{ranks}``,
             ``{python}``, ``{case}``, ``{yaw}`` (comma separated degrees), ``{out}``.
         les_ranks: MPI ranks of one LES run (``{ranks}``).
+        les_max_ranks: most ranks a study's LES fidelity may ask for (``options.ranks``).
         les_run_dir: folder under which every LES run gets its own folder.
         les_precursor_dir: the precursor cache shared by every LES run whose case file gives
             a relative ``inflow.precursor.cache_dir`` (resolved from the worker's working
             directory; ``var/precursors``, the benchmarks' cache, by default).
+        les_case_dir: the LES case registry: a study's LES fidelity names a case by id
+            (``case: two_turbines_d8``), read from ``<les_case_dir>/<id>.yaml``; never a path
+            from a request. Default: the case files shipped with ``les_solver``.
         beat_schedule_path: where Celery beat keeps its schedule state.
+        local_key_path: the embedded default's admin key, written at the first start.
+        max_body_bytes: largest request body the API reads [bytes] (413 above).
+        max_extra_bytes: largest ``extra`` a result may carry, as JSON [bytes] (413 above).
         sql_echo: log every SQL statement.
     """
 
@@ -74,9 +82,14 @@ class Settings(BaseSettings):
     task_time_limit_s: float = Field(default=600.0, gt=0)
     les_command: str = "mpirun -n {ranks} {python} -m les_solver run {case} --yaw={yaw} --out {out}"
     les_ranks: int = Field(default=1, ge=1, le=100_000)
+    les_max_ranks: int = Field(default=1024, ge=1, le=1_000_000)
     les_run_dir: Path = Path("var/les_runs")
     les_precursor_dir: Path = Path("var/precursors")
+    les_case_dir: Path = Field(default_factory=lambda: _shipped_les_cases())
     beat_schedule_path: Path = Path("var/celerybeat-schedule")
+    local_key_path: Path = Path("var/api-key")
+    max_body_bytes: int = Field(default=1_000_000, ge=1_000, le=100_000_000)
+    max_extra_bytes: int = Field(default=64_000, ge=100, le=10_000_000)
     sql_echo: bool = False
 
     @field_validator("database_url")
@@ -142,6 +155,14 @@ class Settings(BaseSettings):
     def is_sqlite(self) -> bool:
         """Whether the database is a SQLite file (the embedded default)."""
         return self.database_url.startswith("sqlite")
+
+
+def _shipped_les_cases() -> Path:
+    """``les_solver/examples`` of the installed solver, found without importing it."""
+    found = importlib.util.find_spec("les_solver")
+    if found is None or not found.submodule_search_locations:
+        return Path("les_solver/examples")
+    return Path(next(iter(found.submodule_search_locations))) / "examples"
 
 
 @lru_cache(maxsize=1)

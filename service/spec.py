@@ -189,8 +189,9 @@ class FidelitySpec(_Frozen):
         name: unique name, used in ``optimizer.max_evaluations`` and in results.
         evaluator: registry name of the evaluator (``floris``, ``les``, ``external``).
         wake_model: FLORIS wake model (``floris`` evaluator only).
-        case: LES case file (``les`` evaluator only), relative to the working directory or
-            absolute; checked for existence only when the study runs.
+        case: LES case id (``les`` evaluator only): a case file of the server's registry
+            (``MFBO_LES_CASE_DIR``, by default the cases shipped in ``les_solver/examples``),
+            e.g. ``two_turbines_d8``; never a path.
         initial_points: Latin-hypercube points at this fidelity before BO starts.
         cost: relative cost of one evaluation (core seconds or any consistent unit).
         noise: observation noise standard deviation [W] if known; ``None`` lets the engine
@@ -202,8 +203,8 @@ class FidelitySpec(_Frozen):
     name: Name
     evaluator: str = "floris"
     wake_model: str | None = None
-    case: str | None = None
-    initial_points: int = Field(3, ge=0, le=10000)
+    case: Name | None = None
+    initial_points: int = Field(3, ge=0, le=2000)
     cost: float = Field(1.0, gt=0.0)
     noise: float | None = Field(None, gt=0.0)
     max_in_flight: int = Field(1, ge=1, le=10000)
@@ -215,13 +216,6 @@ class FidelitySpec(_Frozen):
         if bad:
             raise _Problems(bad)
         return self
-
-    def case_path(self, base: str | Path | None = None) -> Path | None:
-        """The LES case file as a path (relative paths resolved against ``base`` if given)."""
-        if self.case is None:
-            return None
-        path = Path(self.case)
-        return path if path.is_absolute() or base is None else Path(base) / path
 
 
 class FinishSpec(_Frozen):
@@ -514,19 +508,57 @@ def load_spec(source: str | Path | Mapping[str, Any] | StudySpec) -> StudySpec:
         source = text
     if isinstance(source, str):
         try:
-            data = yaml.safe_load(source)
-        except yaml.YAMLError as exc:
-            raise SpecError([("", f"not valid YAML/JSON: {exc}")], origin) from None
+            data = parse_yaml(source)
+        except SpecError as exc:
+            raise SpecError(exc.problems, origin) from None
     else:
         data = source
     if not isinstance(data, Mapping):
         raise SpecError(
             [("", f"expected a mapping of study fields, got {type(data).__name__}")], origin
         )
+    size = len(json.dumps(data, default=str))
+    if size > MAX_SPEC_CHARS:
+        raise SpecError(
+            [("", f"the spec is {size} characters as JSON, over the {MAX_SPEC_CHARS} limit")],
+            origin,
+        )
     try:
         return StudySpec.model_validate(dict(data))
     except ValidationError as exc:
         raise SpecError(_dedupe(_translate(exc)), origin) from None
+
+
+#: largest spec, as JSON once parsed [characters]: far above any real farm (80 turbines
+#: with every option is about 10 kB), far below what would slow the database
+MAX_SPEC_CHARS = 200_000
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML (or JSON) text of a spec as data, refusing anchors and aliases.
+
+    A spec never needs them, and nested aliases expand exponentially (a 561-byte body grew
+    to 58 MB): they are refused before anything is built.
+
+    Raises:
+        SpecError: not valid YAML, or it uses anchors or aliases.
+    """
+    try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None):
+                mark = event.start_mark
+                raise SpecError(
+                    [
+                        (
+                            "",
+                            f"YAML anchors and aliases are not accepted in a spec (line "
+                            f"{mark.line + 1}, column {mark.column + 1}): write the values out",
+                        )
+                    ]
+                )
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise SpecError([("", f"not valid YAML/JSON: {exc}")]) from None
 
 
 def parsed_spec(spec_json: Mapping[str, Any]) -> StudySpec:

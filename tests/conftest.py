@@ -22,6 +22,22 @@ def redis_url() -> str:
     return REDIS_URL
 
 
+def make_key(database_url: str, scope: str = "admin", owner: str = "tester") -> str:
+    """A new API key of ``scope`` for ``owner``, made straight in the database."""
+    from service.auth import create_key
+    from service.db import session_scope
+
+    with session_scope(database_url) as session:
+        _, key = create_key(session, scope=scope, owner=owner)
+    return key
+
+
+@pytest.fixture(scope="session")
+def new_key():
+    """:func:`make_key`, for test modules (importlib mode cannot import conftest)."""
+    return make_key
+
+
 @pytest.fixture
 def sqlite_url(tmp_path) -> str:
     return f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"

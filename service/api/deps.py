@@ -16,6 +16,9 @@ from fastapi import Depends, Request
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
+from service.api.errors import Forbidden, Unauthorized
+from service.auth import Principal, authenticate
+from service.models import KeyScope
 from service.settings import Settings
 
 logger = logging.getLogger(__name__)
@@ -95,9 +98,73 @@ async def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
 
 
+def _key_of(request: Request) -> str | None:
+    header = request.headers.get("authorization", "")
+    scheme, _, value = header.partition(" ")
+    if scheme.lower() == "bearer" and value.strip():
+        return value.strip()
+    return request.headers.get("x-api-key") or None
+
+
+def _lookup(request: Request, key: str) -> Principal | None:
+    with request.app.state.read_sessionmaker() as session:
+        return authenticate(session, key)
+
+
+async def get_principal(request: Request) -> Principal:
+    """Who is asking: the principal of the request's API key.
+
+    Raises:
+        Unauthorized: no key (``Authorization: Bearer <key>`` or ``X-API-Key``), or an
+            unknown or revoked one (401).
+    """
+    key = _key_of(request)
+    if key is None:
+        raise Unauthorized(
+            "this endpoint needs an API key: send 'Authorization: Bearer <key>' (mfbo keys "
+            "create makes one; the embedded default writes one to var/api-key)",
+            [("headers.authorization", "missing")],
+        )
+    principal = await run_in_threadpool(_lookup, request, key)
+    if principal is None:
+        raise Unauthorized(
+            "unknown or revoked API key", [("headers.authorization", "not a valid key")]
+        )
+    return principal
+
+
+def _scoped(*scopes: KeyScope, what: str) -> object:
+    async def check(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+        if principal.scope not in scopes:
+            raise Forbidden(
+                f"a {principal.scope} key may not {what}; it needs a "
+                + " or ".join(s.value for s in scopes)
+                + " key"
+            )
+        return principal
+
+    return check
+
+
 # ``scope="function"``: the commit happens before the response is sent, so an answer of 2xx
 # always means the rows are stored.
 SessionDep = Annotated[Session, Depends(get_db, scope="function")]
 AutocommitSessionDep = Annotated[Session, Depends(get_autocommit_db, scope="function")]
 ReadSessionDep = Annotated[Session, Depends(get_read_db, scope="function")]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+#: a user's or an admin's key: create, read and steer studies (a user's own only)
+UserDep = Annotated[
+    Principal, Depends(_scoped(KeyScope.USER, KeyScope.ADMIN, what="read or steer studies"))
+]
+#: any key: read one study (its spec and status: what a worker needs to compute its work)
+ReaderDep = Annotated[
+    Principal,
+    Depends(_scoped(KeyScope.USER, KeyScope.WORKER, KeyScope.ADMIN, what="read a study")),
+]
+#: a worker's or an admin's key: claim, heartbeat and report evaluations
+WorkerDep = Annotated[
+    Principal,
+    Depends(_scoped(KeyScope.WORKER, KeyScope.ADMIN, what="claim or report evaluations")),
+]
+#: an admin's key
+AdminDep = Annotated[Principal, Depends(_scoped(KeyScope.ADMIN, what="read service metrics"))]

@@ -62,6 +62,34 @@ class InvalidRequest(ApiError):
     kind = "invalid_request"
 
 
+class Unauthorized(ApiError):
+    """No API key, or one that is unknown or revoked."""
+
+    status_code = 401
+    kind = "unauthorized"
+
+
+class Forbidden(ApiError):
+    """The key is valid but its scope does not allow this request."""
+
+    status_code = 403
+    kind = "forbidden"
+
+
+class PayloadTooLarge(ApiError):
+    """The body, or a part of it, is over its size limit."""
+
+    status_code = 413
+    kind = "too_large"
+
+
+class UnsupportedMediaType(ApiError):
+    """The body's Content-Type is not one the endpoint reads."""
+
+    status_code = 415
+    kind = "unsupported_media_type"
+
+
 def error_body(kind: str, message: str, problems: Iterable[tuple[str, str]] = ()) -> dict:
     """The JSON error body (see :class:`service.schemas.ErrorBody`)."""
     return {
@@ -122,8 +150,11 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if exc.status_code == 401 else None
         return JSONResponse(
-            error_body(exc.kind, exc.message, exc.problems), status_code=exc.status_code
+            error_body(exc.kind, exc.message, exc.problems),
+            status_code=exc.status_code,
+            headers=headers,
         )
 
     @app.exception_handler(SpecError)

@@ -11,7 +11,7 @@ from __future__ import annotations
 from functools import cache
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Response
+from fastapi import APIRouter, Depends, Path, Response
 from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session, joinedload
 
@@ -21,12 +21,16 @@ from service.api.deps import (
     ReadSessionDep,
     SessionDep,
     SettingsDep,
+    UserDep,
+    WorkerDep,
     after_commit,
 )
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
-from service.api.errors import InvalidRequest, InvalidState, NotFound
-from service.api.studies import find_study
+from service.api.errors import InvalidRequest, InvalidState, NotFound, PayloadTooLarge
+from service.api.studies import MAX_ID, StudyId, find_study, visible
 from service.api.views import evaluation_out
+from service.auth import Principal
+from service.db import json_dumps
 from service.models import Evaluation, EvaluationStatus, StudyStatus
 from service.schemas import (
     ClaimRequest,
@@ -39,8 +43,12 @@ from service.schemas import (
 
 router = APIRouter(tags=["evaluations"])
 
+EvaluationId = Annotated[int, Path(ge=1, le=MAX_ID, description="the evaluation's id")]
+
 _ERRORS = {
-    404: {"model": ErrorBody, "description": "no such study or evaluation"},
+    401: {"model": ErrorBody, "description": "no valid API key"},
+    403: {"model": ErrorBody, "description": "the key's scope does not allow this"},
+    404: {"model": ErrorBody, "description": "no such study or evaluation (or not yours)"},
     409: {"model": ErrorBody, "description": "the evaluation's state does not allow this"},
     422: {"model": ErrorBody, "description": "invalid input"},
 }
@@ -56,24 +64,28 @@ def _with_study() -> Any:
     )
 
 
-def _find_evaluation(session: Session, evaluation_id: int) -> Evaluation:
+def _find_evaluation(session: Session, evaluation_id: int, principal: Principal) -> Evaluation:
     # With its study in the same query: the answer needs it (efficiency), no lazy load later.
     evaluation = session.scalars(_with_study(), {"p_id": evaluation_id}).first()
-    if evaluation is None:
+    if evaluation is None or not visible(evaluation.study, principal):
         raise NotFound(
             f"evaluation {evaluation_id} does not exist", [("evaluation_id", "unknown evaluation")]
         )
     return evaluation
 
 
-def get_evaluation(session: SessionDep, evaluation_id: int) -> Evaluation:
+def get_evaluation(
+    session: SessionDep, evaluation_id: EvaluationId, principal: WorkerDep
+) -> Evaluation:
     """The evaluation with this id (read-write session), or a 404 naming it."""
-    return _find_evaluation(session, evaluation_id)
+    return _find_evaluation(session, evaluation_id, principal)
 
 
-def read_only_evaluation(session: ReadSessionDep, evaluation_id: int) -> Evaluation:
+def read_only_evaluation(
+    session: ReadSessionDep, evaluation_id: EvaluationId, principal: UserDep
+) -> Evaluation:
     """The evaluation with this id (read-only session), or a 404 naming it."""
-    return _find_evaluation(session, evaluation_id)
+    return _find_evaluation(session, evaluation_id, principal)
 
 
 EvaluationDep = Annotated[Evaluation, Depends(get_evaluation)]
@@ -95,21 +107,27 @@ def read_evaluation(
 )
 def claim_evaluation(
     body: ClaimRequest,
-    study_id: int,
+    study_id: StudyId,
     session: AutocommitSessionDep,
+    principal: WorkerDep,
 ) -> EvaluationOut | Response:
     """Lease the oldest queued evaluation of one fidelity (204 when none is queued now).
 
     The claim is tried first, in one statement (it only matches a running study with that
     fidelity); only when it finds nothing is the study read, to tell an unknown study (404),
     an unknown fidelity (422) or a study that is not running (409) from an empty queue (204).
+    The lease is held by this key's ``<key name>/<worker>``: no other key can renew it or
+    report for it.
     """
+    if not principal.is_admin:
+        find_study(session, study_id, principal)  # another user's study: 404, nothing claimed
+    worker = principal.worker_identity(body.worker)
     evaluation = evaluations.claim_next(
-        session, study_id, body.fidelity, body.worker, body.lease_s, external=True
+        session, study_id, body.fidelity, worker, body.lease_s, external=True
     )
     if evaluation is not None:
         return evaluation_out(evaluation, None)  # no result yet: no efficiency, no study read
-    study = find_study(session, study_id)
+    study = find_study(session, study_id, principal)
     names = [f["name"] for f in study.spec["fidelities"]]
     if body.fidelity not in names:
         raise InvalidRequest(
@@ -127,26 +145,39 @@ def claim_evaluation(
     "/evaluations/{evaluation_id}/heartbeat", response_model=EvaluationOut, responses=_ERRORS
 )
 def heartbeat(
-    body: HeartbeatRequest, evaluation: EvaluationDep, session: SessionDep
+    body: HeartbeatRequest, evaluation: EvaluationDep, session: SessionDep, principal: WorkerDep
 ) -> EvaluationOut:
-    """Renew the lease of a running evaluation held by ``worker``."""
+    """Renew the lease of a running evaluation held by ``worker`` (of this key)."""
     study = evaluation.study
-    row = evaluations.heartbeat(session, evaluation.id, body.worker, body.lease_s)
+    worker = principal.worker_identity(body.worker)
+    row = evaluations.heartbeat(session, evaluation.id, worker, body.lease_s)
     return evaluation_out(row, study)
 
 
 @router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
 def post_result(
-    body: ResultRequest, evaluation_id: int, session: AutocommitSessionDep
+    body: ResultRequest,
+    evaluation_id: EvaluationId,
+    session: AutocommitSessionDep,
+    settings: SettingsDep,
+    principal: WorkerDep,
 ) -> EvaluationOut:
     """Store the result of a running evaluation, once; then the study takes its next step."""
+    if body.extra is not None:
+        size = len(json_dumps(body.extra))
+        if size > settings.max_extra_bytes:
+            raise PayloadTooLarge(
+                f"extra is {size} bytes as JSON, over the {settings.max_extra_bytes} limit "
+                "(keep large outputs in files and put their paths here)",
+                [("extra", "too large")],
+            )
     # Looked up here rather than by a dependency: one hop to the threadpool less.
-    evaluation = _find_evaluation(session, evaluation_id)
+    evaluation = _find_evaluation(session, evaluation_id, principal)
     study = evaluation.study  # loaded with it; the UPDATE's RETURNING refreshes only columns
     row = evaluations.record_result(
         session,
         evaluation.id,
-        body.worker,
+        principal.worker_identity(body.worker),
         body.turbine_powers,
         wall_time=body.wall_time,
         core_seconds=body.core_seconds,
@@ -161,11 +192,16 @@ def post_result(
     "/evaluations/{evaluation_id}/failure", response_model=EvaluationOut, responses=_ERRORS
 )
 def post_failure(
-    body: FailureRequest, evaluation: EvaluationDep, session: SessionDep, settings: SettingsDep
+    body: FailureRequest,
+    evaluation: EvaluationDep,
+    session: SessionDep,
+    settings: SettingsDep,
+    principal: WorkerDep,
 ) -> EvaluationOut:
     """Report a failed run: it is queued again while attempts are left, else marked failed."""
     study = evaluation.study
-    row = evaluations.record_failure(session, evaluation.id, body.worker, body.error)
+    worker = principal.worker_identity(body.worker)
+    row = evaluations.record_failure(session, evaluation.id, worker, body.error)
     evaluation_id, study_id = row.id, row.study_id
     if row.status == EvaluationStatus.QUEUED:
         after_commit(session, lambda: enqueue_evaluations([evaluation_id], settings.database_url))

@@ -10,7 +10,7 @@ from sqlalchemy import func, select, text
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from service.api.deps import ReadSessionDep
+from service.api.deps import AdminDep, ReadSessionDep
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 
 router = APIRouter(tags=["operations"])
@@ -105,6 +105,7 @@ class _Families:
 
 
 @router.get("/metrics", response_class=PlainTextResponse)
-def metrics(session: ReadSessionDep) -> PlainTextResponse:
-    """Prometheus metrics: studies by status, evaluations by fidelity/status, queue depth."""
+def metrics(session: ReadSessionDep, _: AdminDep) -> PlainTextResponse:
+    """Prometheus metrics: studies by status, evaluations by fidelity/status, queue depth
+    (an admin key: scrape with ``authorization: Bearer <key>``)."""
     return PlainTextResponse(render_metrics(session), media_type=PROMETHEUS_CONTENT_TYPE)

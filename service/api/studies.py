@@ -5,29 +5,47 @@ from __future__ import annotations
 import json
 from typing import Annotated, Literal
 
-import yaml
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service import scheduler
-from service.api.deps import ReadSessionDep, SessionDep, SettingsDep, after_commit
+from service.api.deps import (
+    ReaderDep,
+    ReadSessionDep,
+    SessionDep,
+    SettingsDep,
+    UserDep,
+    after_commit,
+)
 from service.api.enqueue import enqueue_advance, enqueue_evaluations
-from service.api.errors import InvalidRequest, InvalidState, NotFound
+from service.api.errors import (
+    InvalidRequest,
+    InvalidState,
+    NotFound,
+    PayloadTooLarge,
+    UnsupportedMediaType,
+)
 from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
+from service.auth import Principal
 from service.models import Evaluation, Study, StudyStatus
 from service.schemas import ErrorBody, EvaluationOut, StudyDetail, StudySummary
-from service.spec import SpecError, StudySpec, load_spec
+from service.spec import SpecError, StudySpec, load_spec, parse_yaml
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
+#: ids are 64-bit signed integers in the database: anything larger names no row
+MAX_ID = 2**63 - 1
+StudyId = Annotated[int, Path(ge=1, le=MAX_ID, description="the study's id")]
+
 _ERRORS = {
-    404: {"model": ErrorBody, "description": "no such study"},
+    401: {"model": ErrorBody, "description": "no valid API key"},
+    403: {"model": ErrorBody, "description": "the key's scope does not allow this"},
+    404: {"model": ErrorBody, "description": "no such study (or not one of yours)"},
     409: {"model": ErrorBody, "description": "the study's state does not allow this"},
     422: {"model": ErrorBody, "description": "invalid input"},
 }
 _YAML_TYPES = ("application/yaml", "application/x-yaml", "text/yaml", "text/x-yaml")
-MAX_SPEC_BYTES = 2_000_000
 
 
 async def read_spec(request: Request) -> StudySpec:
@@ -45,18 +63,15 @@ async def read_spec(request: Request) -> StudySpec:
             "or YAML (Content-Type: application/yaml)",
             [("body", "required")],
         )
-    if len(body) > MAX_SPEC_BYTES:
-        raise InvalidRequest(f"study spec is {len(body)} bytes, over the {MAX_SPEC_BYTES} limit")
+    limit = request.app.state.settings.max_body_bytes
+    if len(body) > limit:  # the body-size middleware stops most before they are read
+        raise PayloadTooLarge(f"study spec is {len(body)} bytes, over the {limit} limit")
     text = body.decode("utf-8", errors="replace")
     if content_type in _YAML_TYPES:
         # Parsed here, not by load_spec: a one-line body must never be taken for a file path.
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise SpecError([("", f"body is not valid YAML: {exc}")]) from None
-        return _spec_from_data(data)
+        return _spec_from_data(parse_yaml(text))
     if content_type != "application/json":
-        raise InvalidRequest(
+        raise UnsupportedMediaType(
             f"unsupported Content-Type {content_type!r}: expected application/json or "
             "application/yaml",
             [("headers.content-type", "expected application/json or application/yaml")],
@@ -81,22 +96,29 @@ def _spec_from_data(data: object) -> StudySpec:
 SpecBody = Annotated[StudySpec, Depends(read_spec)]
 
 
-def find_study(session: Session, study_id: int) -> Study:
-    """The study with this id, or a 404 naming it."""
+def visible(study: Study, principal: Principal) -> bool:
+    """Whether ``principal`` may see ``study``: an admin sees every study, any other key
+    those of its owner."""
+    return principal.is_admin or study.owner == principal.owner
+
+
+def find_study(session: Session, study_id: int, principal: Principal) -> Study:
+    """The study with this id, or a 404 naming it: also for another user's study, which
+    must not even be known to exist."""
     study = session.get(Study, study_id)
-    if study is None:
+    if study is None or not visible(study, principal):
         raise NotFound(f"study {study_id} does not exist", [("study_id", "unknown study")])
     return study
 
 
-def get_study(session: SessionDep, study_id: int) -> Study:
+def get_study(session: SessionDep, study_id: StudyId, principal: UserDep) -> Study:
     """The study with this id (in the request's read-write session), or a 404 naming it."""
-    return find_study(session, study_id)
+    return find_study(session, study_id, principal)
 
 
-def read_only_study(session: ReadSessionDep, study_id: int) -> Study:
+def read_only_study(session: ReadSessionDep, study_id: StudyId, principal: UserDep) -> Study:
     """The study with this id (in the request's read-only session), or a 404 naming it."""
-    return find_study(session, study_id)
+    return find_study(session, study_id, principal)
 
 
 StudyDep = Annotated[Study, Depends(get_study)]
@@ -134,13 +156,24 @@ def _detail(session: Session, study: Study) -> StudyDetail:
     },
 )
 def create_study(
+    principal: UserDep,  # first: a request without a valid key has its body never read
     spec: SpecBody,
     session: SessionDep,
     settings: SettingsDep,
-    owner: Annotated[str | None, Query(min_length=1, max_length=200)] = None,
+    owner: Annotated[
+        str | None,
+        Query(min_length=1, max_length=200, description="admin keys only: on whose behalf"),
+    ] = None,
 ) -> StudyDetail:
-    """Create a study and queue its initial design; later proposals happen in the workers."""
-    study = scheduler.create_study(session, spec, owner=owner)
+    """Create a study (owned by the key's user) and queue its initial design; later
+    proposals happen in the workers."""
+    if owner is not None and not principal.is_admin and owner != principal.owner:
+        raise InvalidRequest(
+            f"owner={owner!r}: a {principal.scope} key creates studies of its own user "
+            f"({principal.owner!r}) only",
+            [("owner", f"expected {principal.owner!r} or nothing")],
+        )
+    study = scheduler.create_study(session, spec, owner=owner or principal.owner)
     ids = scheduler.start_study(session, study)
     after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
     return _detail(session, study)
@@ -149,11 +182,12 @@ def create_study(
 @router.get("", response_model=list[StudySummary])
 def list_studies(
     session: ReadSessionDep,
+    principal: UserDep,
     status: StudyStatus | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID)] = 0,
 ) -> list[StudySummary]:
-    """Studies, newest first, optionally with one status."""
+    """Studies, newest first, optionally with one status (a user's key: its own only)."""
     counts = (
         select(Evaluation.study_id, func.count(Evaluation.id).label("n"))
         .group_by(Evaluation.study_id)
@@ -168,13 +202,19 @@ def list_studies(
     )
     if status is not None:
         query = query.where(Study.status == status)
+    if not principal.is_admin:
+        query = query.where(Study.owner == principal.owner)
     return [study_summary(study, n) for study, n in session.execute(query)]
 
 
 @router.get("/{study_id}", response_model=StudyDetail, responses=_ERRORS)
-def read_study(study: ReadStudyDep, session: ReadSessionDep) -> StudyDetail:
-    """Status, best yaw and efficiency, gain, counts and cost per fidelity, convergence."""
-    return _detail(session, study)
+def read_study(study_id: StudyId, session: ReadSessionDep, principal: ReaderDep) -> StudyDetail:
+    """Status, best yaw and efficiency, gain, counts and cost per fidelity, convergence.
+
+    Also for a worker key of the study's owner: an external evaluator reads the spec it
+    computes and whether the study still runs.
+    """
+    return _detail(session, find_study(session, study_id, principal))
 
 
 @router.post("/{study_id}/pause", response_model=StudyDetail, responses=_ERRORS)
@@ -217,7 +257,9 @@ def delete_study(study: StudyDep, session: SessionDep) -> Response:
 def list_evaluations(
     study: ReadStudyDep,
     session: ReadSessionDep,
-    after: Annotated[int, Query(ge=0, description="only evaluations with a larger id")] = 0,
+    after: Annotated[
+        int, Query(ge=0, le=MAX_ID, description="only evaluations with a larger id")
+    ] = 0,
 ) -> list[EvaluationOut]:
     """The study's evaluations with an id above ``after``, in id order (incremental polling)."""
     return [evaluation_out(e, study) for e in _evaluations(session, study.id, after)]

@@ -46,6 +46,23 @@ CASE_FILE = "case.yaml"
 OPTION_TYPES = {"ranks": int}
 
 
+def case_file(case: str) -> Path | None:
+    """The file of LES case ``case`` in the server's registry (``Settings.les_case_dir``), or
+    None when the registry has no such case. Only ids are accepted (the spec's pattern has no
+    ``/``); the resolved file must still lie inside the registry folder."""
+    registry = Path(get_settings().les_case_dir).resolve()
+    path = (registry / f"{case}.yaml").resolve()
+    if not path.is_relative_to(registry) or not path.is_file():
+        return None
+    return path
+
+
+def registry_cases() -> list[str]:
+    """The case ids of the registry."""
+    registry = Path(get_settings().les_case_dir)
+    return sorted(p.stem for p in registry.glob("*.yaml")) if registry.is_dir() else []
+
+
 def _copy_case(case: Path, target: Path) -> None:
     """Copy the fidelity's case file into the run folder, with a relative precursor cache
     folder made absolute (``Settings.les_precursor_dir``).
@@ -117,11 +134,11 @@ def launch(
         LESRunFailed: the case file is missing or the folder is already used.
     """
     run_dir = Path(run_dir).resolve()
-    case = fidelity.case_path()
-    if case is None or not case.is_file():
+    case = case_file(fidelity.case) if fidelity.case else None
+    if case is None:
         raise LESRunFailed(
-            f"fidelity {fidelity.name!r}: LES case file {fidelity.case!r} not found "
-            f"(relative to {Path.cwd()})"
+            f"fidelity {fidelity.name!r}: LES case {fidelity.case!r} is not in this worker's "
+            "case registry (MFBO_LES_CASE_DIR)"
         )
     try:
         run_dir.mkdir(parents=True, exist_ok=False)
@@ -295,10 +312,21 @@ class LESEvaluator:
         return [r for r in results if r is not None]
 
     def check_fidelity(self, spec: StudySpec, fidelity: FidelitySpec) -> list[tuple[str, str]]:
-        """An LES fidelity needs a ``case`` file; ``options`` may only set ``ranks`` (>= 1)."""
+        """An LES fidelity names a case of the registry; ``options`` may only set ``ranks``
+        (1 to ``Settings.les_max_ranks``)."""
         problems: list[tuple[str, str]] = []
         if not fidelity.case:
-            problems.append(("case", "an 'les' fidelity needs a case file (e.g. cases/les.yaml)"))
+            problems.append(
+                ("case", f"an 'les' fidelity needs a case id, one of {registry_cases()}")
+            )
+        elif case_file(fidelity.case) is None:
+            problems.append(
+                (
+                    "case",
+                    f"unknown LES case {fidelity.case!r}; the case registry has {registry_cases()}",
+                )
+            )
+        most = get_settings().les_max_ranks
         for key, value in fidelity.options.items():
             if key not in OPTION_TYPES:
                 problems.append(
@@ -307,6 +335,8 @@ class LESEvaluator:
                         f"unknown LES option; expected one of {sorted(OPTION_TYPES)}",
                     )
                 )
-            elif isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                problems.append((f"options.{key}", f"expected an integer >= 1, got {value!r}"))
+            elif isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+                problems.append(
+                    (f"options.{key}", f"expected an integer from 1 to {most}, got {value!r}")
+                )
         return problems

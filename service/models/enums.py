@@ -44,3 +44,16 @@ class EvaluationSource(StrEnum):
     INITIAL = "initial"
     BASELINE = "baseline"
     ACQUISITION = "acquisition"
+
+
+class KeyScope(StrEnum):
+    """What an API key may do.
+
+    ``user``: create, read and steer its owner's studies only; ``worker``: claim, heartbeat,
+    report results and failures of external evaluations, nothing else; ``admin``: everything,
+    every study.
+    """
+
+    USER = "user"
+    WORKER = "worker"
+    ADMIN = "admin"

@@ -90,6 +90,10 @@ ErrorKind = Literal[
     "not_found",
     "conflict",
     "invalid_state",
+    "unauthorized",
+    "forbidden",
+    "too_large",
+    "unsupported_media_type",
 ]
 
 

@@ -29,11 +29,17 @@ def server(
     tmp_path_factory: pytest.TempPathFactory,
     postgres_url: str,
     redis_url: str,
+    new_key: Any,
 ) -> Iterator[dict[str, str]]:
-    """``{"url": ..., "database_url": ...}`` of a fresh server (module scope), per backend."""
+    """``{"url", "database_url", "admin_key", "alice_key", "bob_key", "worker_key"}`` of a
+    fresh server (module scope), per backend; ``alice`` and ``bob`` are user keys of two
+    users, ``worker`` a worker key of alice's."""
     state = tmp_path_factory.mktemp("api")
     schema = None
-    env = {"MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule")}
+    env = {
+        "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
+        "MFBO_LOCAL_KEY_PATH": str(state / "api-key"),
+    }
     if request.param == "sqlite":
         database_url = f"sqlite:///{state / 'mfbo.sqlite3'}"
         env["MFBO_BROKER_URL"] = f"sqla+sqlite:///{state / 'broker.sqlite3'}"
@@ -50,7 +56,14 @@ def server(
     cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state, queues=())
     try:
         with cluster:
-            yield {"url": cluster.url, "database_url": database_url}
+            yield {
+                "url": cluster.url,
+                "database_url": database_url,
+                "admin_key": new_key(database_url, "admin", "ops"),
+                "alice_key": new_key(database_url, "user", "alice"),
+                "bob_key": new_key(database_url, "user", "bob"),
+                "worker_key": new_key(database_url, "worker", "alice"),
+            }
     finally:
         if schema is not None:
             with admin.connect() as connection:
@@ -64,7 +77,8 @@ def server(
 
 @pytest.fixture
 def client(server: dict[str, str]) -> Iterator[MfboClient]:
-    with MfboClient(server["url"], timeout=60) as c:
+    """A client with the admin key (every endpoint; the scope tests use the others)."""
+    with MfboClient(server["url"], timeout=60, api_key=server["admin_key"]) as c:
         yield c
 
 

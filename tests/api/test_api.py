@@ -36,8 +36,16 @@ def row(db: Engine, evaluation_id: int) -> dict[str, Any]:
         )
 
 
+def request(
+    server: dict[str, str], method: str, path: str, key: str = "admin", **kwargs: Any
+) -> httpx.Response:
+    """A raw request with the server's ``key`` key (``admin``, ``alice``, ``bob``, ``worker``)."""
+    headers = {"Authorization": f"Bearer {server[key + '_key']}", **kwargs.pop("headers", {})}
+    return httpx.request(method, server["url"] + API + path, timeout=60, headers=headers, **kwargs)
+
+
 def post(server: dict[str, str], path: str, **kwargs: Any) -> httpx.Response:
-    return httpx.post(server["url"] + API + path, timeout=60, **kwargs)
+    return request(server, "POST", path, **kwargs)
 
 
 @pytest.fixture
@@ -47,21 +55,27 @@ def study(client: MfboClient, spec: dict[str, Any]) -> dict[str, Any]:
 
 # -- malformed specs --------------------------------------------------------------------------
 @pytest.mark.parametrize(
-    ("body", "content_type", "path", "words"),
+    ("body", "content_type", "status", "path", "words"),
     [
-        ("name: [unclosed\n", "application/yaml", "spec", "not valid YAML"),
-        ('{"name": ', "application/json", "body", "not valid JSON"),
-        ('"cases/two_turbines.yaml"', "application/json", "spec", "expected a mapping"),
-        ("name: x\n", "text/plain", "headers.content-type", "unsupported Content-Type"),
-        ("", "application/json", "body", "empty request body"),
+        ("name: [unclosed\n", "application/yaml", 422, "spec", "not valid YAML"),
+        ('{"name": ', "application/json", 422, "body", "not valid JSON"),
+        ('"cases/two_turbines.yaml"', "application/json", 422, "spec", "expected a mapping"),
+        ("name: x\n", "text/plain", 415, "headers.content-type", "unsupported Content-Type"),
+        ("", "application/json", 422, "body", "empty request body"),
     ],
 )
-def test_unreadable_spec_is_422_and_stores_nothing(
-    server: dict[str, str], db: Engine, body: str, content_type: str, path: str, words: str
+def test_unreadable_spec_is_4xx_and_stores_nothing(
+    server: dict[str, str],
+    db: Engine,
+    body: str,
+    content_type: str,
+    status: int,
+    path: str,
+    words: str,
 ) -> None:
     before = count(db, "studies")
     response = post(server, "/studies", content=body, headers={"Content-Type": content_type})
-    assert response.status_code == 422, response.text
+    assert response.status_code == status, response.text
     error = response.json()
     assert words in error["message"]
     assert error["problems"][0]["path"] == path
@@ -139,7 +153,7 @@ def test_yaml_and_json_bodies_create_the_same_study(
     ],
 )
 def test_unknown_study_is_404(server: dict[str, str], method: str, path: str) -> None:
-    response = httpx.request(method, server["url"] + API + path, timeout=60)
+    response = request(server, method, path)
     assert response.status_code == 404
     assert response.json()["message"] == "study 999999 does not exist"
     assert response.json()["error"] == "not_found"
@@ -156,11 +170,11 @@ def test_unknown_study_claim_and_unknown_evaluation_are_404(server: dict[str, st
         response = post(server, path, json=body)
         assert response.status_code == 404
         assert response.json()["message"] == "evaluation 999999 does not exist"
-    assert httpx.get(server["url"] + API + "/evaluations/999999").status_code == 404
+    assert request(server, "GET", "/evaluations/999999").status_code == 404
 
 
 def test_non_integer_id_names_the_parameter(server: dict[str, str]) -> None:
-    response = httpx.get(server["url"] + API + "/studies/abc", timeout=60)
+    response = request(server, "GET", "/studies/abc")
     assert response.status_code == 422
     assert response.json()["problems"][0]["path"] == "path.study_id"
 
@@ -197,7 +211,7 @@ def test_non_finite_powers_are_422_and_the_lease_is_kept(
     assert problem["path"] == "turbine_powers"
     assert "finite" in problem["message"] and "turbine 1" in problem["message"]
     stored = row(db, claimed["id"])
-    assert stored["status"] == "running" and stored["worker"] == "evaluator-a"
+    assert stored["status"] == "running" and stored["worker"].endswith("/evaluator-a")
     assert stored["turbine_powers"] is None
 
 
@@ -227,7 +241,7 @@ def test_wrong_worker_wrong_length_and_bad_bodies(
     claimed = client.claim(study["id"], "gauss", "owner", lease_s=60)
     with pytest.raises(MfboError) as info:
         client.result(claimed["id"], "intruder", [1.0, 2.0])
-    assert info.value.status_code == 409 and "'owner'" in info.value.message
+    assert info.value.status_code == 409 and "/owner'" in info.value.message
     with pytest.raises(MfboError) as info:
         client.result(claimed["id"], "owner", [1.0, 2.0, 3.0])
     assert info.value.status_code == 422 and "expected one per turbine (2)" in info.value.message

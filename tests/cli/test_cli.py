@@ -21,6 +21,7 @@ COMMANDS = (
     "migrate",
     "serve",
     "worker",
+    "keys",
     "up",
     "submit",
     "status",
@@ -143,3 +144,33 @@ def test_worker_refuses_a_concurrency_below_one(capsys: pytest.CaptureFixture[st
 def test_worker_refuses_an_unknown_queue(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["worker", "--queue", "gpu"]) != 0
     assert "--queue 'gpu': expected one of scheduler, floris, les" in capsys.readouterr().err
+
+
+def test_keys_create_list_revoke(tmp_path, monkeypatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """The key is printed once and works until revoked; the database keeps only a digest."""
+    from service.auth import authenticate, digest
+    from service.db import session_scope, upgrade_database
+    from service.settings import get_settings
+
+    url = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
+    monkeypatch.setenv("MFBO_DATABASE_URL", url)
+    get_settings.cache_clear()
+    try:
+        upgrade_database(url)
+        assert main(["keys", "create", "--scope", "worker", "--owner", "alice"]) == 0
+        key = capsys.readouterr().out.strip().splitlines()[-1]
+        assert key.startswith("mfbo_") and len(key) > 40
+        with session_scope(url) as session:
+            principal = authenticate(session, key)
+            assert (principal.owner, principal.scope) == ("alice", "worker")
+        stored = b"".join(p.read_bytes() for p in tmp_path.glob("mfbo.sqlite3*"))  # + WAL
+        assert digest(key).encode() in stored and key.encode() not in stored
+        assert main(["keys", "list"]) == 0
+        assert "worker  alice" in capsys.readouterr().out
+        assert main(["keys", "revoke", str(principal.key_id)]) == 0
+        with session_scope(url) as session:
+            assert authenticate(session, key) is None
+        assert main(["keys", "create"]) == 1  # no --owner
+        assert "needs --owner" in capsys.readouterr().err
+    finally:
+        get_settings.cache_clear()

@@ -44,6 +44,7 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
         "MFBO_DATABASE_URL": f"sqlite:///{tmp_path / 'mfbo.sqlite3'}",
         "MFBO_BROKER_URL": f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}",
         "MFBO_BEAT_SCHEDULE_PATH": str(tmp_path / "celerybeat-schedule"),
+        "MFBO_LOCAL_KEY_PATH": str(tmp_path / "api-key"),
     }
     proc = subprocess.Popen(
         [sys.executable, "-m", "service", "up", "--port", str(port)],
@@ -64,6 +65,16 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
                     assert proc.poll() is None, proc.stdout.read()
                     assert time.monotonic() < deadline, "mfbo up did not serve in 120 s"
                     time.sleep(0.3)
+        # The embedded default's first start made the local admin key, readable by us only.
+        key_file = tmp_path / "api-key"
+        assert key_file.stat().st_mode & 0o777 == 0o600
+        with MfboClient(f"http://127.0.0.1:{port}", timeout=5, api_key="mfbo_wrong") as stranger:
+            with pytest.raises(MfboError) as info:
+                stranger.list()
+            assert info.value.status_code == 401
+        key = key_file.read_text().strip()
+        with MfboClient(f"http://127.0.0.1:{port}", timeout=5, api_key=key) as local:
+            assert local.list() == []
         children = _descendants(proc.pid)
         # the server and three workers, each with its pool process(es)
         assert len(children) >= 4, children

@@ -43,12 +43,12 @@ def tiny_spec() -> Any:
 
 @pytest.fixture(scope="module")
 def pg_redis_stack(
-    tmp_path_factory: pytest.TempPathFactory, postgres_url: str, redis_url: str
+    tmp_path_factory: pytest.TempPathFactory, postgres_url: str, redis_url: str, new_key: Any
 ) -> Iterator[dict[str, str]]:
     """API + scheduler and FLORIS workers on PostgreSQL + Redis.
 
     Yields:
-        ``{"url": API root, "database_url": ..., "broker_url": ...}``.
+        ``{"url": API root, "database_url": ..., "broker_url": ..., "admin_key": ...}``.
     """
     schema = f"e2e_{uuid.uuid4().hex[:10]}"
     admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
@@ -77,7 +77,12 @@ def pg_redis_stack(
     )
     try:
         cluster.start(timeout_s=120)
-        yield {"url": cluster.url, "database_url": database_url, "broker_url": broker_url}
+        yield {
+            "url": cluster.url,
+            "database_url": database_url,
+            "broker_url": broker_url,
+            "admin_key": new_key(database_url, "admin", "ops"),
+        }
     finally:
         cluster.stop()
         for log in sorted((state / "logs").glob("*.log")):
@@ -96,5 +101,5 @@ def pg_redis_stack(
 @pytest.fixture
 def client(pg_redis_stack: dict[str, str]) -> Iterator[MfboClient]:
     """A client of the stack."""
-    with MfboClient(pg_redis_stack["url"], timeout=60) as c:
+    with MfboClient(pg_redis_stack["url"], timeout=60, api_key=pg_redis_stack["admin_key"]) as c:
         yield c

@@ -4,6 +4,7 @@ ask/tell (and the study still follows run_local exactly), and the sweep script c
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_external_evaluator_process_serves_the_high_fidelity(
-    client: MfboClient, pg_redis_stack: dict[str, str], tiny_spec
+    client: MfboClient, pg_redis_stack: dict[str, str], tiny_spec, new_key
 ) -> None:
     local_spec = tiny_spec(seed=5, name="external-gch")
     spec = yaml.safe_load(yaml.safe_dump(local_spec))
@@ -49,13 +50,20 @@ def test_external_evaluator_process_serves_the_high_fidelity(
         text=True,
         timeout=360,
         cwd=ROOT,
+        # a worker key of the study's owner: it may claim and report, nothing else
+        env={
+            **os.environ,
+            "MFBO_API_KEY": new_key(pg_redis_stack["database_url"], "worker", "ops"),
+        },
     )
     assert evaluator.returncode == 0, evaluator.stderr[-3000:]
     study = client.get(study_id)
     assert study["status"] == "completed", study
     evaluations = client.evaluations(study_id)
     gch = [e for e in evaluations if e["fidelity"] == "gch"]
-    assert gch and {e["worker"] for e in gch} == {"cluster-a/job-1"}
+    # the lease holder is the worker as named by its key: <key name>/<worker>
+    assert gch and {e["worker"].split("/", 1)[1] for e in gch} == {"cluster-a/job-1"}
+    assert len({e["worker"] for e in gch}) == 1 and gch[0]["worker"].startswith("ops-worker-")
     assert all(e["attempts"] == 1 for e in gch)
     # FLORIS GCH behind the REST ask/tell path: the same run as the in-process FLORIS one.
     local = run_local(local_spec)
@@ -93,6 +101,7 @@ def test_sweep_collects_one_row_per_study(
         text=True,
         timeout=360,
         cwd=ROOT,
+        env={**os.environ, "MFBO_API_KEY": pg_redis_stack["admin_key"]},
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     rows = list(csv.DictReader(out.open()))

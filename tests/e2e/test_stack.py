@@ -46,8 +46,10 @@ def test_same_trajectory_as_run_local(
     tiny_spec,
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # Through the CLI, as a user would: submit --wait, then status and export.
+    monkeypatch.setenv("MFBO_API_KEY", pg_redis_stack["admin_key"])
     spec = tiny_spec(seed=3)
     spec_file = tmp_path / "tiny.yaml"
     spec_file.write_text(yaml.safe_dump(spec))

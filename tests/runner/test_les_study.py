@@ -22,7 +22,7 @@ def test_gch_to_les_study_on_the_ci_sized_case(monkeypatch, tmp_path):
     monkeypatch.setenv("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     data = load_spec(ROOT / "cases" / "two_turbines_les.yaml").model_dump()
-    data["fidelities"][1]["case"] = str(ROOT / "les_solver" / "examples" / "ci_tiny.yaml")
+    data["fidelities"][1]["case"] = "ci_tiny"  # of the registry shipped in les_solver/examples
     data["optimizer"]["max_evaluations"] = {"gch": 20, "les": 5}
     get_settings.cache_clear()
     try:

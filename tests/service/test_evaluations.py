@@ -100,6 +100,7 @@ def test_result_is_recorded_once(sessions, add_study, add_evaluation):
     [
         ([math.nan, 1.0], "finite"),
         ([math.inf, 1.0], "finite"),
+        ([-5.0e5, 1.0e6], "non-negative"),
         ([1.0], "one per turbine"),
         (["a", 1.0], "list of numbers"),
     ],

@@ -13,7 +13,7 @@ from service.models import Base
 
 pytestmark = pytest.mark.integration
 
-TABLES = {"studies", "evaluations", "surrogate_snapshots"}
+TABLES = {"studies", "evaluations", "surrogate_snapshots", "api_keys"}
 
 
 def _tables(url: str) -> set[str]:
@@ -32,7 +32,4 @@ def test_upgrade_downgrade_upgrade(db_url):
     assert _tables(db_url) == TABLES
     upgrade_database(db_url)  # already at head: a no-op, not an error
     with get_engine(db_url).connect() as connection:
-        assert (
-            MigrationContext.configure(connection).get_current_revision()
-            == "0002_snapshot_engine_seconds"
-        )
+        assert MigrationContext.configure(connection).get_current_revision() == "0003_api_keys"

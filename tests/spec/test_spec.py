@@ -13,7 +13,8 @@ from service.spec import SpecError, StudySpec, load_spec
 
 pytestmark = pytest.mark.unit
 
-CASES = sorted((Path(__file__).resolve().parents[2] / "cases").glob("*.yaml"))
+ROOT = Path(__file__).resolve().parents[2]
+CASES = sorted((ROOT / "cases").glob("*.yaml"))
 
 GOOD = {
     "name": "two-turbines-mf",
@@ -168,12 +169,41 @@ def test_message_text_names_path_and_source(tmp_path):
         load_spec("[1, 2]\n")
 
 
-def test_les_case_file_need_not_exist_to_validate():
+@pytest.mark.parametrize(
+    ("case", "words"),
+    [
+        ("/etc/shadow", "should match pattern"),  # a path is never accepted
+        ("../../etc/passwd", "should match pattern"),
+        ("no_such_case", "unknown LES case 'no_such_case'; the case registry has ["),
+    ],
+)
+def test_an_les_case_is_an_id_of_the_server_registry(case, words):
     data = copy.deepcopy(GOOD)
-    data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "no/such/file.yaml"}
+    data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": case}
+    data["optimizer"]["max_evaluations"] = {"les": 5}
+    with pytest.raises(SpecError) as info:
+        load_spec(data)
+    (message,) = [m for p, m in info.value.problems if p == "fidelities[1].case"]
+    assert words in message
+    assert "/etc" not in message.split("registry")[-1]  # nothing of the worker's files
+
+
+def test_a_registry_case_validates_and_resolves_inside_the_registry():
+    from service.evaluators.les import case_file
+
+    data = copy.deepcopy(GOOD)
+    data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "ci_tiny"}
     data["optimizer"]["max_evaluations"] = {"les": 5}
     spec = load_spec(data)
-    assert spec.highest.case_path("/base") == Path("/base/no/such/file.yaml")
+    path = case_file(spec.highest.case)
+    assert path is not None and path.name == "ci_tiny.yaml"
+    assert path.parent == (ROOT / "les_solver" / "examples").resolve()
+
+
+def test_yaml_anchors_and_aliases_are_refused_before_expanding():
+    bomb = "a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+    with pytest.raises(SpecError, match="anchors and aliases are not accepted"):
+        load_spec("name: x\n" + bomb)
 
 
 def test_spec_is_frozen():

@@ -126,6 +126,7 @@ def start_worker(tmp_path: Path) -> Iterator[Callable[..., Worker]]:
             "MFBO_BROKER_URL": broker_url,
             "MFBO_LES_RUN_DIR": str(tmp_path / "les_runs"),
             "MFBO_LES_COMMAND": STAND_IN_COMMAND,
+            "MFBO_LES_CASE_DIR": str(HERE),
             "MFBO_BEAT_SCHEDULE_PATH": str(tmp_path / "celerybeat-schedule"),
             "OMP_NUM_THREADS": "1",
             "OMPI_ALLOW_RUN_AS_ROOT": "1",

@@ -22,6 +22,7 @@ STAND_IN = HERE / "stand_in_les.py"
 @pytest.fixture
 def les_env(monkeypatch, tmp_path):
     monkeypatch.setenv("MFBO_LES_RUN_DIR", str(tmp_path / "runs"))
+    monkeypatch.setenv("MFBO_LES_CASE_DIR", str(HERE))  # the stand-in's cases are the registry
     monkeypatch.setenv(
         "MFBO_LES_COMMAND", f"{{python}} {STAND_IN} run {{case}} --yaw={{yaw}} --out {{out}}"
     )
@@ -35,7 +36,7 @@ def spec_with_case(kit, case: str, **options):
     data["fidelities"][1] = {
         "name": "les",
         "evaluator": "les",
-        "case": str(HERE / case),
+        "case": Path(case).stem,
         "initial_points": 3,
         "options": options,
     }
@@ -107,14 +108,14 @@ def test_a_killed_run_is_seen_dead(kit, les_env, monkeypatch):
     assert les.is_alive({**handle, "host": "another-host"}) is None
 
 
-def test_spec_problems_are_reported_per_field(kit):
+def test_spec_problems_are_reported_per_field(kit, les_env):
     evaluator = get_evaluator("les")
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", ranks=4)
     assert evaluator.check_fidelity(spec, fidelity) == []
     bad = fidelity.model_copy(update={"case": None, "options": {"ranks": 0, "nodes": 2}})
     problems = dict(evaluator.check_fidelity(spec, bad))
     assert set(problems) == {"case", "options.ranks", "options.nodes"}
-    assert "integer >= 1" in problems["options.ranks"]
+    assert "integer from 1 to 1024" in problems["options.ranks"]
 
 
 def test_runs_of_a_case_share_one_precursor_cache(tmp_path, monkeypatch):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,8 +9,6 @@ from service.evaluators import get_evaluator
 from service.settings import get_settings
 
 pytestmark = [pytest.mark.integration, pytest.mark.mpi, pytest.mark.slow]
-
-CI_TINY = Path(__file__).resolve().parents[2] / "les_solver" / "examples" / "ci_tiny.yaml"
 
 
 def test_default_template_runs_the_real_les(kit, monkeypatch, tmp_path):
@@ -25,7 +21,7 @@ def test_default_template_runs_the_real_les(kit, monkeypatch, tmp_path):
     try:
         assert get_settings().les_command.startswith("mpirun -n {ranks} {python} -m les_solver")
         data = kit.tiny_spec().model_dump()
-        data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": str(CI_TINY)}
+        data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "ci_tiny"}
         data["optimizer"]["max_evaluations"] = {"gauss": 8, "les": 5}
         spec = type(kit.tiny_spec()).model_validate(data)
         yawed, straight = get_evaluator("les").evaluate(

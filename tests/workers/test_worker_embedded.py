@@ -16,6 +16,7 @@ from sqlalchemy import select
 from service import scheduler
 from service.dispatch import send_evaluations
 from service.models import Evaluation, EvaluationStatus, StudyStatus
+from service.settings import get_settings
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.mpi]
 
@@ -26,7 +27,7 @@ def les_spec(kit):
     data["fidelities"][1] = {
         "name": "les",
         "evaluator": "les",
-        "case": str(Path(kit.stand_in_dir) / "stand_in_case.yaml"),
+        "case": "stand_in_case",  # of the stand-in registry (MFBO_LES_CASE_DIR)
         "initial_points": 3,
         "cost": 10.0,
         "options": {"ranks": 1},
@@ -42,7 +43,19 @@ def _rows(sessions, study_id):
         ).all()
 
 
-def test_two_studies_lost_messages_and_les_launcher(kit, tmp_path, start_worker, local_run):
+@pytest.fixture
+def stand_in_registry(kit, monkeypatch):
+    """The stand-in's case files as the LES case registry of this process, as the workers
+    have it (``start_worker``), for the test's own spec validation."""
+    monkeypatch.setenv("MFBO_LES_CASE_DIR", str(kit.stand_in_dir))
+    get_settings.cache_clear()
+    yield
+    get_settings.cache_clear()  # before monkeypatch restores the environment
+
+
+def test_two_studies_lost_messages_and_les_launcher(
+    kit, tmp_path, start_worker, local_run, stand_in_registry
+):
     database = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
     broker = f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}"
     sessions = kit.migrated(database)

@@ -38,7 +38,9 @@ def advance(study_id: int) -> list[int]:
                 step = scheduler.plan_step(session, study_id)
             if step.empty:
                 return []
-            with session_scope() as session:
+            # On PostgreSQL the write is one statement (service.scheduler.persistence):
+            # autocommit spares its BEGIN and COMMIT round trips. On SQLite it changes nothing.
+            with session_scope(autocommit=True) as session:
                 ids = scheduler.apply_step(session, step)
             break
         except scheduler.StudyNotFound:
