@@ -74,24 +74,48 @@ def _wait(condition, timeout: float, what: str, processes) -> None:
         time.sleep(0.2)
 
 
-def test_scheduler_and_floris_workers_killed_mid_study(
-    request, kit, pg_schema_url, redis_url, local_run, tmp_path
-):
-    prefix = f"fault-{uuid.uuid4().hex[:8]}:"
+class Stack:
+    """A study's deployment: its environment, its worker processes, their logs."""
 
-    def forget_queues() -> None:
-        client = redis.Redis.from_url(redis_url)
-        for key in client.scan_iter(f"{prefix}*"):
-            client.delete(key)
-        client.close()
+    def __init__(self, request, kit, database_url: str, broker_url: str, tmp_path: Path):
+        self.prefix = f"fault-{uuid.uuid4().hex[:8]}:"
+        self.cwd = tmp_path / "elsewhere"  # no var/ here: beat must make its own folder
+        self.cwd.mkdir()
+        self.logs = tmp_path / "logs"
+        self.logs.mkdir()
+        self.env = environment(database_url, broker_url, self.prefix)
+        self.started: list[Process] = []
+        self.sessions = kit.migrated(database_url)
+        self.broker_url = broker_url
+        request.addfinalizer(self.close)
 
-    request.addfinalizer(forget_queues)
-    cwd = tmp_path / "elsewhere"  # no var/ here: beat must make its own folder
-    cwd.mkdir()
+    def start(self, queue: str, beat: bool = False) -> Process:
+        log = self.logs / f"{queue}-{len(self.started)}.log"
+        process = Process(queue, self.env, self.cwd, log, beat)
+        self.started.append(process)
+        return process
+
+    def succeeded(self, study_id: int) -> int:
+        return _succeeded(self.sessions, study_id)
+
+    def close(self) -> None:
+        for process in self.started:
+            if process.process.poll() is None:
+                process.kill()
+        try:
+            client = redis.Redis.from_url(self.broker_url, socket_timeout=2)
+            for key in client.scan_iter(f"{self.prefix}*"):
+                client.delete(key)
+            client.close()
+        except redis.exceptions.ConnectionError:
+            pass  # a broker of the test's own, gone with it
+
+
+def environment(database_url: str, broker_url: str, prefix: str) -> dict[str, str]:
     env = {
         **os.environ,
-        "MFBO_DATABASE_URL": pg_schema_url,
-        "MFBO_BROKER_URL": redis_url,
+        "MFBO_DATABASE_URL": database_url,
+        "MFBO_BROKER_URL": broker_url,
         "MFBO_BROKER_KEY_PREFIX": prefix,
         "MFBO_LEASE_S": "4",
         "MFBO_HEARTBEAT_S": "1",
@@ -102,40 +126,28 @@ def test_scheduler_and_floris_workers_killed_mid_study(
     }
     for name in ("DATABASE_URL", "BROKER_URL", "MFBO_BEAT_SCHEDULE_PATH"):
         env.pop(name, None)
-    sessions = kit.migrated(pg_schema_url)
-    logs = tmp_path / "logs"
-    logs.mkdir()
-    started: list[Process] = []
+    return env
 
-    def start(queue: str, beat: bool = False) -> Process:
-        process = Process(queue, env, cwd, logs / f"{queue}-{len(started)}.log", beat)
-        started.append(process)
-        return process
 
-    request.addfinalizer(lambda: [p.kill() for p in started if p.process.poll() is None])
-    sched, floris = start("scheduler", beat=True), start("floris")
-    with sessions.begin() as session:
+def start_study(stack: Stack, kit, local_run) -> tuple[int, int]:
+    """A study of ``kit.tiny_spec()`` started and sent; its id and its design's size."""
+    with stack.sessions.begin() as session:
         study = scheduler.create_study(session, kit.tiny_spec())
         ids = scheduler.start_study(session, study)
         study_id = study.id
-    send_evaluations(ids, url=pg_schema_url, app=kit.app(redis_url, prefix))
+    send_evaluations(
+        ids, url=stack.env["MFBO_DATABASE_URL"], app=kit.app(stack.broker_url, stack.prefix)
+    )
     total = sum(local_run["evaluations"].values())
     assert total >= len(ids) + 3, "the study is too short to fault in its middle"
+    return study_id, len(ids)
 
-    # After the first BO step, kill the scheduler worker; its replacement takes over.
-    _wait(lambda: _succeeded(sessions, study_id) >= len(ids) + 1, 240, "a BO step", started)
-    sched.kill()
-    assert (cwd / "var").is_dir()  # beat made the folder of its state file
-    start("scheduler", beat=True)
-    # A step later, kill the FLORIS worker (maybe holding a claim: its lease expires).
-    _wait(lambda: _succeeded(sessions, study_id) >= len(ids) + 2, 120, "another step", started)
-    floris.kill()
-    assert _succeeded(sessions, study_id) < total, "the study ended before the faults"
-    start("floris")
 
-    (study,) = kit.wait(sessions, [study_id], started[2:], timeout=300).values()
-    assert study.status == StudyStatus.COMPLETED, (study.error, started[2].tail())
-    with sessions() as session:
+def finishes_as_run_local(stack: Stack, kit, local_run, study_id: int, workers) -> None:
+    """The study completes with exactly run-local's evaluations and best yaw."""
+    (study,) = kit.wait(stack.sessions, [study_id], workers, timeout=300).values()
+    assert study.status == StudyStatus.COMPLETED, (study.error, workers[0].tail())
+    with stack.sessions() as session:
         rows = session.scalars(
             select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
         ).all()
@@ -144,3 +156,59 @@ def test_scheduler_and_floris_workers_killed_mid_study(
         assert session.get(Study, study_id).best_yaw == pytest.approx(
             local_run["best_yaw_deg"], abs=1e-3
         )
+
+
+def test_scheduler_and_floris_workers_killed_mid_study(
+    request, kit, pg_schema_url, redis_url, local_run, tmp_path
+):
+    stack = Stack(request, kit, pg_schema_url, redis_url, tmp_path)
+    sessions, cwd, start, started = stack.sessions, stack.cwd, stack.start, stack.started
+    sched, floris = start("scheduler", beat=True), start("floris")
+    study_id, design = start_study(stack, kit, local_run)
+    total = sum(local_run["evaluations"].values())
+
+    # After the first BO step, kill the scheduler worker; its replacement takes over.
+    _wait(lambda: _succeeded(sessions, study_id) >= design + 1, 240, "a BO step", started)
+    sched.kill()
+    assert (cwd / "var").is_dir()  # beat made the folder of its state file
+    start("scheduler", beat=True)
+    # A step later, kill the FLORIS worker (maybe holding a claim: its lease expires).
+    _wait(lambda: _succeeded(sessions, study_id) >= design + 2, 120, "another step", started)
+    floris.kill()
+    assert _succeeded(sessions, study_id) < total, "the study ended before the faults"
+    start("floris")
+
+    finishes_as_run_local(stack, kit, local_run, study_id, started[2:])
+
+
+def test_redis_restarted_mid_study_loses_its_messages_not_the_study(
+    request, kit, pg_schema_url, local_run, tmp_path
+):
+    """A broker of the test's own is killed after a BO step and restarted empty (no
+    persistence: every message in it is lost); the workers reconnect and reconcile re-sends."""
+    from service.supervisor import free_port
+
+    port = free_port("127.0.0.1")
+    argv = ["redis-server", "--bind", "127.0.0.1", "--port", str(port), "--save", ""]
+    argv += ["--appendonly", "no"]
+    brokers = [subprocess.Popen(argv, stdout=subprocess.DEVNULL)]
+    request.addfinalizer(lambda: [b.kill() for b in brokers])
+    url = f"redis://127.0.0.1:{port}/0"
+    _wait(lambda: _pings(url), 30, "redis up", [])
+    stack = Stack(request, kit, pg_schema_url, url, tmp_path)
+    workers = [stack.start("scheduler", beat=True), stack.start("floris")]
+    study_id, design = start_study(stack, kit, local_run)
+    _wait(lambda: stack.succeeded(study_id) >= design + 1, 240, "a BO step", workers)
+    brokers[0].kill()
+    brokers[0].wait()
+    time.sleep(2)
+    brokers.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL))
+    finishes_as_run_local(stack, kit, local_run, study_id, workers)
+
+
+def _pings(url: str) -> bool:
+    try:
+        client = redis.Redis.from_url(url, socket_timeout=1)
+        return bool(client.ping())
+    except redis.exceptions.ConnectionError:
+        return False
