@@ -94,7 +94,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not args.no_migrate:
         cmd_migrate(args)
     _ensure_local_key()
-    uvicorn.run(create_app(), host=args.host, port=args.port, log_level=args.log_level)
+    if args.workers > 1:  # several processes: uvicorn imports the app factory in each
+        uvicorn.run(
+            "service.app:create_app",
+            factory=True,
+            workers=args.workers,
+            host=args.host,
+            port=args.port,
+            log_level=args.log_level,
+        )
+    else:
+        uvicorn.run(create_app(), host=args.host, port=args.port, log_level=args.log_level)
     return 0
 
 
@@ -404,6 +414,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to listen on")
     p.add_argument("--port", type=int, default=8000, help="TCP port to listen on")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="API processes on this port (uvicorn workers); every one is safe beside the others",
+    )
     p.add_argument(
         "--no-migrate",
         action="store_true",

@@ -1,0 +1,138 @@
+"""Two API processes under concurrent results: each stored once, one proposal per event.
+
+``mfbo serve --workers 2`` on PostgreSQL + Redis; 20 results of an external fidelity are
+posted at once from 20 threads (one of them twice), which sends 20 ``study.advance``
+messages. Only then is a scheduler worker started: the 20 steps it takes, all planned on
+the same finished design, make exactly one proposal (a sequential study).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import redis
+from sqlalchemy import create_engine, text
+
+from service.supervisor import Cluster, free_port
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+API = "/api/v1"
+DESIGN = 19  # plus the zero-yaw baseline: 20 evaluations
+
+
+def _powers(yaw: list[float]) -> list[float]:
+    return [5.0e6 * math.cos(math.radians(yaw[0])) ** 1.88, 2.0e6 + 1.0e4 * abs(yaw[0])]
+
+
+@pytest.fixture
+def two_api_processes(tmp_path, postgres_url, redis_url, new_key):
+    schema = f"c_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
+    database_url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    env = {
+        "MFBO_DATABASE_URL": database_url,
+        "MFBO_BROKER_URL": redis_url,
+        "MFBO_BROKER_KEY_PREFIX": f"{schema}:",
+        "MFBO_LOCAL_KEY_PATH": str(tmp_path / "api-key"),
+    }
+    cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=tmp_path, queues=())
+    cluster.commands[0] += ["--workers", "2"]
+    try:
+        with cluster:
+            yield {
+                "url": cluster.url + API,
+                "env": {**os.environ, **env},
+                "user": new_key(database_url, "user", "alice"),
+                "worker": new_key(database_url, "worker", "alice"),
+                "database_url": database_url,
+            }
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+        admin.dispose()
+        broker = redis.Redis.from_url(redis_url)
+        for key in broker.scan_iter(match=f"{schema}:*"):
+            broker.delete(key)
+        broker.close()
+
+
+def test_concurrent_results_through_two_api_processes(two_api_processes, tmp_path) -> None:
+    api = two_api_processes
+    user = {"Authorization": f"Bearer {api['user']}"}
+    worker = {"Authorization": f"Bearer {api['worker']}"}
+    spec: dict[str, Any] = {
+        "name": "concurrent",
+        "farm": {"layout_x": [0.0, 882.0], "layout_y": [0.0, 0.0]},
+        "controls": {"turbines": [0]},
+        "fidelities": [{"name": "ext", "evaluator": "external", "initial_points": DESIGN}],
+        "optimizer": {"max_evaluations": {"ext": 40}},
+    }
+    study = httpx.post(api["url"] + "/studies", json=spec, headers=user, timeout=60).json()
+    sid = study["id"]
+    claims = []
+    for i in range(DESIGN + 1):
+        body = {"fidelity": "ext", "worker": f"node-{i}", "lease_s": 300}
+        claims.append(
+            httpx.post(f"{api['url']}/studies/{sid}/claims", json=body, headers=worker, timeout=60)
+        )
+    assert [c.status_code for c in claims] == [201] * (DESIGN + 1)
+    nothing = httpx.post(
+        f"{api['url']}/studies/{sid}/claims", json={"fidelity": "ext", "worker": "x"},
+        headers=worker, timeout=60,
+    )  # fmt: skip
+    assert nothing.status_code == 204
+    evaluations = [c.json() for c in claims]
+    posts = [(e, i) for i, e in enumerate(evaluations)] + [(evaluations[0], 0)]  # one twice
+
+    def post(item: tuple[dict[str, Any], int]) -> int:
+        evaluation, i = item
+        body = {"worker": f"node-{i}", "turbine_powers": _powers(evaluation["yaw_deg"])}
+        path = f"{api['url']}/evaluations/{evaluation['id']}/result"
+        return httpx.post(path, json=body, headers=worker, timeout=60).status_code
+
+    with ThreadPoolExecutor(max_workers=len(posts)) as pool:
+        codes = sorted(pool.map(post, posts))
+    assert codes == [200] * (DESIGN + 1) + [409]  # the second post of one result is refused
+
+    # Now the scheduler worker takes the 20 queued study.advance messages.
+    log = (tmp_path / "scheduler.log").open("w")
+    scheduler = subprocess.Popen(
+        [sys.executable, "-m", "workers", "--queue", "scheduler"],
+        cwd=tmp_path, env=api["env"], stdout=log, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        queue = f"{api['env']['MFBO_BROKER_KEY_PREFIX']}scheduler"
+        broker = redis.Redis.from_url(api["env"]["MFBO_BROKER_URL"])
+        while True:  # until the worker has taken every message and finished its step
+            rows = httpx.get(f"{api['url']}/studies/{sid}/evaluations", headers=user).json()
+            if len(rows) > DESIGN + 1 and broker.llen(queue) == 0:
+                time.sleep(3)  # a step still running would write now
+                break
+            assert time.monotonic() < deadline, (tmp_path / "scheduler.log").read_text()[-3000:]
+            time.sleep(0.5)
+        broker.close()
+        rows = httpx.get(f"{api['url']}/studies/{sid}/evaluations", headers=user).json()
+    finally:
+        scheduler.kill()
+        scheduler.wait()
+        log.close()
+    stored = [r for r in rows if r["status"] == "succeeded"]
+    assert len(stored) == DESIGN + 1 and all(r["attempts"] == 1 for r in stored)
+    proposed = [r for r in rows if r["source"] == "acquisition"]
+    assert len(proposed) == 1, proposed  # 20 events on one state: one proposal
+    assert proposed[0]["status"] == "queued"
