@@ -92,6 +92,8 @@ class MfboClient:
         transport: optional httpx transport (e.g. for talking to an in-process ASGI app).
         api_key: the key sent with every request (``Authorization: Bearer``); default
             :func:`default_api_key`.
+        retries: how often a request is tried again while the server answers 503 (its
+            database unreachable) or cannot be connected to.
     """
 
     def __init__(
@@ -100,8 +102,10 @@ class MfboClient:
         timeout: float = 30.0,
         transport: httpx.BaseTransport | None = None,
         api_key: str | None = None,
+        retries: int = 4,
     ) -> None:
         self.url = (url or default_url()).rstrip("/")
+        self.retries = retries
         key = api_key or default_api_key()
         headers = {"Authorization": f"Bearer {key}"} if key else {}
         self._http = httpx.Client(
@@ -120,13 +124,29 @@ class MfboClient:
 
     # -- plumbing -------------------------------------------------------------------------------
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        try:
-            response = self._http.request(method, path, **kwargs)
-        except httpx.TransportError as exc:
-            raise MfboError(
-                f"cannot reach the MFBO server at {self.url} ({exc.__class__.__name__}: {exc}); "
-                "start it with `mfbo up` or `mfbo serve`, or pass --url / set MFBO_URL"
-            ) from exc
+        """One request, retried while the server says it is unavailable (503: nothing was
+        changed) or cannot be connected to (nothing was sent), with a growing wait."""
+        for attempt in range(self.retries + 1):
+            wait = min(0.5 * 2**attempt, 8.0)
+            try:
+                response = self._http.request(method, path, **kwargs)
+            except httpx.ConnectError as exc:
+                if attempt < self.retries:
+                    time.sleep(wait)
+                    continue
+                raise MfboError(
+                    f"cannot reach the MFBO server at {self.url} ({exc.__class__.__name__}: "
+                    f"{exc}); start it with `mfbo up` or `mfbo serve`, or pass --url / set "
+                    "MFBO_URL"
+                ) from exc
+            except httpx.TransportError as exc:
+                raise MfboError(
+                    f"lost the connection to the MFBO server at {self.url} "
+                    f"({exc.__class__.__name__}: {exc})"
+                ) from exc
+            if response.status_code != 503 or attempt == self.retries:
+                break
+            time.sleep(float(response.headers.get("retry-after", wait)))
         if response.status_code >= 400:
             try:
                 body = response.json()

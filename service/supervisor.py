@@ -36,7 +36,7 @@ def free_port(host: str) -> int:
 def _wait_for_server(url: str, processes: Sequence[subprocess.Popen], timeout_s: float) -> None:
     """Poll ``/healthz`` until the server answers; fail early if a child process died."""
     deadline = time.monotonic() + timeout_s
-    with MfboClient(url, timeout=2.0) as client:
+    with MfboClient(url, timeout=2.0, retries=0) as client:
         while True:
             for proc in processes:
                 if proc.poll() is not None:

@@ -7,6 +7,7 @@ what was wrong and where.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from typing import Any
 
@@ -14,7 +15,13 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm.exc import StaleDataError
+
+logger = logging.getLogger(__name__)
+
+#: seconds a client is told to wait before retrying while the database is unreachable
+RETRY_AFTER_S = 2
 
 
 class ApiError(Exception):
@@ -179,6 +186,37 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse(
             error_body("invalid_request", _summary("invalid request", problems), problems),
             status_code=422,
+        )
+
+    async def _unavailable(_: Request, exc: Exception) -> JSONResponse:
+        return JSONResponse(
+            error_body(
+                "unavailable",
+                "the database is unreachable right now; nothing was changed: retry in "
+                f"{RETRY_AFTER_S} s",
+            ),
+            status_code=503,
+            headers={"Retry-After": str(RETRY_AFTER_S)},
+        )
+
+    # A lost or refused connection (a database restarting, a network cut): the request's
+    # transaction was rolled back, so the client may simply retry.
+    app.add_exception_handler(OperationalError, _unavailable)
+    app.add_exception_handler(InterfaceError, _unavailable)
+
+    @app.exception_handler(DBAPIError)
+    async def _dbapi(request: Request, exc: DBAPIError) -> JSONResponse:
+        if exc.connection_invalidated:
+            return await _unavailable(request, exc)
+        return await _internal(request, exc)
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        # A bug: logged with its traceback; the client gets the error body it always gets.
+        logger.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        return JSONResponse(
+            error_body("internal", "internal error: the server logged it; nothing was changed"),
+            status_code=500,
         )
 
     @app.exception_handler(StaleDataError)

@@ -94,6 +94,8 @@ ErrorKind = Literal[
     "forbidden",
     "too_large",
     "unsupported_media_type",
+    "unavailable",
+    "internal",
 ]
 
 

@@ -55,7 +55,7 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
         text=True,
     )
     try:
-        with MfboClient(f"http://127.0.0.1:{port}", timeout=5) as client:
+        with MfboClient(f"http://127.0.0.1:{port}", timeout=5, retries=0) as client:
             deadline = time.monotonic() + 120
             while True:
                 try:
