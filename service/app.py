@@ -10,7 +10,8 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from service.api import API_PREFIX, api_router
+from service.api import api_router
+from service.api.dashboard import router as dashboard_router
 from service.api.errors import install_error_handlers
 from service.api.limits import RequestLimits
 from service.db import get_sessionmaker
@@ -35,20 +36,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Multi-fidelity Bayesian optimisation of wind-farm yaw angles",
         version="0.1.0",
         openapi_url="/openapi.json",
+        docs_url=None,  # /docs and /redoc come from local files: service.api.dashboard
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
     app.state.read_sessionmaker = get_sessionmaker(settings.database_url, read_only=True)
     app.state.autocommit_sessionmaker = get_sessionmaker(settings.database_url, autocommit=True)
     app.include_router(api_router)
+    app.include_router(dashboard_router)  # the dashboard at /, offline /docs and /redoc
     install_error_handlers(app)
     app.add_middleware(RequestLimits, max_body_bytes=settings.max_body_bytes)
 
     _document_study_spec(app)
-
-    @app.get("/", include_in_schema=False)
-    def root() -> dict[str, str]:
-        return {"api": API_PREFIX, "openapi": "/openapi.json", "docs": "/docs"}
 
     return app
 
