@@ -10,6 +10,7 @@ per study state (``service.api.dashboard_data``).
 from __future__ import annotations
 
 import threading
+import time
 from functools import cache
 from importlib.util import find_spec
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Annotated, Any
 import yaml
 from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from sqlalchemy import select
 
 from service.api import API_PREFIX
@@ -90,8 +91,24 @@ def vendor_file(name: str) -> FileResponse:
     return _asset(f"/dashboard/vendor/{name}")
 
 
+#: The one internet address in the ReDoc bundle: the image of its "API docs by Redocly"
+#: link (it hides itself when the image fails; offline it would still be requested).
+_REDOC_LOGO = b"https://cdn.redoc.ly/redoc/logo-mini.svg"
+
+
+@cache
+def _redoc_bundle() -> bytes:
+    return (
+        _assets()["/docs/static/redoc.standalone.js"]
+        .read_bytes()
+        .replace(_REDOC_LOGO, b"/docs/static/favicon.png")
+    )
+
+
 @router.get("/docs/static/{name}", include_in_schema=False)
-def docs_file(name: str) -> FileResponse:
+def docs_file(name: str) -> Response:
+    if name == "redoc.standalone.js":
+        return Response(_redoc_bundle(), media_type="text/javascript")
     return _asset(f"/docs/static/{name}")
 
 
@@ -166,13 +183,14 @@ def poll(
     session: ReadSessionDep,
     after: Annotated[int, Query(ge=0, description="the cursor of the previous poll")] = 0,
     state: Annotated[str | None, Query(max_length=4000)] = None,
-) -> dict[str, Any]:
+) -> JSONResponse:
     """What changed since the last poll.
 
     Returns ``{"state", "summary" (None when ``state`` is still current), "evaluations" (id >
     after, in id order), "convergence" (points of those), "cursor" (the next ``after``: below
     every evaluation that may still change), "more" (a full page: poll again now)}``.
     """
+    started = time.perf_counter()
     summaries, _ = caches(request.app)
     current = study_states(session, [study])[study.id]
     cached = summaries.get(session, study, current)
@@ -189,7 +207,7 @@ def poll(
         if row.status not in _FINAL:
             break
         cursor = row.id
-    return {
+    body = {
         "state": current,
         "summary": None if state == current else cached["summary"],
         "evaluations": [evaluation_out(e, study).model_dump(mode="json") for e in rows],
@@ -197,6 +215,11 @@ def poll(
         "cursor": cursor,
         "more": len(rows) == POLL_LIMIT,
     }
+    # Already plain JSON types: a JSONResponse skips FastAPI's re-encoding of every value.
+    # Server-Timing: the handler's time (queries, summary, encoding), for bench/dashboard_poll.py
+    content = JSONResponse(body)
+    content.headers["Server-Timing"] = f"poll;dur={1000 * (time.perf_counter() - started):.2f}"
+    return content
 
 
 def _plot_answer(data: dict[str, Any] | None, ready: bool, state: Any) -> dict[str, Any]:

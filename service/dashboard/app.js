@@ -27,8 +27,12 @@ async function api(path, options = {}) {
   const body = text ? JSON.parse(text) : null;
   if (!response.ok) {
     const problems = (body && body.problems) || [];
-    const detail = problems.map((p) => `  ${p.path}: ${p.message}`).join("\n");
-    throw new Error(`${(body && body.message) || response.statusText}${detail ? "\n" + detail : ""}`);
+    const message = (body && body.message) || response.statusText;
+    const detail = problems
+      .map((p) => `  ${p.path}: ${p.message}`)
+      .filter((line) => !message.includes(line.trim().split(": ").slice(1).join(": ")))
+      .join("\n");
+    throw new Error(`${message}${detail ? "\n" + detail : ""}`);
   }
   return body;
 }
@@ -164,8 +168,9 @@ class ListPage {
 
   updateRow(row, s) {
     const { cells } = row;
-    setText(cells.status, s.status);
-    cells.status.className = `c-status status ${s.status}`;
+    if (!cells.status.firstChild) cells.status.append(el("span"));
+    setText(cells.status.firstChild, s.status);
+    cells.status.firstChild.className = `status ${s.status}`;
     const { succeeded, budget } = s.progress;
     row.bar.style.width = budget ? `${Math.min(100, (100 * succeeded) / budget)}%` : "0";
     setText(cells.progress.lastChild, budget ? ` ${succeeded} / ${budget}` : ` ${succeeded}`);
@@ -323,6 +328,7 @@ class StudyPage {
     this.setButtons(s.status);
     this.renderQueue(s);
     this.renderCostEstimate(s);
+    if (s.baseline_power) this.replotDeferred();
     const bestId = s.best ? s.best.evaluation_id : null;
     if (bestId !== this.bestShown) this.bestShown = null; // redraw the best-yaw plots
   }
@@ -390,7 +396,7 @@ class StudyPage {
 
   replotDeferred() {
     const pending = [...this.evaluations.values()].filter((e) => e.status === "succeeded" && !this.plotted.has(e.id));
-    this.applyEvaluations(pending, []);
+    if (pending.length) this.applyEvaluations(pending, []);
   }
 
   upsertRow(e) {
@@ -523,9 +529,16 @@ class StudyPage {
     this.drawFlow(answer.data);
   }
 
-  rotors(yaw, diameter) {
+  // Rotors are drawn `rotorScale` times their diameter where the farm is many rotors across.
+  get rotorScale() {
     const { layout_x: xs, layout_y: ys } = this.spec.farm;
-    const r = diameter / 2;
+    const extent = Math.max(Math.max(...xs) - Math.min(...xs), Math.max(...ys) - Math.min(...ys));
+    return Math.max(1, Math.round(extent / (30 * 126)));
+  }
+
+  rotors(yaw, diameter, scale = 1) {
+    const { layout_x: xs, layout_y: ys } = this.spec.farm;
+    const r = (scale * diameter) / 2;
     return xs.map((x, i) => {
       const g = (yaw[i] * Math.PI) / 180; // rotor normal at angle g from the wind (+x)
       return { x: [x + r * Math.sin(g), x - r * Math.sin(g)], y: [ys[i] - r * Math.cos(g), ys[i] + r * Math.cos(g)] };
@@ -541,8 +554,9 @@ class StudyPage {
     const hi = Math.max(...mw);
     const diameter = (data && data.rotor_diameter) || 126;
     const { layout_x: xs, layout_y: ys } = this.spec.farm;
-    const traces = this.rotors(best.yaw_deg, diameter).map((r, i) => ({
-      ...r, mode: "lines", line: { width: 5, color: viridis(hi > lo ? (mw[i] - lo) / (hi - lo) : 1) }, showlegend: false, hoverinfo: "skip",
+    const scale = this.rotorScale;
+    const traces = this.rotors(best.yaw_deg, diameter, scale).map((r, i) => ({
+      ...r, mode: "lines", line: { width: 6, color: viridis(hi > lo ? (mw[i] - lo) / (hi - lo) : 1) }, showlegend: false, hoverinfo: "skip",
     }));
     traces.push({
       x: xs, y: ys, mode: "markers", showlegend: false,
@@ -551,7 +565,7 @@ class StudyPage {
     });
     Plotly.react("plot-layout", traces, {
       margin: { t: 10, r: 10, b: 40, l: 60 },
-      xaxis: { title: { text: "x [m] (wind from the left)" } },
+      xaxis: { title: { text: `x [m] (wind from the left)${scale > 1 ? `; rotors drawn ${scale}× their size` : ""}` } },
       yaxis: { title: { text: "y [m]" }, scaleanchor: "x" },
     }, PLOT_CONFIG);
     Plotly.react("plot-yaw", [{ x: best.yaw_deg.map((_, i) => `T${i + 1}`), y: best.yaw_deg, type: "bar", marker: { color: COLORS[this.top] } }], {

@@ -1,0 +1,191 @@
+"""The dashboard in headless Chromium while a real study runs through real workers.
+
+The stack is what ``mfbo up`` starts (the server and one worker per queue, on a temporary
+SQLite file and the embedded broker). Every request the pages make to anything but this
+server is refused and counted, so the pages must work offline. Screenshots of each page go
+to the test's output folder.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import Browser, Page, sync_playwright
+
+from service.cli import Cluster, free_port
+from service.client import MfboClient
+from tests.dashboard.conftest import case, chromium_or_skip
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+POLL_MS = 500
+#: Ten turbines, sequential: each BO step is a 10-d GP fit, so the study runs for a while.
+LIVE_SPEC = {
+    **case(
+        "horns_rev_row.yaml",
+        max_evaluations={"gch": 400},
+        tolerance_deg=0.001,  # no convergence within the test: it is paused and cancelled
+        finish={"evaluations": 0},
+    ),
+    "name": "row-live",
+}
+LIVE_SPEC["fidelities"] = [{**LIVE_SPEC["fidelities"][0], "initial_points": 20}]
+
+CONVERGENCE_POINTS = """() => {
+  const div = document.getElementById('plot-convergence');
+  return div && div.data ? div.data.filter(t => t.mode === 'markers')
+    .reduce((n, t) => n + t.x.length, 0) : 0;
+}"""
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    state = tmp_path_factory.mktemp("dashboard-stack")
+    env = {
+        "MFBO_DATABASE_URL": f"sqlite:///{state / 'mfbo.sqlite3'}",
+        "MFBO_BROKER_URL": f"sqla+sqlite:///{state / 'broker.sqlite3'}",
+        "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
+    }
+    with Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state / "logs") as c:
+        yield c.url
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    path = chromium_or_skip()
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=path, args=["--no-sandbox"])
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser: Browser, stack: str) -> Iterator[tuple[Page, list[str], list[str]]]:
+    """A page that may only talk to the stack: ``(page, refused_urls, console_errors)``."""
+    context = browser.new_context(viewport={"width": 1400, "height": 1000})
+    page = context.new_page()
+    refused: list[str] = []
+    errors: list[str] = []
+
+    def only_local(route: Any) -> None:
+        if route.request.url.startswith(stack):
+            route.continue_()
+        else:
+            refused.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_local)
+
+    def console(message: Any) -> None:
+        # a 4xx answer the page shows to the user (a refused spec) is not a page error
+        if message.type == "error" and "responded with a status of 4" not in message.text:
+            errors.append(message.text)
+
+    page.on("console", console)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    yield page, refused, errors
+    context.close()
+
+
+def shot(page: Page, tmp_path: Path, name: str, full_page: bool = True) -> None:
+    page.screenshot(path=str(tmp_path / f"{name}.png"), full_page=full_page)
+
+
+def test_study_list_creates_a_study_and_shows_it(
+    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+) -> None:
+    page, refused, errors = page
+    page.goto(f"{stack}/?poll_ms={POLL_MS}#/")
+    page.wait_for_selector("#case-select option[value='two_turbines_mf.yaml']", state="attached")
+    page.select_option("#case-select", "two_turbines_mf.yaml")
+    page.fill("#f-name", "from-the-form")
+    page.click("#create-button")
+    page.wait_for_selector("#create-result a")
+    row = page.locator("tr.study-row", has_text="from-the-form")
+    row.wait_for()
+    # it runs through the workers to the end; the list follows it without a reload
+    row.locator(".c-status", has_text="completed").wait_for(timeout=90_000)
+    gain = float(row.locator(".c-gain").inner_text().split()[0])
+    assert 0.3 < gain < 3.0  # two turbines 7D apart: the gain of steering the first one
+    assert "gauss:" in row.locator(".c-fidelities").inner_text()
+    assert row.locator("button.action-pause").is_disabled()
+    # a bad spec is refused with the server's message where it was typed
+    page.click("#create-form summary")
+    spec = page.input_value("#f-spec").replace('"wake_model": "gauss"', '"wake_model": "gausss"')
+    page.fill("#f-spec", spec)
+    page.click("#create-button")
+    page.wait_for_selector("#create-result.err")
+    assert "unknown" in page.inner_text("#create-result")
+    assert "fidelities[0].wake_model" in page.inner_text("#create-result")
+    shot(page, tmp_path, "study-list")
+    assert not refused and not errors, (refused, errors)
+
+
+def test_study_page_grows_while_running_and_pauses_and_resumes(
+    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+) -> None:
+    page, refused, errors = page
+    with MfboClient(stack) as client:
+        study = client.submit(LIVE_SPEC)
+        page.goto(f"{stack}/?poll_ms={POLL_MS}#/study/{study['id']}")
+        # the initial design (20 + baseline) is plotted, then the BO steps add points
+        page.wait_for_function(f"({CONVERGENCE_POINTS})() >= 21", timeout=60_000)
+        first = page.evaluate(CONVERGENCE_POINTS)
+        # the initial design is plotted from the first evaluation on (once the baseline is in)
+        assert (
+            page.evaluate("Math.min(...document.getElementById('plot-convergence').data[0].x)") == 1
+        )
+        page.wait_for_function(f"({CONVERGENCE_POINTS})() > {first}", timeout=60_000)
+        rows = page.locator("#evaluations tbody tr").count()
+        assert rows >= first + 1
+        # the surrogate slice and the flow field appear (computed once per state)
+        page.wait_for_function(
+            "() => document.getElementById('plot-surrogate').data?.length > 3", timeout=60_000
+        )
+        page.wait_for_function(
+            "() => document.getElementById('plot-flow').data?.[0]?.type === 'heatmap'",
+            timeout=60_000,
+        )
+        page.wait_for_function(
+            "() => document.getElementById('plot-layout').data?.length === 11", timeout=30_000
+        )
+        # pause: the page says so, and once in-flight work is in, nothing more is added
+        page.click("#s-actions button.action-pause")
+        page.wait_for_selector("#s-status.paused")
+        assert client.get(study["id"])["status"] == "paused"
+        page.wait_for_function(
+            "() => !document.querySelector('#evaluations tbody tr.ev-running, "
+            "#evaluations tbody tr.ev-queued')",
+            timeout=30_000,
+        )
+        polls = int(page.evaluate("document.body.dataset.polls"))
+        paused_at = page.evaluate(CONVERGENCE_POINTS)
+        page.wait_for_function(f"Number(document.body.dataset.polls) >= {polls + 3}")
+        assert page.evaluate(CONVERGENCE_POINTS) == paused_at
+        shot(page, tmp_path, "study-page")
+        # resume: it grows again
+        page.click("#s-actions button.action-resume")
+        page.wait_for_selector("#s-status.running")
+        page.wait_for_function(f"({CONVERGENCE_POINTS})() > {paused_at}", timeout=60_000)
+        client.cancel(study["id"])
+        page.wait_for_selector("#s-status.cancelled")
+    assert not refused and not errors, (refused, errors)
+
+
+def test_docs_and_redoc_render_offline(
+    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+) -> None:
+    page, refused, errors = page
+    page.goto(f"{stack}/docs")
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+    assert "windfarm-mfbo" in page.inner_text(".swagger-ui .info .title")
+    page.get_by_text("/api/v1/studies/{study_id}/pause").first.wait_for()
+    shot(page, tmp_path, "docs", full_page=False)
+    page.goto(f"{stack}/redoc")
+    page.wait_for_selector("h1:has-text('windfarm-mfbo')", timeout=30_000)
+    shot(page, tmp_path, "redoc", full_page=False)
+    assert not refused, refused
+    assert not errors, errors
