@@ -252,19 +252,21 @@ def surrogate(
 
 @api.get("/studies/{study_id}/best")
 def best(request: Request, study: ReadStudyDep, session: ReadSessionDep) -> dict[str, Any]:
-    """The FLORIS hub-height flow field at the best yaw and every fidelity's per-turbine
-    efficiency there (computed in the background once per best evaluation)."""
+    """The hub-height flow field at the best yaw (FLORIS; the LES run's mean slice where one
+    exists) and every fidelity's per-turbine efficiency there (computed in the background
+    once per best evaluation)."""
     summaries, plots = caches(request.app)
     summary = summaries.get(session, study, study_states(session, [study])[study.id])["summary"]
     if summary["best"] is None:
         return _plot_answer(None, True, None)
     evaluation_id = summary["best"]["evaluation_id"]
     read_sessions = request.app.state.read_sessionmaker
+    les_run_dir = request.app.state.settings.les_run_dir
     study_id = study.id
     data, ready = plots.get(
         ("best", study_id),
         evaluation_id,
-        lambda: best_configuration(read_sessions, study_id, evaluation_id),
+        lambda: best_configuration(read_sessions, study_id, evaluation_id, les_run_dir),
     )
     return _plot_answer(data, ready, evaluation_id)
 

@@ -23,6 +23,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -310,18 +311,20 @@ def surrogate_slice(
 
 
 def best_configuration(
-    read_sessions: sessionmaker, study_id: int, evaluation_id: int
+    read_sessions: sessionmaker, study_id: int, evaluation_id: int, les_run_dir: Path
 ) -> dict[str, Any]:
-    """The FLORIS hub-height plane at the best yaw and every fidelity's per-turbine efficiency.
+    """The hub-height flow at the best yaw (FLORIS, and LES where a run exists) and every
+    fidelity's per-turbine efficiency there.
 
     Per-turbine efficiency is ``P_i(theta*) / P_i(0)`` within one fidelity (paper figures
     10tlf_powers, 10tmf_powers): FLORIS fidelities are run at both yaw sets here; any other
-    fidelity shows it only where stored evaluations at exactly those two yaw sets exist.
+    fidelity shows it only where stored evaluations at exactly those two yaw sets exist. An
+    LES run at the best yaw adds its mean hub-height slice.
 
     Returns:
         ``{"evaluation_id", "yaw_deg", "fidelities": [{name, efficiency: [..] | None}],
-        "flow": {fidelity, height, x [m], y [m], u [[m/s]]} | None, "rotor_diameter": [m]
-        (None without a FLORIS fidelity)}``.
+        "flow": {fidelity, height, x [m], y [m], u [[m/s]]} | None (FLORIS), "les_flow": the
+        same from the LES run at the best yaw | None, "rotor_diameter": [m] | None}``.
     """
     from service.evaluators.floris import build_model, turbine_powers
 
@@ -332,7 +335,13 @@ def best_configuration(
             raise LookupError(f"evaluation {evaluation_id} of study {study_id} does not exist")
         spec = study_spec(study)
         stored = session.execute(
-            select(Evaluation.fidelity, Evaluation.yaw, Evaluation.turbine_powers).where(
+            select(
+                Evaluation.fidelity,
+                Evaluation.evaluator,
+                Evaluation.yaw,
+                Evaluation.turbine_powers,
+                Evaluation.handle,
+            ).where(
                 Evaluation.study_id == study_id,
                 Evaluation.status == EvaluationStatus.SUCCEEDED,
             )
@@ -342,6 +351,7 @@ def best_configuration(
     inflow, farm = spec.inflow, spec.farm
     fidelities: list[dict[str, Any]] = []
     flow: dict[str, Any] | None = None
+    les_flow: dict[str, Any] | None = None
     rotor_diameter: float | None = None
     for fidelity in spec.fidelities:
         efficiency = None
@@ -359,22 +369,61 @@ def best_configuration(
             flow = _hub_plane(fm, yaw, spec) | {"fidelity": fidelity.name}  # highest FLORIS wins
         else:
 
-            def at(target: np.ndarray, name: str = fidelity.name) -> np.ndarray | None:
-                for row in stored:
-                    if row.fidelity == name and np.allclose(row.yaw, target, atol=1e-9):
-                        return np.asarray(row.turbine_powers, dtype=float)
-                return None
+            def at(target: np.ndarray, name: str = fidelity.name) -> Any:
+                return next(
+                    (
+                        row
+                        for row in stored
+                        if row.fidelity == name and np.allclose(row.yaw, target, atol=1e-9)
+                    ),
+                    None,
+                )
 
-            p_best, p_zero = at(yaw), at(zero)
-            if p_best is not None and p_zero is not None:
-                efficiency = (p_best / p_zero).round(5).tolist()
+            row_best, row_zero = at(yaw), at(zero)
+            if row_best is not None and row_zero is not None:
+                p_best = np.asarray(row_best.turbine_powers, dtype=float)
+                efficiency = (p_best / np.asarray(row_zero.turbine_powers)).round(5).tolist()
+            if row_best is not None and row_best.evaluator == "les" and les_flow is None:
+                les_flow = _les_hub_slice(row_best.handle, yaw, les_run_dir)
+                if les_flow is not None:
+                    les_flow["fidelity"] = fidelity.name
         fidelities.append({"name": fidelity.name, "efficiency": efficiency})
     return {
         "evaluation_id": evaluation_id,
         "yaw_deg": yaw.tolist(),
         "fidelities": fidelities,
         "flow": flow,
+        "les_flow": les_flow,
         "rotor_diameter": rotor_diameter,
+    }
+
+
+def _les_hub_slice(
+    handle: dict[str, Any] | None, yaw: np.ndarray, les_run_dir: Path
+) -> dict[str, Any] | None:
+    """The mean hub-height slice an LES run wrote (``hub_slice.npz``), for the yaw set of
+    that run equal to ``yaw``; None when there is none to read.
+
+    The run folder comes from the row's ``handle``, which only the LES worker writes (an
+    external evaluator's report cannot set it), and must lie under ``les_run_dir``: no
+    stored value makes the server read a file elsewhere.
+    """
+    if not handle or not isinstance(handle.get("run_dir"), str):
+        return None
+    root = Path(les_run_dir).resolve()
+    path = (Path(handle["run_dir"]).resolve() / "hub_slice.npz").resolve()
+    if not path.is_relative_to(root) or not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        x, y, u = data["x"], data["y"], data["u"]
+        sets = np.atleast_2d(data["yaw_deg"])
+        z = float(data["z"])
+    member = next((b for b, s in enumerate(sets) if np.allclose(s, yaw, atol=1e-6)), 0)
+    return {
+        "height": z,
+        "x": np.asarray(x, dtype=float).round(1).tolist(),
+        "y": np.asarray(y, dtype=float).round(1).tolist(),
+        "u": np.asarray(u[member], dtype=float).T.round(2).tolist(),  # (ny, nx)
     }
 
 

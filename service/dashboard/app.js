@@ -588,6 +588,17 @@ class StudyPage {
   }
 
   drawFlow(data) {
+    const les = data.les_flow;
+    const lesDiv = $("#plot-les-flow");
+    lesDiv.hidden = !les;
+    if (les) {
+      Plotly.react(lesDiv, [{ x: les.x, y: les.y, z: les.u, type: "heatmap", colorscale: "Viridis", colorbar: { title: { text: "u [m/s]" } } }], {
+        margin: { t: 24, r: 10, b: 40, l: 60 },
+        title: { text: `${les.fidelity} (LES, time-averaged), z = ${les.height.toFixed(0)} m, in the LES domain's coordinates`, font: { size: 12 } },
+        xaxis: { title: { text: "x [m]" } },
+        yaxis: { title: { text: "y [m]" }, scaleanchor: "x" },
+      }, PLOT_CONFIG);
+    }
     const flow = data.flow;
     if (!flow) {
       $("#plot-flow").replaceChildren(el("p", {}, "No FLORIS fidelity in this study."));
@@ -597,7 +608,7 @@ class StudyPage {
     for (const r of this.rotors(data.yaw_deg, data.rotor_diameter || 126)) traces.push({ ...r, mode: "lines", line: { color: "#fff", width: 3 }, showlegend: false, hoverinfo: "skip" });
     Plotly.react("plot-flow", traces, {
       margin: { t: 24, r: 10, b: 40, l: 60 },
-      title: { text: `${flow.fidelity}, z = ${flow.height} m`, font: { size: 12 } },
+      title: { text: `${flow.fidelity} (FLORIS), z = ${flow.height} m`, font: { size: 12 } },
       xaxis: { title: { text: "x [m]" } },
       yaxis: { title: { text: "y [m]" }, scaleanchor: "x" },
     }, PLOT_CONFIG);

@@ -86,12 +86,18 @@ class Driver:
 
 @pytest.fixture
 def app_env(tmp_path: Path) -> Iterator[dict[str, Any]]:
-    """``{"url", "client"}``: a TestClient on an app over a migrated SQLite file."""
+    """``{"url", "client", "app", "les_run_dir"}``: a TestClient on an app over a migrated
+    SQLite file."""
     url = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
     upgrade_database(url)
-    app = create_app(Settings(database_url=url, broker_url=f"sqla+sqlite:///{tmp_path / 'b.db'}"))
+    settings = Settings(
+        database_url=url,
+        broker_url=f"sqla+sqlite:///{tmp_path / 'b.db'}",
+        les_run_dir=tmp_path / "les_runs",
+    )
+    app = create_app(settings)
     with TestClient(app) as client:
-        yield {"url": url, "client": client, "app": app}
+        yield {"url": url, "client": client, "app": app, "les_run_dir": settings.les_run_dir}
     dispose_engines()
 
 

@@ -121,6 +121,23 @@ def test_study_list_creates_a_study_and_shows_it(
     assert "unknown" in page.inner_text("#create-result")
     assert "fidelities[0].wake_model" in page.inner_text("#create-result")
     shot(page, tmp_path, "study-list")
+    # its page: both fidelities in the surrogate (mean, band and data each) and the turbine
+    # efficiencies, the paper's two-turbine figures
+    row.locator(".c-name a").click()
+    page.wait_for_selector("#s-status.completed")
+    page.wait_for_function(
+        "() => document.getElementById('plot-surrogate').data?.filter("
+        "t => (t.name || '').endsWith(' mean')).length === 2",
+        timeout=30_000,
+    )
+    page.wait_for_function(
+        "() => document.getElementById('plot-turbines').data?.length === 2", timeout=30_000
+    )
+    page.wait_for_function(
+        "() => document.getElementById('plot-flow').data?.[0]?.type === 'heatmap'",
+        timeout=30_000,
+    )
+    shot(page, tmp_path, "study-page-mf")
     assert not refused and not errors, (refused, errors)
 
 

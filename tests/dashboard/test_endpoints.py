@@ -4,16 +4,23 @@ computed once per study state (against the engine and FLORIS they come from)."""
 from __future__ import annotations
 
 import re
+import shutil
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
-from service.api.dashboard_data import PlotCache
+from les_solver.io import write_hub_slice
+from service.api.dashboard_data import PlotCache, _les_hub_slice
+from service.db import session_scope
+from service.evaluations import claim, record_result
 from service.evaluators.floris import build_model, turbine_powers
+from service.models import Evaluation
 from tests.dashboard.conftest import case, new_study
 
 pytestmark = [pytest.mark.unit, pytest.mark.timeout(300)]
@@ -151,6 +158,53 @@ def test_best_configuration_is_floris_at_the_best_yaw(app_env: dict[str, Any]) -
     xs = np.array(flow["x"])
     assert u[row, np.argmin(np.abs(xs - 5 * 126))] < 0.8 * 8.2
     assert u[row, 0] == pytest.approx(8.2, rel=1e-3)
+
+
+def test_best_configuration_shows_the_les_runs_mean_slice(app_env: dict[str, Any]) -> None:
+    """An LES highest fidelity: its per-turbine efficiency comes from the stored runs at the
+    best yaw and at zero yaw, and the flow from the best run's hub_slice.npz (written here
+    as the LES worker's run would; the solver itself is tested in tests/les*)."""
+    client, url, runs = app_env["client"], app_env["url"], Path(app_env["les_run_dir"])
+    driver = new_study(url, case("two_turbines_les.yaml"))
+    fm = build_model("nrel_5MW", (0.0, 882.0), (0.0, 0.0), "gch")
+    with session_scope(url) as session:
+        rows = list(session.scalars(select(Evaluation).where(Evaluation.fidelity == "les")))
+        for k, row in enumerate(rows):
+            claim(session, row.id, "les-worker")
+            run_dir = runs / f"run-{k}"
+            run_dir.mkdir(parents=True)
+            row.handle = {"run_dir": str(run_dir), "pid": 1, "host": "here"}
+            u = np.full((1, 30, 12), 8.0 + k)  # (yaw sets, nx, ny): one value per run
+            write_hub_slice(
+                run_dir / "hub_slice.npz",
+                x=np.linspace(0, 2000, 30),
+                y=np.linspace(-400, 400, 12),
+                z=90.0,
+                u=u,
+                v=0 * u,
+                w=0 * u,
+                yaw_deg=np.array([row.yaw]),
+            )
+            powers = turbine_powers(fm, np.array([row.yaw]), 8.2, 270.0, 0.086)[0]
+            record_result(session, row.id, "les-worker", list(powers * 1.1), 10.0, 100.0)
+    driver.run_queued()  # the GCH initial points (the FLORIS evaluator)
+    data = wait_ready(client, f"/api/v1/dashboard/studies/{driver.study_id}/best")["data"]
+    detail = client.get(f"/api/v1/studies/{driver.study_id}").json()
+    best = next(r for r in rows if r.id == detail["best"]["evaluation_id"])
+    k = rows.index(best)
+    les = data["les_flow"]
+    assert les["fidelity"] == "les" and les["height"] == 90.0
+    assert np.array(les["u"]).shape == (12, 30) and np.all(np.array(les["u"]) == 8.0 + k)
+    zero = next(r for r in rows if not any(r.yaw))
+    p_best = turbine_powers(fm, np.array([best.yaw, zero.yaw]), 8.2, 270.0, 0.086)
+    by_name = {f["name"]: f["efficiency"] for f in data["fidelities"]}
+    assert by_name["les"] == pytest.approx(p_best[0] / p_best[1], rel=1e-4)
+    # a run folder outside the LES run folder is never read
+    outside = Path(app_env["les_run_dir"]).parent / "elsewhere"
+    shutil.copytree(runs / f"run-{k}", outside)
+    assert _les_hub_slice({"run_dir": str(outside)}, np.array(best.yaw), runs) is None
+    assert _les_hub_slice({"run_dir": str(runs / "../elsewhere")}, np.array(best.yaw), runs) is None
+    assert _les_hub_slice({"run_dir": str(runs / f"run-{k}")}, np.array(best.yaw), runs)
 
 
 def test_plot_cache_never_waits_and_skips_states_that_went_by() -> None:
