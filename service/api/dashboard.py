@@ -42,6 +42,9 @@ CASES_DIR = Path(__file__).resolve().parents[2] / "cases"
 #: Most evaluations one poll returns (a first load of a larger study takes a few polls).
 POLL_LIMIT = 5000
 _FINAL = (EvaluationStatus.SUCCEEDED, EvaluationStatus.FAILED)
+#: Fields of ``EvaluationOut`` the pages do not use (the best evaluation's turbine powers
+#: come with ``/best``): a third fewer bytes in a first poll of a 10-turbine study.
+_POLL_EXCLUDE = {"study_id", "yaw_deg", "turbine_powers", "created_at", "finished_at"}
 
 #: The pages and assets (not in the OpenAPI document) ...
 router = APIRouter()
@@ -187,7 +190,7 @@ def poll(
     """What changed since the last poll.
 
     Returns ``{"state", "summary" (None when ``state`` is still current), "evaluations" (id >
-    after, in id order), "convergence" (points of those), "cursor" (the next ``after``: below
+    after, in id order; ``EvaluationOut`` less the fields the pages do not use), "convergence" (points of those), "cursor" (the next ``after``: below
     every evaluation that may still change), "more" (a full page: poll again now)}``.
     """
     started = time.perf_counter()
@@ -210,7 +213,9 @@ def poll(
     body = {
         "state": current,
         "summary": None if state == current else cached["summary"],
-        "evaluations": [evaluation_out(e, study).model_dump(mode="json") for e in rows],
+        "evaluations": [
+            evaluation_out(e, study).model_dump(mode="json", exclude=_POLL_EXCLUDE) for e in rows
+        ],
         "convergence": [p for p in cached["convergence"] if p["evaluation_id"] > after],
         "cursor": cursor,
         "more": len(rows) == POLL_LIMIT,

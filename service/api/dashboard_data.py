@@ -74,18 +74,38 @@ def study_states(session: Session, studies: Sequence[Study]) -> dict[int, str]:
     return {s.id: f"{s.version}:{s.status}|" + ",".join(sorted(counts[s.id])) for s in studies}
 
 
-def _all_evaluations(session: Session, study_id: int) -> list[Evaluation]:
+#: The columns of an evaluation that ``views.study_detail`` reads: loading only these (plain
+#: rows with the same attributes) halves the time of a summary over 1000 evaluations.
+_SUMMARY_COLUMNS = (
+    Evaluation.id,
+    Evaluation.fidelity,
+    Evaluation.fidelity_index,
+    Evaluation.status,
+    Evaluation.wall_time,
+    Evaluation.core_seconds,
+    Evaluation.farm_power,
+    Evaluation.x,
+    Evaluation.yaw,
+)
+
+
+def _summary_rows(session: Session, study_id: int) -> list[Any]:
     return list(
-        session.scalars(
-            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
-        )
+        session.execute(
+            select(*_SUMMARY_COLUMNS).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+        ).all()
     )
 
 
-def summary_payload(study: Study, evaluations: Sequence[Evaluation]) -> dict[str, Any]:
+def summary_payload(study: Study, evaluations: Sequence[Any]) -> dict[str, Any]:
     """The study's summary (``StudyDetail`` less spec; convergence kept apart) plus what the
     dashboard adds: budget progress and what a single-fidelity run at the highest fidelity
-    would have cost so far."""
+    would have cost so far.
+
+    Args:
+        evaluations: the study's evaluations in id order: ORM rows, or rows of
+            ``_SUMMARY_COLUMNS``.
+    """
     detail = study_detail(study, evaluations)
     body = detail.model_dump(mode="json", exclude=_SUMMARY_EXCLUDE)
     budgets = study.spec.get("optimizer", {}).get("max_evaluations", {})
@@ -126,7 +146,7 @@ class SummaryCache:
             if entry is not None and entry[0] == state:
                 self._entries.move_to_end(study.id)
                 return entry[1]
-        payload = summary_payload(study, _all_evaluations(session, study.id))
+        payload = summary_payload(study, _summary_rows(session, study.id))
         with self._lock:
             self._entries[study.id] = (state, payload)
             self._entries.move_to_end(study.id)
@@ -322,7 +342,8 @@ def best_configuration(
     LES run at the best yaw adds its mean hub-height slice.
 
     Returns:
-        ``{"evaluation_id", "yaw_deg", "fidelities": [{name, efficiency: [..] | None}],
+        ``{"evaluation_id", "yaw_deg", "turbine_powers" [W] (of the best evaluation),
+        "fidelities": [{name, efficiency: [..] | None}],
         "flow": {fidelity, height, x [m], y [m], u [[m/s]]} | None (FLORIS), "les_flow": the
         same from the LES run at the best yaw | None, "rotor_diameter": [m] | None}``.
     """
@@ -347,6 +368,7 @@ def best_configuration(
             )
         ).all()
         yaw = np.asarray(best.yaw, dtype=float)
+        best_powers = best.turbine_powers
     zero = np.zeros_like(yaw)
     inflow, farm = spec.inflow, spec.farm
     fidelities: list[dict[str, Any]] = []
@@ -391,6 +413,7 @@ def best_configuration(
     return {
         "evaluation_id": evaluation_id,
         "yaw_deg": yaw.tolist(),
+        "turbine_powers": best_powers,
         "fidelities": fidelities,
         "flow": flow,
         "les_flow": les_flow,

@@ -547,8 +547,7 @@ class StudyPage {
 
   drawBestYaw(best, data) {
     this.bestShown = best.evaluation_id;
-    const e = this.evaluations.get(best.evaluation_id);
-    const powers = (e && e.turbine_powers) || best.yaw_deg.map(() => 0);
+    const powers = (data && data.turbine_powers) || best.yaw_deg.map(() => 0);
     const mw = powers.map((p) => p / 1e6);
     const lo = Math.min(...mw);
     const hi = Math.max(...mw);
