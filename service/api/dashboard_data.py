@@ -54,7 +54,7 @@ _SUMMARY_EXCLUDE = {"spec", "convergence"}
 # -- study state ----------------------------------------------------------------------------
 def study_states(session: Session, studies: Sequence[Study]) -> dict[int, str]:
     """A key per study that changes whenever the study or any of its evaluations changes
-    status: ``version:status|status=count/max_id,...``. One grouped query over the
+    status: ``created:version:status|status=count/max_id,...``. One grouped query over the
     ``(study_id, status)`` index, whatever the number of evaluations."""
     ids = [s.id for s in studies]
     counts: dict[int, list[str]] = {i: [] for i in ids}
@@ -71,7 +71,11 @@ def study_states(session: Session, studies: Sequence[Study]) -> dict[int, str]:
         ).all()
         for study_id, status, n, last in rows:
             counts[study_id].append(f"{status}={n}/{last}")
-    return {s.id: f"{s.version}:{s.status}|" + ",".join(sorted(counts[s.id])) for s in studies}
+    # the creation time too: SQLite may give a deleted study's id to a new one
+    return {
+        s.id: f"{s.created_at.timestamp()}:{s.version}:{s.status}|" + ",".join(sorted(counts[s.id]))
+        for s in studies
+    }
 
 
 #: The columns of an evaluation that ``views.study_detail`` reads: loading only these (plain

@@ -246,7 +246,6 @@ class StudyPage {
     this.ordinal = new Map(); // id -> 1-based position in creation order
     this.plotted = new Set(); // ids of succeeded evaluations already in the convergence plot
     this.rows = new Map(); // id -> <tr>
-    this.hfBest = null;
     this.runningBest = {};
     this.cumulativeCost = {};
     this.bestShown = null;
