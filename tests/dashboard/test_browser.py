@@ -147,7 +147,16 @@ def test_study_page_grows_while_running_and_pauses_and_resumes(
     page, refused, errors = page
     with MfboClient(stack) as client:
         study = client.submit(LIVE_SPEC)
-        page.goto(f"{stack}/?poll_ms={POLL_MS}#/study/{study['id']}")
+        # the list's buttons steer it too
+        page.goto(f"{stack}/?poll_ms={POLL_MS}#/")
+        row = page.locator(f"tr.study-row[data-id='{study['id']}']")
+        row.locator("button.action-pause:enabled").click()
+        row.locator(".c-status", has_text="paused").wait_for()
+        assert client.get(study["id"])["status"] == "paused"
+        row.locator("button.action-resume:enabled").click()
+        row.locator(".c-status", has_text="running").wait_for()
+        row.locator(".c-name a").click()
+        page.wait_for_selector("#s-name")
         # the initial design (20 + baseline) is plotted, then the BO steps add points
         page.wait_for_function(f"({CONVERGENCE_POINTS})() >= 21", timeout=60_000)
         first = page.evaluate(CONVERGENCE_POINTS)
