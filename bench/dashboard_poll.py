@@ -41,7 +41,7 @@ from service.db import dispose_engines, session_scope, upgrade_database  # noqa:
 from service.evaluations import claim, record_result  # noqa: E402
 from service.evaluators import get_evaluator  # noqa: E402
 from service.models import Evaluation  # noqa: E402
-from service.spec import load_spec  # noqa: E402
+from service.spec import load_spec, parsed_spec  # noqa: E402
 
 
 def make_study(url: str, n: int) -> int:
@@ -57,7 +57,7 @@ def make_study(url: str, n: int) -> int:
         study_id = study.id
     with session_scope(url) as session:
         rows = list(session.scalars(select(Evaluation).where(Evaluation.study_id == study_id)))
-        study_spec = scheduler.study_spec(rows[0].study)
+        study_spec = parsed_spec(rows[0].study.spec)
         for row in rows:
             claim(session, row.id, "bench")
         results = get_evaluator("floris").evaluate(

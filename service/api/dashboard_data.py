@@ -30,6 +30,7 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from service import loop
 from service.api.views import study_detail
 from service.models import (
     Evaluation,
@@ -38,7 +39,7 @@ from service.models import (
     Study,
     SurrogateSnapshot,
 )
-from service.scheduler import study_spec
+from service.spec import parsed_spec
 
 logger = logging.getLogger(__name__)
 
@@ -78,13 +79,16 @@ def study_states(session: Session, studies: Sequence[Study]) -> dict[int, str]:
     }
 
 
-#: The columns of an evaluation that ``views.study_detail`` reads: loading only these (plain
-#: rows with the same attributes) halves the time of a summary over 1000 evaluations.
+#: The columns of an evaluation that ``views.study_detail`` reads (with
+#: ``loop.Record.of_row``): loading only these, as plain rows with the same attributes,
+#: halves the time of a summary over 1000 evaluations.
 _SUMMARY_COLUMNS = (
     Evaluation.id,
     Evaluation.fidelity,
     Evaluation.fidelity_index,
     Evaluation.status,
+    Evaluation.source,
+    Evaluation.error,
     Evaluation.wall_time,
     Evaluation.core_seconds,
     Evaluation.farm_power,
@@ -256,7 +260,7 @@ def surrogate_slice(
         study = session.get(Study, study_id)
         if study is None:
             raise LookupError(f"study {study_id} does not exist")
-        spec = study_spec(study)
+        spec = parsed_spec(study.spec)
         snapshot = session.scalars(
             select(SurrogateSnapshot).where(
                 SurrogateSnapshot.study_id == study_id, SurrogateSnapshot.iteration == iteration
@@ -270,22 +274,24 @@ def surrogate_slice(
                 Evaluation.farm_power,
                 Evaluation.status,
                 Evaluation.source,
+                Evaluation.error,
             )
             .where(Evaluation.study_id == study_id)
             .order_by(Evaluation.id)
         ).all()
         seed, state = study.seed, snapshot.state
+    records = [loop.Record.of_row(r) for r in rows]
     d = spec.dim
     if not 0 <= turbine < d:
         raise ValueError(f"turbine {turbine}: expected 0..{d - 1} (a controlled turbine)")
     # The step that wrote the snapshot also wrote the newest proposal (one transaction): the
     # observations it saw are the succeeded evaluations older than that proposal.
-    nxt = next((r for r in reversed(rows) if r.source == EvaluationSource.ACQUISITION), None)
-    first_new = nxt.id if nxt is not None else (rows[-1].id + 1 if rows else 1)
-    seen = [r for r in rows if r.id < first_new and r.status == EvaluationStatus.SUCCEEDED]
-    observations = [
-        Observation(x=tuple(r.x), fidelity=r.fidelity_index, y=r.farm_power, source=str(r.source))
-        for r in seen
+    nxt = next((r for r in reversed(records) if r.source == EvaluationSource.ACQUISITION), None)
+    first_new = nxt.key if nxt is not None else (records[-1].key + 1 if records else 1)
+    observations = [  # as service.loop.plan hands them to the engine
+        Observation(x=r.x, fidelity=r.level, y=r.farm_power, source=r.source)
+        for r in records
+        if r.key < first_new and r.succeeded
     ]
     problem = spec.to_problem(seed=seed)
     engine = Engine(problem)
@@ -325,7 +331,7 @@ def surrogate_slice(
         "acquisition_kind": kind,
         "next": None
         if nxt is None
-        else {"evaluation_id": nxt.id, "x": list(nxt.x), "fidelity": names[nxt.fidelity_index]},
+        else {"evaluation_id": nxt.key, "x": list(nxt.x), "fidelity": names[nxt.level]},
         "observations": [
             {"x": o.x[turbine], "y": o.y, "fidelity": names[o.fidelity]} for o in observations
         ]
@@ -358,7 +364,7 @@ def best_configuration(
         best = session.get(Evaluation, evaluation_id)
         if study is None or best is None or best.study_id != study_id:
             raise LookupError(f"evaluation {evaluation_id} of study {study_id} does not exist")
-        spec = study_spec(study)
+        spec = parsed_spec(study.spec)
         stored = session.execute(
             select(
                 Evaluation.fidelity,

@@ -22,7 +22,7 @@ from service.evaluations import claim, record_result
 from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study
 from service.settings import Settings
-from service.spec import load_spec
+from service.spec import load_spec, parsed_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,7 +46,7 @@ class Driver:
     def run_queued(self) -> int:
         with session_scope(self.url) as session:
             study = session.get(Study, self.study_id)
-            spec = scheduler.study_spec(study)
+            spec = parsed_spec(study.spec)
             rows = list(
                 session.scalars(
                     select(Evaluation).where(
