@@ -251,6 +251,7 @@ def surrogate_slice(
     """
     import torch
 
+    from service.engine import stopping
     from service.engine._threads import single_threaded
     from service.engine.acquisition import MFUCB, UCB
     from service.engine.records import Observation
@@ -308,7 +309,11 @@ def surrogate_slice(
     with single_threaded(), torch.no_grad():
         xt = torch.as_tensor(points, dtype=torch.float64)
         mean, std = model.posterior(xt)
-        if problem.n_fidelities == 1:
+        # the acquisition the engine maximised for this step (Engine._propose)
+        if stopping.finishing(problem, observations):
+            ucb = UCB(model, problem.finish_beta)
+            acquisition, kind = ucb.forward(xt), f"UCB, finishing (beta {ucb.beta:g})"
+        elif problem.n_fidelities == 1:
             acquisition, kind = UCB(model, problem.beta).forward(xt), "UCB"
         else:
             acquisition, kind = MFUCB(model, problem.betas()).value(xt), "MFUCB"

@@ -138,6 +138,23 @@ def test_surrogate_slice_is_the_engines_model(app_env: dict[str, Any]) -> None:
     assert wait_ready(client, path)["state"] == data["iteration"] + 1
 
 
+def test_surrogate_slice_in_the_finishing_phase_shows_its_acquisition(
+    app_env: dict[str, Any],
+) -> None:
+    """After lambda the engine maximises mu_M + finish_beta sigma_M: the slice shows that, and
+    the last proposal is at its maximum."""
+    client, url = app_env["client"], app_env["url"]
+    driver = new_study(url, case("two_turbines_mf.yaml"))
+    driver.until(10_000)  # to the end (lambda, then a finishing point)
+    assert client.get(f"/api/v1/studies/{driver.study_id}").json()["status"] == "completed"
+    data = wait_ready(client, f"/api/v1/dashboard/studies/{driver.study_id}/surrogate")["data"]
+    assert data["acquisition_kind"].startswith("UCB, finishing"), data["acquisition_kind"]
+    assert data["next"]["fidelity"] == "gch"
+    x = np.array(data["x"])
+    best_x = x[int(np.argmax(data["acquisition"]))]
+    assert abs(data["next"]["x"][0] - best_x) <= 2 * (x[1] - x[0])
+
+
 def test_best_configuration_is_floris_at_the_best_yaw(app_env: dict[str, Any]) -> None:
     client, url = app_env["client"], app_env["url"]
     driver = new_study(url, case("two_turbines_mf.yaml"))
