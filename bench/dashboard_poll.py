@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from service import scheduler  # noqa: E402
+from service.auth import create_key  # noqa: E402
 from service.cli import Cluster, free_port  # noqa: E402
 from service.db import dispose_engines, session_scope, upgrade_database  # noqa: E402
 from service.evaluations import claim, record_result  # noqa: E402
@@ -94,7 +95,7 @@ def wait_ready(client: httpx.Client, path: str, timeout_s: float = 300.0) -> flo
     return time.perf_counter() - started
 
 
-def browser_times(url: str, study_id: int, n: int) -> dict[str, float] | None:
+def browser_times(url: str, key: str, study_id: int, n: int) -> dict[str, float] | None:
     """Seconds from opening the study page to its plots (``n`` succeeded evaluations and the
     one queued proposal)."""
     chromium = shutil.which("chromium")
@@ -109,6 +110,8 @@ def browser_times(url: str, study_id: int, n: int) -> dict[str, float] | None:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        # the key as the page keeps it once typed in (localStorage)
+        page.add_init_script(f"localStorage.setItem('mfbo.apiKey', {json.dumps(key)})")
         started = time.perf_counter()
         page.goto(f"{url}/#/study/{study_id}")
         page.wait_for_function(f"({points})() >= {n}", timeout=120_000)
@@ -139,13 +142,17 @@ def main() -> int:
         state = Path(tmp)
         url = f"sqlite:///{state / 'mfbo.sqlite3'}"
         study_id = make_study(url, n)
-        dispose_engines()
         env = {
             "MFBO_DATABASE_URL": url,
             "MFBO_BROKER_URL": f"sqla+sqlite:///{state / 'broker.sqlite3'}",
+            "MFBO_LOCAL_KEY_PATH": str(state / "api-key"),
         }
+        with session_scope(url) as session:
+            key = create_key(session, scope="admin", owner="bench")[1]
+        headers = {"Authorization": f"Bearer {key}"}
+        dispose_engines()
         cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state, queues=())
-        with cluster, httpx.Client(base_url=cluster.url, timeout=120) as client:
+        with cluster, httpx.Client(base_url=cluster.url, timeout=120, headers=headers) as client:
             poll = f"/api/v1/dashboard/studies/{study_id}/poll"
             first, first_rt = timed_get(client, poll, after=0)
             body = first.json()
@@ -163,7 +170,7 @@ def main() -> int:
             # a fresh server for the browser: its page load includes the summary and plots
         cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state, queues=())
         with cluster:
-            browser = browser_times(cluster.url, study_id, n)
+            browser = browser_times(cluster.url, key, study_id, n)
     figures: dict[str, Any] = {
         "evaluations": n,
         "first_poll": {

@@ -1,6 +1,10 @@
 """The web dashboard: its static files at ``/``, offline ``/docs`` and ``/redoc``, and the
 read-only endpoints its plots poll (``/api/v1/dashboard/...``).
 
+The pages and assets hold no data and need no key; every data endpoint takes a user's or an
+admin's key and shows a user only their own studies, as ``/api/v1/studies`` does (the study
+endpoints use its ``ReadStudyDep``).
+
 Nothing here is fetched from the internet: the plotting library is the ``plotly.min.js``
 inside the installed ``plotly`` wheel, Swagger UI and ReDoc are the files inside the
 ``fastapi-offline`` wheel. A poll costs a few indexed queries; everything heavier is cached
@@ -31,7 +35,7 @@ from service.api.dashboard_data import (
     study_states,
     surrogate_slice,
 )
-from service.api.deps import ReadSessionDep
+from service.api.deps import ReadSessionDep, UserDep
 from service.api.errors import NotFound
 from service.api.studies import ReadStudyDep
 from service.api.views import evaluation_out
@@ -154,7 +158,7 @@ def caches(app: FastAPI) -> tuple[SummaryCache, PlotCache]:
 
 # -- data -----------------------------------------------------------------------------------
 @api.get("/cases")
-def cases() -> list[dict[str, Any]]:
+def cases(principal: UserDep) -> list[dict[str, Any]]:
     """The shipped study specs (``cases/*.yaml``): file name, study name and the spec (as
     JSON: the dashboard's form edits it and posts it to ``POST /studies``)."""
     out = []
@@ -169,12 +173,16 @@ def cases() -> list[dict[str, Any]]:
 def studies(
     request: Request,
     session: ReadSessionDep,
+    principal: UserDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[dict[str, Any]]:
-    """Newest studies first, each with its (cached) summary: status, progress, best and
-    gain, counts and core-seconds per fidelity."""
+    """Newest studies first (a user's key: its own only, as ``GET /studies``), each with its
+    (cached) summary: status, progress, best and gain, counts and core-seconds per fidelity."""
     summaries, _ = caches(request.app)
-    rows = list(session.scalars(select(Study).order_by(Study.id.desc()).limit(limit)))
+    query = select(Study).order_by(Study.id.desc()).limit(limit)
+    if not principal.is_admin:
+        query = query.where(Study.owner == principal.owner)
+    rows = list(session.scalars(query))
     states = study_states(session, rows)
     return [summaries.get(session, s, states[s.id])["summary"] for s in rows]
 

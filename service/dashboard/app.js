@@ -15,7 +15,7 @@ const $ = (sel, root = document) => root.querySelector(sel);
 // -- API access (the key, if any, stays in this browser and goes in a header) -------------------
 function authHeaders() {
   const key = localStorage.getItem("mfbo.apiKey");
-  return key ? { Authorization: `Bearer ${key}`, "X-API-Key": key } : {};
+  return key ? { Authorization: `Bearer ${key}` } : {};
 }
 
 async function api(path, options = {}) {
@@ -32,7 +32,8 @@ async function api(path, options = {}) {
       .map((p) => `  ${p.path}: ${p.message}`)
       .filter((line) => !message.includes(line.trim().split(": ").slice(1).join(": ")))
       .join("\n");
-    throw new Error(`${message}${detail ? "\n" + detail : ""}`);
+    const hint = response.status === 401 ? "\nPaste an API key into the field at the top right: it is kept in this browser only." : "";
+    throw new Error(`${message}${detail ? "\n" + detail : ""}${hint}`);
   }
   return body;
 }
@@ -74,8 +75,8 @@ function route() {
   const match = location.hash.match(/^#\/study\/(\d+)/);
   const view = $("#view");
   view.replaceChildren();
-  if (match) new StudyPage(view, Number(match[1]), generation).start();
-  else new ListPage(view, generation).start();
+  const page = match ? new StudyPage(view, Number(match[1]), generation) : new ListPage(view, generation);
+  page.start().catch(showError);
 }
 
 async function loop(page) {
@@ -129,7 +130,7 @@ class ListPage {
 
   async start() {
     this.root.append($("#list-template").content.cloneNode(true));
-    this.setupForm();
+    this.setupForm().catch(showError);
     loop(this);
   }
 
@@ -620,7 +621,8 @@ $("#key-form").addEventListener("submit", (event) => {
   if (key) localStorage.setItem("mfbo.apiKey", key);
   else localStorage.removeItem("mfbo.apiKey");
   $("#api-key").value = "";
-  $("#api-key").placeholder = key ? "API key saved" : "API key (optional)";
+  $("#api-key").placeholder = key ? "API key saved" : "API key";
+  route(); // the page again, with the key
 });
 if (localStorage.getItem("mfbo.apiKey")) $("#api-key").placeholder = "API key saved";
 window.addEventListener("hashchange", route);

@@ -17,6 +17,7 @@ from sqlalchemy import select
 
 from service import scheduler
 from service.app import create_app
+from service.auth import create_key
 from service.db import dispose_engines, session_scope, upgrade_database
 from service.evaluations import claim, record_result
 from service.evaluators import get_evaluator
@@ -86,8 +87,8 @@ class Driver:
 
 @pytest.fixture
 def app_env(tmp_path: Path) -> Iterator[dict[str, Any]]:
-    """``{"url", "client", "app", "les_run_dir"}``: a TestClient on an app over a migrated
-    SQLite file."""
+    """``{"url", "client", "app", "les_run_dir"}``: a TestClient with an admin key on an app
+    over a migrated SQLite file."""
     url = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
     upgrade_database(url)
     settings = Settings(
@@ -96,15 +97,22 @@ def app_env(tmp_path: Path) -> Iterator[dict[str, Any]]:
         les_run_dir=tmp_path / "les_runs",
     )
     app = create_app(settings)
-    with TestClient(app) as client:
+    admin = make_key(url, "admin", "ops")
+    with TestClient(app, headers={"Authorization": f"Bearer {admin}"}) as client:
         yield {"url": url, "client": client, "app": app, "les_run_dir": settings.les_run_dir}
     dispose_engines()
 
 
-def new_study(url: str, spec: dict[str, Any]) -> Driver:
+def make_key(url: str, scope: str, owner: str) -> str:
+    """A new API key, made straight in the database."""
+    with session_scope(url) as session:
+        return create_key(session, scope=scope, owner=owner)[1]
+
+
+def new_study(url: str, spec: dict[str, Any], owner: str | None = None) -> Driver:
     """Create and start a study from a spec mapping (its initial design queued)."""
     with session_scope(url) as session:
-        study = scheduler.create_study(session, load_spec(spec))
+        study = scheduler.create_study(session, load_spec(spec), owner=owner)
         scheduler.start_study(session, study)
         study_id = study.id
     return Driver(url, study_id)

@@ -42,15 +42,17 @@ CONVERGENCE_POINTS = """() => {
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
+    """``(url, admin key)`` of the stack (the key its server's first start wrote)."""
     state = tmp_path_factory.mktemp("dashboard-stack")
     env = {
         "MFBO_DATABASE_URL": f"sqlite:///{state / 'mfbo.sqlite3'}",
         "MFBO_BROKER_URL": f"sqla+sqlite:///{state / 'broker.sqlite3'}",
         "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
+        "MFBO_LOCAL_KEY_PATH": str(state / "api-key"),
     }
     with Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state / "logs") as c:
-        yield c.url
+        yield c.url, (state / "api-key").read_text().strip()
 
 
 @pytest.fixture(scope="module")
@@ -63,30 +65,40 @@ def browser() -> Iterator[Browser]:
 
 
 @pytest.fixture
-def page(browser: Browser, stack: str) -> Iterator[tuple[Page, list[str], list[str]]]:
-    """A page that may only talk to the stack: ``(page, refused_urls, console_errors)``."""
+def page(browser: Browser, stack: tuple[str, str]) -> Iterator[tuple[Page, list[str], list[str]]]:
+    """A page that may only talk to the stack, with the API key typed into its field (as a
+    user would): ``(page, refused_urls, console_errors)``. No URL it asks for holds the key."""
+    url, key = stack
     context = browser.new_context(viewport={"width": 1400, "height": 1000})
     page = context.new_page()
     refused: list[str] = []
     errors: list[str] = []
+    asked: list[str] = []
 
     def only_local(route: Any) -> None:
-        if route.request.url.startswith(stack):
+        asked.append(route.request.url)
+        if route.request.url.startswith(url):
             route.continue_()
         else:
             refused.append(route.request.url)
             route.abort()
 
-    page.route("**/*", only_local)
-
     def console(message: Any) -> None:
-        # a 4xx answer the page shows to the user (a refused spec) is not a page error
+        # a 4xx answer the page shows to the user (no key yet, a refused spec) is no page error
         if message.type == "error" and "responded with a status of 4" not in message.text:
             errors.append(message.text)
 
+    page.route("**/*", only_local)
     page.on("console", console)
     page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{url}/?poll_ms={POLL_MS}#/")
+    page.wait_for_selector("#message:has-text('API key')")  # without a key: told what to do
+    page.fill("#api-key", key)
+    page.click("#key-form button")
+    page.wait_for_selector("#case-select option", state="attached")
+    assert page.is_hidden("#message")
     yield page, refused, errors
+    assert not any(key in u for u in asked), "the API key went into a URL"
     context.close()
 
 
@@ -95,10 +107,9 @@ def shot(page: Page, tmp_path: Path, name: str, full_page: bool = True) -> None:
 
 
 def test_study_list_creates_a_study_and_shows_it(
-    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+    page: tuple[Page, list[str], list[str]], tmp_path: Path
 ) -> None:
     page, refused, errors = page
-    page.goto(f"{stack}/?poll_ms={POLL_MS}#/")
     page.wait_for_selector("#case-select option[value='two_turbines_mf.yaml']", state="attached")
     page.select_option("#case-select", "two_turbines_mf.yaml")
     page.fill("#f-name", "from-the-form")
@@ -142,13 +153,13 @@ def test_study_list_creates_a_study_and_shows_it(
 
 
 def test_study_page_grows_while_running_and_pauses_and_resumes(
-    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+    page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
 ) -> None:
     page, refused, errors = page
-    with MfboClient(stack) as client:
+    url, key = stack
+    with MfboClient(url, api_key=key) as client:
         study = client.submit(LIVE_SPEC)
         # the list's buttons steer it too
-        page.goto(f"{stack}/?poll_ms={POLL_MS}#/")
         row = page.locator(f"tr.study-row[data-id='{study['id']}']")
         row.locator("button.action-pause:enabled").click()
         row.locator(".c-status", has_text="paused").wait_for()
@@ -202,15 +213,16 @@ def test_study_page_grows_while_running_and_pauses_and_resumes(
 
 
 def test_docs_and_redoc_render_offline(
-    page: tuple[Page, list[str], list[str]], stack: str, tmp_path: Path
+    page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
 ) -> None:
     page, refused, errors = page
-    page.goto(f"{stack}/docs")
+    url, _ = stack
+    page.goto(f"{url}/docs")
     page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
     assert "windfarm-mfbo" in page.inner_text(".swagger-ui .info .title")
     page.get_by_text("/api/v1/studies/{study_id}/pause").first.wait_for()
     shot(page, tmp_path, "docs", full_page=False)
-    page.goto(f"{stack}/redoc")
+    page.goto(f"{url}/redoc")
     page.wait_for_selector("h1:has-text('windfarm-mfbo')", timeout=30_000)
     shot(page, tmp_path, "redoc", full_page=False)
     assert not refused, refused

@@ -21,7 +21,7 @@ from service.db import session_scope
 from service.evaluations import claim, record_result
 from service.evaluators.floris import build_model, turbine_powers
 from service.models import Evaluation
-from tests.dashboard.conftest import case, new_study
+from tests.dashboard.conftest import case, make_key, new_study
 
 pytestmark = [pytest.mark.unit, pytest.mark.timeout(300)]
 
@@ -57,6 +57,28 @@ def test_pages_and_assets_are_local(app_env: dict[str, Any]) -> None:
     paths = client.get("/openapi.json").json()["paths"]
     assert "/api/v1/dashboard/studies/{study_id}/poll" in paths
     assert "/" not in paths and "/docs" not in paths
+
+
+def test_data_needs_a_key_and_a_user_sees_only_their_own(app_env: dict[str, Any]) -> None:
+    url, app = app_env["url"], app_env["app"]
+    alices = new_study(url, case("two_turbines_mf.yaml"), owner="alice").study_id
+    bobs = new_study(url, case("two_turbines_mf.yaml"), owner="bob").study_id
+    study_paths = [f"/api/v1/dashboard/studies/{alices}/{p}" for p in ("poll", "surrogate", "best")]
+    anonymous = TestClient(app)
+    for path in ["/api/v1/dashboard/studies", "/api/v1/dashboard/cases", *study_paths]:
+        assert anonymous.get(path).status_code == 401, path
+    assert anonymous.get("/").status_code == 200  # the pages hold no data
+    alice = TestClient(app, headers={"Authorization": f"Bearer {make_key(url, 'user', 'alice')}"})
+    bob = TestClient(app, headers={"X-API-Key": make_key(url, "user", "bob")})
+    worker = TestClient(app, headers={"X-API-Key": make_key(url, "worker", "alice")})
+    assert [s["id"] for s in alice.get("/api/v1/dashboard/studies").json()] == [alices]
+    assert [s["id"] for s in bob.get("/api/v1/dashboard/studies").json()] == [bobs]
+    admin = app_env["client"].get("/api/v1/dashboard/studies").json()
+    assert {s["id"] for s in admin} == {alices, bobs}
+    for path in study_paths:
+        assert alice.get(path).status_code == 200, path
+        assert bob.get(path).status_code == 404, path  # not even known to exist
+        assert worker.get(path).status_code == 403, path
 
 
 def test_cases_lists_the_shipped_specs(app_env: dict[str, Any]) -> None:
