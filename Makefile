@@ -11,6 +11,9 @@ $(STAMP): pyproject.toml
 	# torch first, pinned: on these machines 2.13.0 is a local CPU build (a looser pin pulls CUDA)
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[dev]'
+	# the dashboard's browser tests drive Debian's chromium (never a downloaded browser)
+	command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium) \
+		|| echo "chromium could not be installed: the browser tests will be skipped"
 	touch $(STAMP)
 
 setup: $(STAMP)

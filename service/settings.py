@@ -18,8 +18,8 @@ from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: Placeholders that the LES command template may (and for some, must) use.
-LES_TEMPLATE_FIELDS = frozenset({"ranks", "python", "case", "yaw", "out"})
-LES_TEMPLATE_REQUIRED = frozenset({"case", "yaw", "out"})
+LES_TEMPLATE_FIELDS = frozenset({"ranks", "python", "case", "yaw", "yaws", "out"})
+LES_TEMPLATE_REQUIRED = frozenset({"case", "out"})
 
 _DATABASE_SCHEMES = ("sqlite", "postgresql")
 _BROKER_SCHEMES = ("sqla+sqlite", "sqla+postgresql", "redis", "rediss", "memory", "amqp")
@@ -44,7 +44,8 @@ class Settings(BaseSettings):
         harvest_interval_s: period of the LES harvest pass (Celery beat) [s].
         task_time_limit_s: hard time limit of one Celery task [s].
         les_command: command template of one LES run; placeholders ``{ranks}``,
-            ``{python}``, ``{case}``, ``{yaw}`` (comma separated degrees), ``{out}``.
+            ``{python}``, ``{case}``, ``{yaws}`` (one ``--yaw=DEG,DEG,...`` per yaw set of
+            the run's batch) or ``{yaw}`` (one set only: comma separated degrees), ``{out}``.
         les_ranks: MPI ranks of one LES run (``{ranks}``).
         les_max_ranks: most ranks a study's LES fidelity may ask for (``options.ranks``).
         les_run_dir: folder under which every LES run gets its own folder.
@@ -80,7 +81,9 @@ class Settings(BaseSettings):
     reconcile_interval_s: float = Field(default=15.0, gt=0)
     harvest_interval_s: float = Field(default=10.0, gt=0)
     task_time_limit_s: float = Field(default=600.0, gt=0)
-    les_command: str = "mpirun -n {ranks} {python} -m les_solver run {case} --yaw={yaw} --out {out}"
+    les_command: str = (
+        "mpirun -n {ranks} {python} -m les_solver run {case} {yaws} --out {out} --dtype float32"
+    )
     les_ranks: int = Field(default=1, ge=1, le=100_000)
     les_max_ranks: int = Field(default=1024, ge=1, le=1_000_000)
     les_run_dir: Path = Path("var/les_runs")
@@ -127,6 +130,8 @@ class Settings(BaseSettings):
             raise ValueError(f"MFBO_LES_COMMAND {value!r} is not a valid template: {exc}") from exc
         unknown = used - LES_TEMPLATE_FIELDS
         missing = LES_TEMPLATE_REQUIRED - used
+        if not used & {"yaw", "yaws"}:
+            missing = missing | {"yaws"}
         if unknown or missing:
             raise ValueError(
                 f"MFBO_LES_COMMAND {value!r}: "

@@ -27,9 +27,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 CASE = ROOT / "cases" / "two_turbines_mf.yaml"
 STAND_IN = HERE / "stand_in_les.py"
-STAND_IN_COMMAND = (
-    f"mpirun -n {{ranks}} {{python}} {STAND_IN} run {{case}} --yaw={{yaw}} --out {{out}}"
-)
+STAND_IN_COMMAND = f"mpirun -n {{ranks}} {{python}} {STAND_IN} run {{case}} {{yaws}} --out {{out}}"
 CELERY = Path(sys.executable).with_name("celery")
 
 

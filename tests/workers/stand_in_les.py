@@ -1,4 +1,4 @@
-"""A seconds-cheap stand-in for ``python -m les_solver run CASE --yaw A,B --out DIR``.
+"""A seconds-cheap stand-in for ``python -m les_solver run CASE --yaw A,B [--yaw ...] --out DIR``.
 
 It takes the same arguments as the real LES command line and writes ``DIR/result.json`` in the
 documented format (docs/architecture.md section 6), so that the service's real launcher path
@@ -39,8 +39,9 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("command", choices=["run"])
     parser.add_argument("case")
-    parser.add_argument("--yaw", required=True)
+    parser.add_argument("--yaw", action="append", required=True)
     parser.add_argument("--out", required=True)
+    parser.add_argument("--dtype", default="float64")
     args = parser.parse_args()
     rank = int(os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
     if rank != 0:
@@ -50,14 +51,29 @@ def main() -> int:
     if case.get("fail"):
         print("stand-in LES: CFL exceeded at step 17 (as asked by the case)", file=sys.stderr)
         return 3
-    yaw = [float(v) for v in args.yaw.split(",")]
-    p = powers(yaw)
+    reference = sum(powers([0.0] * len(args.yaw[0].split(","))))
+
+    def entry(yaw: list[float]) -> dict:
+        p = powers(yaw)
+        return {
+            "yaw": yaw,
+            "turbines": [{"power": v, "thrust": 0.0, "u_d": 0.0} for v in p],
+            "farm_power": sum(p),
+            "farm_power_se": 0.0,
+            "gain": sum(p) - reference,
+            "gain_se": 0.0,
+            "members": 1,
+        }
+
+    sets = [entry([float(v) for v in yaw.split(",")]) for yaw in args.yaw]
     result = {
         "version": "stand-in",
-        "turbines": [{"power": v, "thrust": 0.0, "u_d": 0.0} for v in p],
-        "farm_power": sum(p),
+        "yaw_sets": sets,
+        "turbines": sets[0]["turbines"],  # the first set again, as the solver writes it
+        "farm_power": sets[0]["farm_power"],
+        "precursor_key": None,
         "wall_time": 0.01,
-        "core_seconds": 0.01,
+        "core_seconds": 0.01 * len(sets),
         "cells": 1,
         "steps": 1,
     }

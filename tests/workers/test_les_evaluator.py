@@ -24,7 +24,7 @@ def les_env(monkeypatch, tmp_path):
     monkeypatch.setenv("MFBO_LES_RUN_DIR", str(tmp_path / "runs"))
     monkeypatch.setenv("MFBO_LES_CASE_DIR", str(HERE))  # the stand-in's cases are the registry
     monkeypatch.setenv(
-        "MFBO_LES_COMMAND", f"{{python}} {STAND_IN} run {{case}} --yaw={{yaw}} --out {{out}}"
+        "MFBO_LES_COMMAND", f"{{python}} {STAND_IN} run {{case}} {{yaws}} --out {{out}}"
     )
     get_settings.cache_clear()
     yield tmp_path
@@ -74,18 +74,18 @@ def test_registered_and_blocking_evaluate_matches_the_stand_in(kit, les_env):
 
 def test_launch_returns_at_once_and_harvest_waits(kit, les_env):
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml")  # sleeps 0.2 s
-    handle = les.launch(spec, fidelity, [20.0, 0.0], les_env / "runs" / "one")
+    handle = les.launch(spec, fidelity, [[20.0, 0.0]], les_env / "runs" / "one")
     # a launch that waited for its run would find the result here (no clock involved)
     assert les.harvest(handle["run_dir"]) is None and les.is_alive(handle) is True
     assert wait_for(handle["run_dir"]).farm_power > 0
     assert "--yaw=20.0,0.0" in handle["command"]
     with pytest.raises(les.LESRunFailed, match="already exists"):
-        les.launch(spec, fidelity, [20.0, 0.0], handle["run_dir"])
+        les.launch(spec, fidelity, [[20.0, 0.0]], handle["run_dir"])
 
 
 def test_a_failed_run_reports_its_exit_code_and_stderr(kit, les_env):
     spec, fidelity = spec_with_case(kit, "stand_in_failing_case.yaml")
-    handle = les.launch(spec, fidelity, [5.0, 0.0], les_env / "runs" / "bad")
+    handle = les.launch(spec, fidelity, [[5.0, 0.0]], les_env / "runs" / "bad")
     deadline = time.monotonic() + 30
     while les.is_alive(handle) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -97,7 +97,7 @@ def test_a_killed_run_is_seen_dead(kit, les_env, monkeypatch):
     monkeypatch.setenv("MFBO_LES_COMMAND", "sleep 30 # {python} {case} {yaw} {out}")
     get_settings.cache_clear()
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml")
-    handle = les.launch(spec, fidelity, [5.0, 0.0], les_env / "runs" / "killed")
+    handle = les.launch(spec, fidelity, [[5.0, 0.0]], les_env / "runs" / "killed")
     assert les.is_alive(handle) is True
     os.killpg(handle["pid"], signal.SIGKILL)  # the run's whole session, shell included
     deadline = time.monotonic() + 10
@@ -108,13 +108,43 @@ def test_a_killed_run_is_seen_dead(kit, les_env, monkeypatch):
     assert les.is_alive({**handle, "host": "another-host"}) is None
 
 
+def test_one_run_evaluates_a_batch_of_yaw_sets(kit, les_env, monkeypatch):
+    """``options.batch``: one run takes several yaw sets; each evaluation reads its own set
+    of ``result.json``, with its paired gain and its share of the run's cost."""
+    import importlib.util
+
+    module_spec = importlib.util.spec_from_file_location("stand_in_les", STAND_IN)
+    stand_in = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(stand_in)
+    spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", batch=2)
+    yaw_sets = np.array([[-25.0, 0.0], [10.0, 0.0], [20.0, 0.0]])
+    results = get_evaluator("les").evaluate(spec, fidelity, yaw_sets)
+    assert len(results) == 3
+    assert [r.extra["batch"] for r in results] == [2, 2, 1]  # two runs: 2 sets, then 1
+    assert results[0].extra["run_dir"] == results[1].extra["run_dir"] != results[2].extra["run_dir"]
+    reference = sum(stand_in.powers([0.0, 0.0]))
+    for result, yaw in zip(results, yaw_sets, strict=True):
+        assert result.turbine_powers == pytest.approx(stand_in.powers(list(yaw)), rel=1e-12)
+        assert result.extra["gain"] == pytest.approx(result.farm_power - reference, rel=1e-9)
+    assert results[0].core_seconds == pytest.approx(0.01)  # a 2-set run's 0.02, shared
+    handle = les.launch(spec, fidelity, [[5.0, 0.0], [15.0, 0.0]], les_env / "runs" / "pair")
+    assert handle["sets"] == 2 and "--yaw=5.0,0.0 --yaw=15.0,0.0" in handle["command"]
+    assert wait_for(handle["run_dir"]).turbine_powers == pytest.approx(stand_in.powers([5.0, 0.0]))
+    assert les.harvest(handle["run_dir"], 1).turbine_powers == pytest.approx(
+        stand_in.powers([15.0, 0.0])
+    )
+
+
 def test_spec_problems_are_reported_per_field(kit, les_env):
     evaluator = get_evaluator("les")
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", ranks=4)
     assert evaluator.check_fidelity(spec, fidelity) == []
-    bad = fidelity.model_copy(update={"case": None, "options": {"ranks": 0, "nodes": 2}})
+    bad = fidelity.model_copy(
+        update={"case": None, "options": {"ranks": 0, "nodes": 2, "batch": 65}}
+    )
     problems = dict(evaluator.check_fidelity(spec, bad))
-    assert set(problems) == {"case", "options.ranks", "options.nodes"}
+    assert set(problems) == {"case", "options.ranks", "options.nodes", "options.batch"}
+    assert "integer from 1 to 64" in problems["options.batch"]
     assert "integer from 1 to 1024" in problems["options.ranks"]
 
 
@@ -143,3 +173,55 @@ def test_runs_of_a_case_share_one_precursor_cache(tmp_path, monkeypatch):
         assert (tmp_path / "disc.yaml").read_text() == uniform.read_text()
     finally:
         get_settings.cache_clear()
+
+
+def test_the_launch_task_runs_queued_evaluations_as_one_batch(kit, les_env, monkeypatch):
+    """``evaluate.launch`` of one evaluation takes the study's other queued LES evaluations
+    with it (up to ``options.batch`` and ``max_in_flight``); the harvest gives each its set."""
+    import importlib.util
+
+    from service import scheduler
+    from service.db import session_scope, upgrade_database
+    from service.dispatch import default_app
+    from service.models import Evaluation, EvaluationStatus
+
+    database = f"sqlite:///{les_env / 'mfbo.sqlite3'}"
+    monkeypatch.setenv("MFBO_DATABASE_URL", database)
+    monkeypatch.setenv("MFBO_BROKER_URL", f"sqla+sqlite:///{les_env / 'broker.sqlite3'}")
+    get_settings.cache_clear()
+    default_app.cache_clear()  # messages of this test go to its own broker file
+    try:
+        from workers.evaluate import launch as tasks
+
+        upgrade_database(database)
+        spec, _ = spec_with_case(kit, "stand_in_case.yaml", batch=3)
+        data = spec.model_dump()
+        data["fidelities"][1]["max_in_flight"] = 3
+        with session_scope(database) as session:
+            study = scheduler.create_study(session, type(spec).model_validate(data))
+            ids = scheduler.start_study(session, study)
+            les_ids = [e.id for e in study.evaluations if e.fidelity == "les" and e.id in ids]
+        assert len(les_ids) == 4  # 3 initial + the baseline
+        handle = tasks.launch(les_ids[0])
+        assert handle["evaluations"] == les_ids[:3] and handle["sets"] == 3
+        with session_scope(database) as session:
+            rows = [session.get(Evaluation, i) for i in les_ids]
+            assert [r.status for r in rows] == ["running"] * 3 + ["queued"]  # max_in_flight 3
+            assert [r.handle["index"] for r in rows[:3]] == [0, 1, 2]
+            assert len({r.handle["run_dir"] for r in rows[:3]}) == 1
+            yaws = [list(r.yaw) for r in rows[:3]]
+        wait_for(handle["run_dir"])
+        outcome = tasks.harvest()
+        assert [outcome[str(i)] for i in les_ids[:3]] == ["succeeded"] * 3
+        module_spec = importlib.util.spec_from_file_location("stand_in_les", STAND_IN)
+        stand_in = importlib.util.module_from_spec(module_spec)
+        module_spec.loader.exec_module(stand_in)
+        with session_scope(database) as session:
+            for evaluation_id, yaw in zip(les_ids[:3], yaws, strict=True):
+                row = session.get(Evaluation, evaluation_id)
+                assert row.status == EvaluationStatus.SUCCEEDED
+                assert row.turbine_powers == pytest.approx(stand_in.powers(yaw), rel=1e-12)
+                assert row.extra["batch"] == 3 and "gain_se" in row.extra
+    finally:
+        get_settings.cache_clear()
+        default_app.cache_clear()

@@ -14,7 +14,7 @@ import logging
 import uuid
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 
 from service import evaluations
 from service.db import session_scope
@@ -34,15 +34,18 @@ log = logging.getLogger(__name__)
     **RETRY_POLICY,
 )
 def launch(evaluation_id: int) -> dict[str, Any] | None:
-    """Claim an evaluation and start its run in a fresh folder; return at once.
+    """Claim an evaluation, and up to the evaluator's batch size of the study's other queued
+    evaluations of its fidelity, and start one run of them all in a fresh folder; return at
+    once.
 
-    At most the fidelity's ``max_in_flight`` runs of a study run at once; a launch beyond
-    that leaves its evaluation queued, and the harvest of a finished run sends it again.
+    At most the fidelity's ``max_in_flight`` evaluations of a study run at once; a launch
+    beyond that leaves its evaluation queued, and the harvest of a finished run sends it
+    again. Each evaluation keeps the run's handle with its ``index`` in the batch.
 
     Returns:
-        The run's handle (``run_dir``, ``pid``, ``host``, ``command``), or None when the
-        evaluation was not claimable (already taken, finished, its study not running, or
-        its fidelity at ``max_in_flight``).
+        The run's handle (``run_dir``, ``pid``, ``host``, ``command``, ``evaluations``), or
+        None when the evaluation was not claimable (already taken, finished, its study not
+        running, or its fidelity at ``max_in_flight``).
     """
     settings = get_settings()
     worker = worker_name()
@@ -62,26 +65,55 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
         )
         if row is None:
             return None
-        yaw = list(row.yaw)
         study_id = row.study_id
+        claimed = [(evaluation_id, list(row.yaw))]
+        room = min(
+            evaluator.batch_size(fidelity) - 1,
+            fidelity.max_in_flight - _running(session, study_id, fidelity.name),
+        )
+        if room > 0:  # the study's other queued evaluations of this fidelity join the run
+            more, _ = evaluations.claim_batch(
+                session, study_id, fidelity.name, worker, limit=room, lease_s=settings.les_lease_s
+            )
+            claimed += [(r.id, list(r.yaw)) for r in more]
         run_dir = (
             settings.les_run_dir
             / f"study-{study_id}"
             / f"evaluation-{evaluation_id}-attempt-{row.attempts}-{uuid.uuid4().hex[:8]}"
         )
+    ids = [i for i, _ in claimed]
     try:
-        handle = evaluator.launch(spec, fidelity, yaw, run_dir)
+        handle = evaluator.launch(spec, fidelity, [yaw for _, yaw in claimed], run_dir)
     except Exception as exc:
         # A missing case file stays missing; an OS error starting the process may pass.
         retry = not isinstance(exc, evaluator.permanent_errors)
-        _fail(evaluation_id, study_id, worker, f"launch failed: {exc}", retry=retry)
+        for claimed_id in ids:
+            _fail(claimed_id, study_id, worker, f"launch failed: {exc}", retry=retry)
         return None
+    handle = {**handle, "evaluations": ids}
     with session_scope() as session:
-        evaluations.heartbeat(
-            session, evaluation_id, worker, lease_s=settings.les_lease_s, handle=handle
-        )
-    log.info("evaluation %s launched: %s", evaluation_id, handle.get("command"))
+        for index, claimed_id in enumerate(ids):
+            evaluations.heartbeat(
+                session,
+                claimed_id,
+                worker,
+                lease_s=settings.les_lease_s,
+                handle={**handle, "index": index},
+            )
+    log.info("evaluations %s launched as one run: %s", ids, handle.get("command"))
     return handle
+
+
+def _running(session: Any, study_id: int, fidelity: str) -> int:
+    return session.scalar(
+        select(func.count())
+        .select_from(Evaluation)
+        .where(
+            Evaluation.study_id == study_id,
+            Evaluation.fidelity == fidelity,
+            Evaluation.status == EvaluationStatus.RUNNING,
+        )
+    )
 
 
 def _fail(evaluation_id: int, study_id: int, worker: str, error: str, retry: bool = True) -> None:
@@ -98,11 +130,11 @@ def _fail(evaluation_id: int, study_id: int, worker: str, error: str, retry: boo
 def _harvest_one(
     evaluator: Any, evaluation_id: int, study_id: int, worker: str, handle: dict[str, Any]
 ) -> str:
-    run_dir = handle["run_dir"]
+    run_dir, index = handle["run_dir"], int(handle.get("index", 0))
     try:
-        result = evaluator.harvest(run_dir)
+        result = evaluator.harvest(run_dir, index)
         if result is None and evaluator.is_alive(handle) is False:
-            result = evaluator.harvest(run_dir)  # it may have finished since the first look
+            result = evaluator.harvest(run_dir, index)  # it may have finished since the first look
             if result is None:
                 raise evaluator.run_failed(
                     f"process {handle.get('pid')} in {run_dir} is gone without a result"
