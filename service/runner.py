@@ -107,7 +107,13 @@ def run_local(
         records = _evaluate(spec, candidates, len(history))
         history.extend(records)
         observations.extend(
-            Observation(x=tuple(r["x"]), fidelity=r["level"], y=r["y"], source=r["source"])
+            Observation(
+                x=tuple(r["x"]),
+                fidelity=r["level"],
+                y=r["y"],
+                source=r["source"],
+                turbine_powers=tuple(r["turbine_powers"]),
+            )
             for r in records
         )
 

@@ -182,7 +182,11 @@ def _lock(session: Session, study_id: int) -> Study:
 def _observation(row: Evaluation) -> Observation:
     assert row.farm_power is not None
     return Observation(
-        x=tuple(row.x), fidelity=row.fidelity_index, y=row.farm_power, source=str(row.source)
+        x=tuple(row.x),
+        fidelity=row.fidelity_index,
+        y=row.farm_power,
+        source=str(row.source),
+        turbine_powers=tuple(row.turbine_powers) if row.turbine_powers else None,
     )
 
 

@@ -257,6 +257,9 @@ class OptimizerSpec(_Frozen):
         kernel: GP kernel, ``matern52`` or ``rbf`` (ARD).
         nested: whether higher-fidelity initial points are a subset of lower-fidelity ones.
         finish: the finishing phase after lambda (:class:`FinishSpec`).
+        strategy: the engine's search strategy (``service.engine.strategies``): ``auto``,
+            ``gp`` (one GP / NARGP over every yaw) or ``wake_sweep`` (per-turbine powers over
+            wake cones; for whole farms).
     """
 
     beta: float = Field(1.0, gt=0.0, le=1e3)
@@ -271,6 +274,7 @@ class OptimizerSpec(_Frozen):
     kernel: Literal["matern52", "rbf"] = "matern52"
     nested: bool = True
     finish: FinishSpec = Field(default_factory=FinishSpec)
+    strategy: Literal["auto", "gp", "wake_sweep"] = "auto"
 
 
 class StudySpec(_Frozen):
@@ -424,11 +428,31 @@ class StudySpec(_Frozen):
             finish_evaluations=self.optimizer.finish.evaluations,
             finish_beta=self.optimizer.finish.beta,
             finish_tolerance_deg=self.optimizer.finish.tolerance_deg,
+            # the farm's geometry, for the engine's layout-aware strategies (wake sweep)
+            layout=tuple(zip(self.farm.layout_x, self.farm.layout_y, strict=True)),
+            controlled=tuple(self.controls.turbines),
+            wind_direction=self.inflow.wind_direction,
+            rotor_diameter=_rotor_diameter(self.farm.turbine),
+            strategy=self.optimizer.strategy,
         )
 
     def to_yaml(self) -> str:
         """The spec as YAML text (round-trips through :func:`load_spec`)."""
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+def _rotor_diameter(turbine: str) -> float:
+    """Rotor diameter [m] of a FLORIS library turbine (126 m, the NREL 5MW's, if not found)."""
+    import importlib.util
+
+    floris = importlib.util.find_spec("floris")
+    if floris is None or not floris.submodule_search_locations:
+        return 126.0
+    path = Path(next(iter(floris.submodule_search_locations))) / "turbine_library"
+    path = path / f"{turbine}.yaml"
+    if not path.is_file():
+        return 126.0
+    return float(yaml.safe_load(path.read_text()).get("rotor_diameter", 126.0))
 
 
 def _evaluator_problems(spec: StudySpec, fidelity: FidelitySpec) -> list[tuple[str, str]]:

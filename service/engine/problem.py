@@ -10,6 +10,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from .geometry import WakeCone
+
 KERNELS = ("matern52", "rbf")
 
 
@@ -109,6 +111,23 @@ class Problem:
             below the study's ``beta``.
         finish_tolerance_deg: The finishing phase's lambda [deg, norm / d] (its first point is
             compared with the point that met lambda); None for ``tolerance_deg / 10``.
+        layout: Every turbine's position ``(x, y)`` [m] (x east, y north), controlled or not;
+            None when the problem is not a farm (or its geometry is not to be used).
+        controlled: Layout index of each design variable (``d`` of them); None for
+            ``0..d-1``. Only used with ``layout``.
+        wind_direction: Meteorological direction the wind comes from [deg] (270: westerly).
+        rotor_diameter: Rotor diameter D [m]; the unit of the wake cone.
+        wake_cone: Where a turbine's wake may reach (``geometry.WakeCone``).
+        strategy: Search strategy, a name of ``strategies.strategy_names()``: ``"gp"`` (one
+            GP or NARGP over every yaw, (MF)UCB), ``"wake_sweep"`` (per-turbine powers over
+            wake cones, ``sweep.py``) or ``"auto"`` (``strategies.resolve_strategy``).
+        sweep_passes: Trial yaws per turbine in each pass of the wake sweep (Serial-Refine's
+            ``Ny_passes``): the first across the bounds, each later one (even) across one step
+            of the previous grid around the chosen yaw.
+        sweep_rounds: Most rounds of those passes at each fidelity, each starting from the
+            last round's answer (the first from zero yaw or the lower fidelity's answer).
+        sweep_tolerance: A round that raises the farm power by less than this fraction ends
+            the sweep at its fidelity.
     """
 
     lower: tuple[float, ...]
@@ -124,6 +143,15 @@ class Problem:
     finish_evaluations: int = 30
     finish_beta: float = 1.0
     finish_tolerance_deg: float | None = None
+    layout: tuple[tuple[float, float], ...] | None = None
+    controlled: tuple[int, ...] | None = None
+    wind_direction: float = 270.0
+    rotor_diameter: float = 126.0
+    wake_cone: WakeCone = WakeCone()
+    strategy: str = "auto"
+    sweep_passes: tuple[int, ...] = (11, 10, 10)
+    sweep_rounds: int = 3
+    sweep_tolerance: float = 1e-4
     _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -203,6 +231,77 @@ class Problem:
                     f"Problem.finish_tolerance_deg: expected None or >= 0, got {finish_tol}"
                 )
             object.__setattr__(self, "finish_tolerance_deg", finish_tol)
+        self._check_farm()
+
+    def _check_farm(self) -> None:
+        if self.layout is not None:
+            layout = tuple(
+                (_finite(p[0], f"Problem.layout[{i}][0]"), _finite(p[1], f"Problem.layout[{i}][1]"))
+                for i, p in enumerate(self.layout)
+            )
+            object.__setattr__(self, "layout", layout)
+            controlled = (
+                tuple(range(self.dim)) if self.controlled is None else tuple(self.controlled)
+            )
+            if len(controlled) != self.dim:
+                raise ValueError(
+                    f"Problem.controlled: has {len(controlled)} entries; expected one layout "
+                    f"index per design variable ({self.dim})"
+                )
+            for i, t in enumerate(controlled):
+                if isinstance(t, bool) or not isinstance(t, int) or not 0 <= t < len(layout):
+                    raise ValueError(
+                        f"Problem.controlled[{i}] = {t!r}: expected a layout index "
+                        f"0..{len(layout) - 1}"
+                    )
+            if len(set(controlled)) != len(controlled):
+                raise ValueError(f"Problem.controlled: indices must be unique, got {controlled}")
+            object.__setattr__(self, "controlled", controlled)
+        elif self.controlled is not None:
+            raise ValueError("Problem.controlled: given without Problem.layout")
+        direction = _finite(self.wind_direction, "Problem.wind_direction")
+        object.__setattr__(self, "wind_direction", direction % 360.0)
+        diameter = _finite(self.rotor_diameter, "Problem.rotor_diameter")
+        if diameter <= 0:
+            raise ValueError(f"Problem.rotor_diameter: expected > 0, got {diameter}")
+        object.__setattr__(self, "rotor_diameter", diameter)
+        if not isinstance(self.wake_cone, WakeCone):
+            raise ValueError(
+                f"Problem.wake_cone: expected a WakeCone, got {type(self.wake_cone).__name__}"
+            )
+        passes = tuple(self.sweep_passes)
+        if not passes or any(
+            isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in passes
+        ):
+            raise ValueError(
+                f"Problem.sweep_passes: expected integers >= 2, one per pass, got {passes!r}"
+            )
+        if any(n % 2 for n in passes[1:]):
+            raise ValueError(
+                f"Problem.sweep_passes: every pass after the first must be even (its grid "
+                f"adds the current yaw as the centre), got {passes!r}"
+            )
+        object.__setattr__(self, "sweep_passes", passes)
+        if (
+            isinstance(self.sweep_rounds, bool)
+            or not isinstance(self.sweep_rounds, int)
+            or self.sweep_rounds < 1
+        ):
+            raise ValueError(
+                f"Problem.sweep_rounds: expected an integer >= 1, got {self.sweep_rounds!r}"
+            )
+        tol = _finite(self.sweep_tolerance, "Problem.sweep_tolerance")
+        if tol < 0:
+            raise ValueError(f"Problem.sweep_tolerance: expected >= 0, got {tol}")
+        object.__setattr__(self, "sweep_tolerance", tol)
+        from .strategies import resolve_strategy
+
+        resolve_strategy(self)  # an unknown name fails here, where it is set
+
+    @property
+    def controlled_turbines(self) -> tuple[int, ...]:
+        """Layout index of each design variable (``0..d-1`` when not given)."""
+        return self.controlled if self.controlled is not None else tuple(range(self.dim))
 
     @property
     def dim(self) -> int:

@@ -28,12 +28,15 @@ class Observation:
         fidelity: Fidelity index, 0 = lowest.
         y: The objective to maximise (farm power [W]).
         source: ``"initial"``, ``"baseline"`` or ``"acquisition"``: why it was evaluated.
+        turbine_powers: Each turbine's power [W] (every turbine of ``Problem.layout``), when
+            the evaluator reports them; the wake sweep needs them, the GP ignores them.
     """
 
     x: tuple[float, ...]
     fidelity: int
     y: float
     source: str = "acquisition"
+    turbine_powers: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _check(self.x, self.fidelity, self.source, "Observation"))
@@ -41,6 +44,14 @@ class Observation:
         if not math.isfinite(y):
             raise ValueError(f"Observation.y: expected a finite number, got {self.y!r}")
         object.__setattr__(self, "y", y)
+        if self.turbine_powers is not None:
+            powers = tuple(float(v) for v in self.turbine_powers)
+            if not powers or not all(math.isfinite(v) for v in powers):
+                raise ValueError(
+                    "Observation.turbine_powers: expected None or a non-empty tuple of finite "
+                    f"numbers [W], got {self.turbine_powers!r}"
+                )
+            object.__setattr__(self, "turbine_powers", powers)
 
 
 @dataclass(frozen=True, kw_only=True)

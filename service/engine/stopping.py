@@ -130,12 +130,28 @@ def should_stop(
                 f"converged: lambda met ({lam:.3g} deg per variable < {problem.tolerance_deg}), "
                 f"then the {problem.finish_evaluations} finishing evaluations",
             )
+    return budget_decision(problem, observations, pending, converged=met is not None)
+
+
+def budget_decision(
+    problem: Problem,
+    observations: Sequence[Observation],
+    pending: Sequence[Candidate],
+    *,
+    converged: bool,
+) -> StopDecision:
+    """Stop when a budget is used up (pending evaluations count as used): the highest
+    fidelity's ``max_evaluations``, ``max_cost``, or every fidelity's ``max_evaluations``.
+
+    ``converged`` is what a stop then reports as convergence (the strategy's own criterion).
+    """
+    top = problem.highest
     done, running = counts(problem, observations), counts(problem, pending)
     fid = problem.fidelities[top]
     if fid.max_evaluations is not None and done[top] + running[top] >= fid.max_evaluations:
         return StopDecision(
             True,
-            met is not None,
+            converged,
             f"budget: {fid.name} reached max_evaluations = {fid.max_evaluations}",
         )
     if problem.max_cost is not None:
@@ -144,7 +160,7 @@ def should_stop(
         if spent + cheapest > problem.max_cost * (1 + 1e-12):
             return StopDecision(
                 True,
-                met is not None,
+                converged,
                 f"budget: cost {spent:.6g} of max_cost = {problem.max_cost:.6g} used",
             )
     exhausted = all(
@@ -152,7 +168,5 @@ def should_stop(
         for m, f in enumerate(problem.fidelities)
     )
     if exhausted:
-        return StopDecision(
-            True, met is not None, "budget: every fidelity reached its max_evaluations"
-        )
+        return StopDecision(True, converged, "budget: every fidelity reached its max_evaluations")
     return StopDecision(False, False, "running")

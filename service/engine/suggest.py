@@ -1,7 +1,8 @@
 """The BO engine: initial design, proposals with pending points, stopping, best point.
 
 One ``Engine`` serves single-fidelity BO (a GP with UCB) and multi-fidelity BO (NARGP with
-MFUCB). It is pure and deterministic: the proposals depend only on the problem, the
+MFUCB), the ``"gp"`` strategy, and delegates to the strategy ``Problem.strategy`` names
+(``strategies.py``; the farm-scale ``"wake_sweep"`` is in ``sweep.py``). It is pure and deterministic: the proposals depend only on the problem, the
 observations (in creation order), the pending candidates and the warm-start state.
 Warm starts (``state_dict``) only change where the hyperparameter fit starts.
 """
@@ -25,6 +26,7 @@ from .nargp import NARGP
 from .optimize import maximize
 from .problem import Problem
 from .records import Candidate, Observation, StopDecision
+from .strategies import make_strategy, register_strategy
 
 __all__ = ["Candidate", "Engine", "Observation", "StopDecision"]
 
@@ -71,11 +73,23 @@ class Engine:
         self._model: GP | NARGP | None = None
         self._lower = np.asarray(problem.lower)
         self._span = np.asarray(problem.upper) - self._lower
+        self._strategy = make_strategy(self)
+
+    @property
+    def strategy(self) -> str:
+        """The registered name of the strategy in use (``"auto"`` resolved)."""
+        from .strategies import resolve_strategy
+
+        return resolve_strategy(self.problem)
 
     # -- designs and records -----------------------------------------------------------------
     def initial_design(self) -> list[Candidate]:
-        """Latin hypercube per fidelity (seeded, optionally nested), lowest first, then the
-        zero-yaw baseline at the highest fidelity (when 0 lies inside the bounds)."""
+        """The strategy's initial design. ``"gp"``: a Latin hypercube per fidelity (seeded,
+        optionally nested), lowest first, then the zero-yaw baseline at the highest fidelity
+        (when 0 lies inside the bounds)."""
+        return self._strategy.initial_design()
+
+    def _lhs_design(self) -> list[Candidate]:
         out = [
             Candidate(x=tuple(float(v) for v in row), fidelity=m, source="initial")
             for m, pts in enumerate(initial_points(self.problem))
@@ -189,8 +203,10 @@ class Engine:
             Between 0 and ``k`` candidates; none while some fidelity has no observation yet
             (wait for the initial design) or when no fidelity has room.
         """
+        self._check(observations, "observations")
+        self._check(pending, "pending")
         with single_threaded():
-            return self._suggest(observations, list(pending), k)
+            return self._strategy.suggest(observations, list(pending), k)
 
     def _suggest(
         self, observations: Sequence[Observation], pending: list[Candidate], k: int
@@ -322,10 +338,11 @@ class Engine:
     def should_stop(
         self, observations: Sequence[Observation], pending: Sequence[Candidate] = ()
     ) -> StopDecision:
-        """Lambda criterion on consecutive highest-fidelity acquisition points, and budgets."""
+        """The strategy's stop rule, and budgets. ``"gp"``: the lambda criterion on
+        consecutive highest-fidelity acquisition points and the finishing phase."""
         self._check(observations, "observations")
         self._check(pending, "pending")
-        return stopping.should_stop(self.problem, observations, pending)
+        return self._strategy.should_stop(observations, pending)
 
     def best(self, observations: Sequence[Observation]) -> Observation | None:
         """The highest-fidelity observation with the largest ``y`` (first one on ties)."""
@@ -382,6 +399,28 @@ class Engine:
             )
         self._model_state = state.get("model")
         self._data_key = state.get("data_key") if self._model_state is not None else None
+
+
+@register_strategy("gp")
+class GlobalBO:
+    """One GP (NARGP for several fidelities) over every design variable with (MF)UCB: the
+    paper's method, implemented by the ``Engine`` itself."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+
+    def initial_design(self) -> list[Candidate]:
+        return self.engine._lhs_design()
+
+    def suggest(
+        self, observations: Sequence[Observation], pending: Sequence[Candidate], k: int
+    ) -> list[Candidate]:
+        return self.engine._suggest(observations, list(pending), k)
+
+    def should_stop(
+        self, observations: Sequence[Observation], pending: Sequence[Candidate]
+    ) -> StopDecision:
+        return stopping.should_stop(self.engine.problem, observations, pending)
 
 
 def _crosses_power(n: int, base: float) -> bool:
