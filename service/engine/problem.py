@@ -124,8 +124,9 @@ class Problem:
         sweep_passes: Trial yaws per turbine in each pass of the wake sweep (Serial-Refine's
             ``Ny_passes``): the first across the bounds, each later one (even) across one step
             of the previous grid around the chosen yaw.
-        sweep_rounds: Most rounds of those passes at each fidelity, each starting from the
-            last round's answer (the first from zero yaw or the lower fidelity's answer).
+        sweep_rounds: Most rounds at each fidelity. The first runs every pass from zero yaw
+            (or from the lower fidelity's answer); each later one starts from the last answer
+            and runs the passes after the first within one first-pass step of it.
         sweep_tolerance: A round that raises the farm power by less than this fraction ends
             the sweep at its fidelity.
     """

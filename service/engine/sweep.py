@@ -120,12 +120,6 @@ class WakeSweep:
         return out
 
     # -- replay ------------------------------------------------------------------------------
-    def _grid(self, lo: np.ndarray, hi: np.ndarray, points: int, first: bool) -> np.ndarray:
-        """Trial yaws ``(len(lo), n)`` per variable: ``points`` across ``[lo, hi]`` in the first
-        pass; ``points + 1`` (so that the centre, the current yaw, is among them) later."""
-        n = points if first else points + 1
-        return np.linspace(lo, hi, n, axis=1)
-
     def _replay(self, observations: Sequence[Observation], pending: Sequence[Candidate]) -> _Replay:
         p = self.problem
         found: list[dict[tuple[float, ...], Observation]] = [{} for _ in p.fidelities]
@@ -172,12 +166,21 @@ class WakeSweep:
         before = float(seen.get([x])[0].sum())
         gains: list[float] = []
         moved = 0.0
-        for _ in range(p.sweep_rounds):
-            lo, hi = self.lower.copy(), self.upper.copy()
-            for pass_index, points in enumerate(p.sweep_passes):
+        coarse = (self.upper - self.lower) / (p.sweep_passes[0] - 1)
+        for round_index in range(p.sweep_rounds):
+            # the first round tries the whole range; later ones refine within one coarse step
+            if round_index == 0:
+                lo, hi, passes = self.lower.copy(), self.upper.copy(), p.sweep_passes
+            else:
+                lo = np.clip(x - coarse, self.lower, self.upper)
+                hi = np.clip(x + coarse, self.lower, self.upper)
+                passes = p.sweep_passes[1:] or p.sweep_passes
+            for pass_index, points in enumerate(passes):
                 moved = 0.0
                 for wave in self.waves:
-                    n = points if pass_index == 0 else points + 1  # later: centre = current
+                    n = (
+                        points + 1 if round_index or pass_index else points
+                    )  # later: centre = current
                     grid = np.linspace(lo[wave], hi[wave], n, axis=1)
                     trials = np.repeat(x[None, :], n + 1, axis=0)
                     trials[1:, wave] = grid.T  # row 0: the incumbent itself
