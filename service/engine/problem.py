@@ -258,8 +258,6 @@ class Problem:
             if len(set(controlled)) != len(controlled):
                 raise ValueError(f"Problem.controlled: indices must be unique, got {controlled}")
             object.__setattr__(self, "controlled", controlled)
-        elif self.controlled is not None:
-            raise ValueError("Problem.controlled: given without Problem.layout")
         direction = _finite(self.wind_direction, "Problem.wind_direction")
         object.__setattr__(self, "wind_direction", direction % 360.0)
         diameter = _finite(self.rotor_diameter, "Problem.rotor_diameter")

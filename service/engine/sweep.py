@@ -196,7 +196,7 @@ class WakeSweep:
                     hi[wave] = np.clip(x[wave] + half, self.lower[wave], self.upper[wave])
             after = float(seen.get([x])[0].sum())  # the round's answer, evaluated
             gains.append(after / before - 1.0)
-            if after < before:  # interactions the cones miss: keep the better point
+            if seen.best_y > after:  # interactions the cones miss: keep the best point seen
                 x = seen.best_x.copy()
             before = max(before, after)
             if gains[-1] < p.sweep_tolerance:
@@ -262,7 +262,7 @@ class _Lookup:
         self.n_turbines = n_turbines
         self.cut_short = cut_short
         self.best_x: np.ndarray | None = None
-        self._best_y = -np.inf
+        self.best_y = -np.inf
 
     def get(self, points: list[np.ndarray]) -> np.ndarray:
         """``(len(points), n_turbines)`` powers [W]; ``_Need`` / ``_Cut`` if some are missing."""
@@ -272,8 +272,8 @@ class _Lookup:
         rows = []
         for t in points:
             obs = self.found[_key(t)]
-            if obs.y > self._best_y:
-                self._best_y, self.best_x = obs.y, np.asarray(obs.x, dtype=float)
+            if obs.y > self.best_y:
+                self.best_y, self.best_x = obs.y, np.asarray(obs.x, dtype=float)
             rows.append(_turbine_powers(obs, self.n_turbines))
         return np.array(rows)
 
