@@ -10,11 +10,17 @@ Serial-Refine's gain, and wall time.
 ``farm``
     ``cases/horns_rev.yaml`` (80 turbines, GCH); ``--mf`` adds ``cases/horns_rev_mf.yaml``
     (Gauss -> GCH) with its GCH gain and GCH evaluations.
+``mf``
+    Horns Rev row: multi-fidelity (each of ``--low`` -> GCH) against single-fidelity GCH at
+    an equal GCH budget (``--budget``): final GCH gain, and GCH evaluations until the best GCH
+    gain reaches 99 % of the single-fidelity gain (the best of the SF runs: the ``gp``
+    strategy, what ``auto`` gives 10 yaws, and the wake sweep).
 ``layouts``
     Farms built here (4 to 80 turbines: grids, staggered rows, other spacings, wind
     directions and TI): gain and evaluations against Serial-Refine's, one table.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py farm [--mf] [--json OUT]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py mf [--budget 300] [--json OUT]
     OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py layouts [--only NAME ...] [--json OUT]
 """
 
@@ -123,15 +129,18 @@ def evals_to(curve: list[tuple[int, float]], target: float) -> int | None:
     return next((k for k, g in curve if g >= target - 1e-9), None)
 
 
-def _with(spec, **optimizer: Any):
-    """The spec with no Latin-hypercube points, 2,500 evaluations per fidelity, batched."""
+def _with(spec, budget: dict[str, int] | None = None, **optimizer: Any):
+    """The spec with no Latin-hypercube points, 2,500 evaluations per fidelity (or
+    ``budget``), batched."""
     from service.spec import load_spec
 
     data = spec.model_dump()
     for f in data["fidelities"]:
         f["initial_points"] = 0
         f["max_in_flight"] = 64
-    data["optimizer"]["max_evaluations"] = {f["name"]: 2500 for f in data["fidelities"]}
+    data["optimizer"]["max_evaluations"] = {
+        f["name"]: (budget or {}).get(f["name"], 2500) for f in data["fidelities"]
+    }
     data["optimizer"].update({"mode": "async", "batch_size": 64, **optimizer})
     return load_spec(data)
 
@@ -216,6 +225,57 @@ def farm(args) -> dict[str, Any]:
     return out
 
 
+# --------------------------------------------------------------------------- multi-fidelity
+def mf(args) -> dict[str, Any]:
+    from service.spec import load_spec
+
+    row = load_spec(ROOT / "cases" / "horns_rev_row.yaml")
+    row_mf = load_spec(ROOT / "cases" / "horns_rev_row_mf.yaml")
+    budget = args.budget
+    runs: dict[str, dict[str, Any]] = {}
+    # SF with the gp strategy keeps the case's 100 LHS points (the paper's setting)
+    data = row.model_dump()
+    data["optimizer"]["max_evaluations"] = {"gch": budget}
+    runs["sf gp"] = ours(load_spec(data))
+    runs["sf wake_sweep"] = ours(_with(row, {"gch": budget}, strategy="wake_sweep"))
+    for low in args.low:
+        data = row_mf.model_dump()
+        data["fidelities"][0].update({"name": low, "wake_model": low})
+        spec = _with(load_spec(data), {"gch": budget}, strategy=args.strategy)
+        runs[f"{low}->gch"] = ours(spec)
+    sf_gain = max(runs["sf gp"]["gain_percent"], runs["sf wake_sweep"]["gain_percent"])
+    target = 0.99 * sf_gain
+    print(f"row, GCH budget {budget}: SF gain {sf_gain:.3f} % (best SF run), target 99 %")
+    print(
+        f"{'run':<16} {'GCH gain %':>10} {'/ SF':>6} {'GCH ev':>6} {'LF ev':>6} "
+        f"{'GCH ev to 99%':>13} {'wall s':>7}  stop"
+    )
+    table = {}
+    for name, r in runs.items():
+        need = evals_to(r["curve"], target)
+        lf = sum(v for k, v in r["evaluations"].items() if k != "gch")
+        table[name] = {
+            "gain_percent": r["gain_percent"],
+            "ratio_to_sf": r["gain_percent"] / sf_gain,
+            "gch_evaluations": r["hf_evaluations"],
+            "lf_evaluations": lf,
+            "gch_evals_to_99pct_sf": need,
+            "wall_s": r["wall_s"],
+            "converged": r["converged"],
+            "stop_reason": r["stop_reason"],
+            "strategy": r["strategy"],
+        }
+        print(
+            f"{name:<16} {r['gain_percent']:>10.3f} {r['gain_percent'] / sf_gain:>6.3f} "
+            f"{r['hf_evaluations']:>6} {lf:>6} {_fmt(need):>13} {r['wall_s']:>7.1f}  "
+            f"{r['stop_reason'][:90]}",
+            flush=True,
+        )
+    worst = min(v["ratio_to_sf"] for k, v in table.items() if "->" in k)
+    print(f"worst MF / SF gain: {worst:.4f} ({'met' if worst >= 0.99 else 'NOT met'} >= 0.99)")
+    return {"row": table, "sf_gain_percent": sf_gain, "budget": budget, "worst_mf_ratio": worst}
+
+
 # --------------------------------------------------------------------------- layouts
 def _grid(rows: int, cols: int, sx: float, sy: float, stagger: float = 0.0):
     d = 126.0
@@ -292,7 +352,7 @@ def layouts(args) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="experiment", required=True)
-    for name, fn in (("farm", farm), ("layouts", layouts)):
+    for name, fn in (("farm", farm), ("mf", mf), ("layouts", layouts)):
         p = sub.add_parser(name)
         p.set_defaults(fn=fn)
         p.add_argument(
@@ -303,6 +363,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
         add_json_arg(p)
     sub.choices["farm"].add_argument("--mf", action="store_true", help="add horns_rev_mf")
+    sub.choices["mf"].add_argument("--budget", type=int, default=300, help="GCH evaluations")
+    sub.choices["mf"].add_argument(
+        "--low", nargs="+", default=["gauss", "jensen", "cc", "turbopark"], help="low fidelities"
+    )
     sub.choices["layouts"].add_argument("--only", nargs="+", default=None, help="layout names")
     args = parser.parse_args(argv)
     limit_threads(1)

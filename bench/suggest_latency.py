@@ -11,7 +11,13 @@ machine) and median cold ``suggest()`` (a fresh Engine: full multi-start fit, no
 the baseline), plus the share of the refit in a warm call. Wall and CPU time are both shown:
 on a shared machine the CPU time (one thread) is the load-independent figure.
 
-Run: ``.venv/bin/python bench/suggest_latency.py [--calls 9] [--json OUT]``
+``--farm``: the 80-turbine Horns Rev farm (``cases/horns_rev.yaml``, GCH through FLORIS) at
+the end of a wake-sweep study: the sweep is run to its end first, then ``suggest()`` is timed
+on the states of its last ``--calls`` steps (each a fresh Engine, as the service's scheduler
+makes one per step) and on the finished state; the baseline is one ``suggest()`` of the
+``"gp"`` strategy (one GP over all 80 yaws) on the same finished state.
+
+Run: ``.venv/bin/python bench/suggest_latency.py [--calls 9] [--farm] [--json OUT]``
 """
 
 from __future__ import annotations
@@ -79,12 +85,87 @@ def make_state(seed: int = 0) -> tuple[Problem, list[Observation], list[Candidat
     return problem, obs, pending
 
 
+def farm_state() -> tuple[Problem, list[Observation], list[int]]:
+    """The finished wake-sweep study of ``cases/horns_rev.yaml`` (no LHS points), and the
+    number of observations before each of its steps."""
+    import dataclasses
+
+    from service.evaluators import get_evaluator
+    from service.spec import load_spec
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "cases" / "horns_rev.yaml")
+    problem = spec.to_problem()
+    fidelities = tuple(
+        dataclasses.replace(f, initial_points=0, max_in_flight=64, max_evaluations=2500)
+        for f in problem.fidelities
+    )
+    problem = dataclasses.replace(problem, fidelities=fidelities, strategy="wake_sweep")
+    engine, evaluator = Engine(problem), get_evaluator("floris")
+    obs: list[Observation] = []
+    steps: list[int] = []
+
+    def run(cands: list[Candidate]) -> None:
+        yaw = spec.full_yaw(np.array([c.x for c in cands]))
+        for c, r in zip(cands, evaluator.evaluate(spec, spec.highest, yaw), strict=True):
+            obs.append(
+                Observation(
+                    x=c.x,
+                    fidelity=0,
+                    y=r.farm_power,
+                    source=c.source,
+                    turbine_powers=tuple(r.turbine_powers),
+                )
+            )
+
+    run(engine.initial_design())
+    while not engine.should_stop(obs).stop:
+        steps.append(len(obs))
+        run(engine.suggest(obs, [], k=64))
+    return problem, obs, steps
+
+
+def farm_main(args: argparse.Namespace) -> None:
+    import dataclasses
+
+    problem, obs, steps = farm_state()
+    print(f"  finished sweep: {len(obs)} observations, {len(steps)} steps", flush=True)
+    times, cpus = [], []
+    for n in [*steps[-args.calls :], len(obs)]:
+        start, cpu = time.perf_counter(), time.process_time()
+        Engine(problem).suggest(obs[:n], [], k=64)
+        times.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
+    start = time.perf_counter()
+    Engine(dataclasses.replace(problem, strategy="gp")).suggest(obs, [])
+    gp = time.perf_counter() - start
+    med = statistics.median(times)
+    print(format_row("80-turbine suggest() median wall [s] (baseline: gp)", med, gp))
+    report(
+        {
+            "state": f"horns_rev 80 turbines, wake sweep, {len(obs)} observations",
+            "median_s": med,
+            "max_s": max(times),
+            "cpu_median_s": statistics.median(cpus),
+            "gp_strategy_s": gp,
+            "target_s": 1.0,
+            "meets_target": med < 1.0,
+            "times_s": times,
+        },
+        args.json,
+        title="suggest() latency, 80-turbine farm",
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--calls", type=int, default=9, help="timed warm calls")
     parser.add_argument("--cold", type=int, default=3, help="timed cold calls")
+    parser.add_argument("--farm", action="store_true", help="the 80-turbine farm instead")
     add_json_arg(parser)
     args = parser.parse_args()
+    if args.farm:
+        farm_main(args)
+        return
 
     problem, obs, pending = make_state()
     engine = Engine(problem)

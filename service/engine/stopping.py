@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -59,16 +60,76 @@ def available_fidelities(
     return out
 
 
+#: A point meeting lambda counts only if it is within this fraction of the best
+#: highest-fidelity value observed before it (plus twice the fidelity's noise).
+NEAR_BEST = 1e-3
+
+
 def lambda_met_at(problem: Problem, observations: Sequence[Observation]) -> int | None:
     """Where the lambda criterion was first met: the index, among the highest-fidelity
     acquisition points in creation order, of the first point within lambda of the one before
-    it (paper section 3.3); None if it has not been met."""
-    points = top_acquisition_points(problem, observations)
-    for t in range(1, len(points)):
-        step = lambda_step(points[t - 1 : t + 1])
-        if step is not None and step < problem.tolerance_deg:
-            return t
+    it (paper section 3.3) *and* within ``NEAR_BEST`` of the best highest-fidelity value
+    observed up to it; None if it has not been met.
+
+    Two close points below what the data already show is reachable are a stalled search,
+    not convergence (see :func:`stalled_at`).
+    """
+    for t, (step, near) in enumerate(_lambda_steps(problem, observations)):
+        if step < problem.tolerance_deg and near:
+            return t + 1
     return None
+
+
+def stalled_at(problem: Problem, observations: Sequence[Observation]) -> tuple[int, float] | None:
+    """The last place two consecutive highest-fidelity acquisition points were within lambda
+    although the later one was below the best value seen (not counted as convergence): its
+    index and the shortfall (a fraction of the best); None if there is none."""
+    out = None
+    top = problem.highest
+    best = -math.inf
+    points = []
+    for o in observations:
+        if o.fidelity != top:
+            continue
+        if o.source == "acquisition":
+            points.append(o)
+            if len(points) > 1:
+                step = lambda_step([points[-2].x, o.x])
+                if (
+                    step is not None
+                    and step < problem.tolerance_deg
+                    and not _near(problem, o.y, best)
+                ):
+                    out = (len(points) - 1, 1.0 - o.y / best if best else 0.0)
+        best = max(best, o.y)
+    return out
+
+
+def _near(problem: Problem, y: float, best: float) -> bool:
+    noise = problem.fidelities[problem.highest].noise or 0.0
+    return y >= best - NEAR_BEST * abs(best) - 2.0 * noise
+
+
+def _lambda_steps(
+    problem: Problem, observations: Sequence[Observation]
+) -> list[tuple[float, bool]]:
+    """For each highest-fidelity acquisition point after the first: its lambda step and
+    whether it is near the best highest-fidelity value observed up to it."""
+    top = problem.highest
+    best = -math.inf
+    prev: tuple[float, ...] | None = None
+    out = []
+    for o in observations:
+        if o.fidelity != top:
+            continue
+        best = max(best, o.y)
+        if o.source != "acquisition":
+            continue
+        if prev is not None:
+            step = lambda_step([prev, o.x])
+            out.append((float(step), _near(problem, o.y, best)))
+        prev = o.x
+    return out
 
 
 def top_acquisition_points(
@@ -91,7 +152,8 @@ def should_stop(
     """The stop decision for a study.
 
     Converged when the last two finished highest-fidelity *acquisition* points (in creation
-    order) satisfy ``||x_t - x_{t-1}|| / N < lambda`` (paper section 3.3), or, with a
+    order) satisfy ``||x_t - x_{t-1}|| / N < lambda`` (paper section 3.3) and the later one
+    is near the best highest-fidelity value observed so far (:func:`lambda_met_at`), or, with a
     finishing phase (``Problem.finish_evaluations > 0``), when that phase is over: after
     lambda was met, ``finish_evaluations`` more highest-fidelity acquisition points were
     created (pending ones count), or two consecutive ones (the first compared with the point
@@ -130,7 +192,18 @@ def should_stop(
                 f"converged: lambda met ({lam:.3g} deg per variable < {problem.tolerance_deg}), "
                 f"then the {problem.finish_evaluations} finishing evaluations",
             )
-    return budget_decision(problem, observations, pending, converged=met is not None)
+    decision = budget_decision(problem, observations, pending, converged=met is not None)
+    stalled = stalled_at(problem, observations) if met is None else None
+    if decision.stop and stalled is not None:
+        t, short = stalled
+        return StopDecision(
+            decision.stop,
+            False,
+            f"{decision.reason}; not converged: {name} acquisition points {t - 1} and {t} were "
+            f"within lambda but {100 * short:.3g} % below the best {name} value observed, "
+            "so that was not counted as convergence",
+        )
+    return decision
 
 
 def budget_decision(

@@ -1,0 +1,49 @@
+"""Stopping: the lambda criterion counts only points near the best value observed."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.engine import Engine, FidelityConfig, Observation, Problem
+from service.engine.stopping import lambda_met_at, stalled_at
+
+pytestmark = pytest.mark.unit
+
+
+def problem(max_evaluations: int | None = None, finish: int = 0) -> Problem:
+    fid = FidelityConfig(name="hf", initial_points=2, max_evaluations=max_evaluations)
+    return Problem(
+        lower=(-40.0, -40.0),
+        upper=(40.0, 40.0),
+        fidelities=(fid,),
+        tolerance_deg=1.0,
+        finish_evaluations=finish,
+        strategy="gp",
+    )
+
+
+def obs(x, y, source="acquisition"):
+    return Observation(x=x, fidelity=0, y=y, source=source)
+
+
+def test_two_close_points_below_the_best_seen_are_not_convergence():
+    p = problem(max_evaluations=5)
+    data = [obs((20.0, 10.0), 1.10, "initial"), obs((0.0, 0.0), 1.0, "baseline")]
+    data += [obs((-30.0, 5.0), 1.02), obs((-30.2, 5.1), 1.021)]  # within lambda, 7 % short
+    assert lambda_met_at(p, data) is None
+    assert stalled_at(p, data) == (1, pytest.approx(1 - 1.021 / 1.10))
+    decision = Engine(p).should_stop(data)
+    assert not decision.stop  # the search goes on instead of reporting convergence
+    data.append(obs((-30.1, 5.0), 1.021))
+    decision = Engine(p).should_stop(data)
+    assert decision.stop and not decision.converged
+    assert "not converged" in decision.reason and "below the best" in decision.reason
+
+
+def test_two_close_points_at_the_best_are_convergence():
+    p = problem()
+    data = [obs((20.0, 10.0), 1.05, "initial"), obs((0.0, 0.0), 1.0, "baseline")]
+    data += [obs((18.0, 9.0), 1.0999), obs((18.2, 9.1), 1.1)]
+    assert lambda_met_at(p, data) == 1
+    decision = Engine(p).should_stop(data)
+    assert decision.stop and decision.converged and decision.reason.startswith("converged")
