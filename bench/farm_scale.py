@@ -130,13 +130,13 @@ def evals_to(curve: list[tuple[int, float]], target: float) -> int | None:
 
 
 def _with(spec, budget: dict[str, int] | None = None, **optimizer: Any):
-    """The spec with no Latin-hypercube points, 2,500 evaluations per fidelity (or
-    ``budget``), batched."""
+    """The spec with no Latin-hypercube points (one below the highest fidelity, the spec's
+    minimum), 2,500 evaluations per fidelity (or ``budget``), batched."""
     from service.spec import load_spec
 
     data = spec.model_dump()
     for f in data["fidelities"]:
-        f["initial_points"] = 0
+        f["initial_points"] = 0 if f is data["fidelities"][-1] else 1  # the spec's minimum
         f["max_in_flight"] = 64
     data["optimizer"]["max_evaluations"] = {
         f["name"]: (budget or {}).get(f["name"], 2500) for f in data["fidelities"]
@@ -241,6 +241,7 @@ def mf(args) -> dict[str, Any]:
     for low in args.low:
         data = row_mf.model_dump()
         data["fidelities"][0].update({"name": low, "wake_model": low})
+        data["optimizer"]["max_evaluations"] = {}
         spec = _with(load_spec(data), {"gch": budget}, strategy=args.strategy)
         runs[f"{low}->gch"] = ours(spec)
     sf_gain = max(runs["sf gp"]["gain_percent"], runs["sf wake_sweep"]["gain_percent"])
