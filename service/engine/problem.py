@@ -129,6 +129,9 @@ class Problem:
             and runs the passes after the first within one first-pass step of it.
         sweep_tolerance: A round that raises the farm power by less than this fraction ends
             the sweep at its fidelity.
+        sweep_trust: With several fidelities, the next one only refines the lower one's
+            answer if there it keeps at least this fraction of the gain the lower fidelity
+            promised for it; otherwise it sweeps the whole range from zero yaw.
     """
 
     lower: tuple[float, ...]
@@ -153,6 +156,7 @@ class Problem:
     sweep_passes: tuple[int, ...] = (11, 10, 10)
     sweep_rounds: int = 3
     sweep_tolerance: float = 1e-4
+    sweep_trust: float = 0.9
     _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -293,6 +297,10 @@ class Problem:
         if tol < 0:
             raise ValueError(f"Problem.sweep_tolerance: expected >= 0, got {tol}")
         object.__setattr__(self, "sweep_tolerance", tol)
+        trust = _finite(self.sweep_trust, "Problem.sweep_trust")
+        if not 0.0 <= trust <= 1.0:
+            raise ValueError(f"Problem.sweep_trust: expected a fraction in [0, 1], got {trust}")
+        object.__setattr__(self, "sweep_trust", trust)
         from .strategies import resolve_strategy
 
         resolve_strategy(self)  # an unknown name fails here, where it is set

@@ -73,6 +73,7 @@ class _Replay:
     gains: list[float] = field(default_factory=list)
     last_pass_max_move: float = 0.0
     levels_cut: list[int] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 class WakeSweep:
@@ -129,19 +130,27 @@ class WakeSweep:
         running = stopping.counts(p, pending)
         x = self.start.copy()
         cut: list[int] = []
+        notes: list[str] = []
+        below: _Lookup | None = None
         for level, fid in enumerate(p.fidelities):
             spent = fid.max_evaluations is not None and (
                 used[level] + running[level] >= fid.max_evaluations
             )
             seen = _Lookup(found[level], len(p.layout), cut_short=spent and level < p.highest)
             try:
-                x, gains, moved = self._sweep_level(x, seen)
+                refine = False
+                if below is not None:
+                    x, refine, note = self._start_from_below(x, below, seen, level)
+                    notes.append(note)
+                x, gains, moved = self._sweep_level(x, seen, refine)
             except _Need as need:
                 return _Replay(level=level, x=x, needed=need.points)
             except _Cut:
                 cut.append(level)
                 x = seen.best_x if seen.best_x is not None else x
+                below = seen
                 continue
+            below = seen
             if level == p.highest:
                 return _Replay(
                     level=level,
@@ -150,16 +159,39 @@ class WakeSweep:
                     gains=gains,
                     last_pass_max_move=moved,
                     levels_cut=cut,
+                    notes=notes,
                 )
         raise AssertionError("unreachable: the highest level returns")  # pragma: no cover
 
+    def _start_from_below(
+        self, answer: np.ndarray, below: _Lookup, seen: _Lookup, level: int
+    ) -> tuple[np.ndarray, bool, str]:
+        """Where the sweep at ``level`` starts, judged from the data: the lower fidelity's
+        answer, refined only, if at this fidelity it keeps ``sweep_trust`` of the gain the
+        lower fidelity promised; otherwise zero yaw and the whole range (as with no lower
+        fidelity). Raises ``_Need`` until this fidelity has both points."""
+        p = self.problem
+        zero_here, answer_here = seen.get([self.start, answer]).sum(axis=1)
+        zero_below, answer_below = below.get([self.start, answer]).sum(axis=1)
+        promised = answer_below / zero_below - 1.0
+        kept = answer_here / zero_here - 1.0
+        names = p.fidelities[level - 1].name, p.fidelities[level].name
+        words = (
+            f"{names[0]}'s answer gave {100 * kept:+.3g} % at {names[1]} against "
+            f"{100 * promised:+.3g} % at {names[0]}"
+        )
+        if promised > 0 and kept >= p.sweep_trust * promised:
+            return answer.copy(), True, f"{words}: {names[1]} refined it"
+        return self.start.copy(), False, f"{words}: {names[1]} swept from zero yaw"
+
     def _sweep_level(
-        self, start: np.ndarray, seen: _Lookup
+        self, start: np.ndarray, seen: _Lookup, refine: bool = False
     ) -> tuple[np.ndarray, list[float], float]:
         """Replay the rounds at one fidelity from ``start``; raises ``_Need`` / ``_Cut``.
 
-        Returns the answer, each round's relative gain in farm power, and the largest yaw
-        move of the last pass [deg].
+        ``refine``: the first round too only refines (within one first-pass step of
+        ``start``). Returns the answer, each round's relative gain in farm power, and the
+        largest yaw move of the last pass [deg].
         """
         p = self.problem
         x = start.copy()
@@ -169,7 +201,8 @@ class WakeSweep:
         coarse = (self.upper - self.lower) / (p.sweep_passes[0] - 1)
         for round_index in range(p.sweep_rounds):
             # the first round tries the whole range; later ones refine within one coarse step
-            if round_index == 0:
+            full = round_index == 0 and not refine
+            if full:
                 lo, hi, passes = self.lower.copy(), self.upper.copy(), p.sweep_passes
             else:
                 lo = np.clip(x - coarse, self.lower, self.upper)
@@ -178,9 +211,9 @@ class WakeSweep:
             for pass_index, points in enumerate(passes):
                 moved = 0.0
                 for wave in self.waves:
-                    n = (
-                        points + 1 if round_index or pass_index else points
-                    )  # later: centre = current
+                    # the first pass of a full round spans the range; later grids add a
+                    # centre point (the current yaw)
+                    n = points if full and pass_index == 0 else points + 1
                     grid = np.linspace(lo[wave], hi[wave], n, axis=1)
                     trials = np.repeat(x[None, :], n + 1, axis=0)
                     trials[1:, wave] = grid.T  # row 0: the incumbent itself
@@ -247,7 +280,8 @@ class WakeSweep:
                 f"converged: wake sweep over {len(self.waves)} waves at "
                 f"{p.fidelities[p.highest].name}, {len(state.gains)} round(s) of "
                 f"{len(p.sweep_passes)} passes (farm power {gains}); {why}; the last pass moved "
-                f"no yaw more than {state.last_pass_max_move:.3g} deg{cut}",
+                f"no yaw more than {state.last_pass_max_move:.3g} deg{cut}"
+                + "".join(f"; {note}" for note in state.notes),
             )
         return stopping.budget_decision(self.problem, observations, pending, converged=False)
 

@@ -34,7 +34,7 @@ class ToyFarm:
         towards = -np.array([np.sin(phi), np.cos(phi)])
         normal = np.array([-towards[1], towards[0]])
         self.along, self.across = xy @ towards / D, xy @ normal / D
-        self.shift = shift  # moves every yaw's optimum (a biased "low fidelity")
+        self.shift = shift  # the same farm with every yaw offset (a biased "low fidelity")
 
     def powers(self, yaw_deg: np.ndarray) -> np.ndarray:
         theta = np.radians(np.asarray(yaw_deg, dtype=float) - self.shift)
@@ -46,7 +46,7 @@ class ToyFarm:
         amp = 0.35 * np.cos(theta)[:, None] ** 1.5 / (1 + 0.08 * np.where(ahead, dx, 0.0)) ** 2
         deficit = np.where(ahead, amp * np.exp(-((dy - deflect) ** 2) / (2 * sigma**2)), 0.0)
         speed = 1.0 - np.sqrt((deficit**2).sum(axis=0))
-        return 1e6 * np.cos(np.radians(yaw_deg)) ** 1.9 * speed**3
+        return 1e6 * np.cos(theta) ** 1.9 * speed**3
 
     def observe(self, cand: Candidate) -> Observation:
         p = self.powers(np.asarray(cand.x))
@@ -198,19 +198,35 @@ def test_budget_stops_the_sweep_without_claiming_convergence():
     assert decision.stop and not decision.converged and "max_evaluations" in decision.reason
 
 
-def test_multi_fidelity_sweep_starts_the_top_level_at_the_low_answer():
-    layout = grid(2, 4, 7, 7)
-    low, high = ToyFarm(layout, shift=6.0), ToyFarm(layout)
+def mf_run(layout, shift: float):
+    low, high = ToyFarm(layout, shift=shift), ToyFarm(layout)
     fids = (
         FidelityConfig(name="lf", initial_points=0, max_in_flight=64),
         FidelityConfig(name="hf", initial_points=0, max_in_flight=64),
     )
     engine = Engine(sweep_problem(layout, fidelities=fids))
     obs, _ = run(engine, [low, high])
-    top = [o for o in obs if o.fidelity == 1 and o.source == "acquisition"]
+    return engine, obs
+
+
+@pytest.mark.parametrize("shift", [1.0, 30.0])
+def test_multi_fidelity_sweep_refines_a_faithful_low_answer_and_distrusts_a_misleading_one(
+    shift,
+):
+    layout = grid(2, 4, 7, 7)
+    engine, obs = mf_run(layout, shift)
+    top = [o for o in obs if o.fidelity == 1]
     lf_answer = max((o for o in obs if o.fidelity == 0), key=lambda o: o.y).x
-    assert top[0].x == lf_answer
+    assert [o.source for o in top[:2]] == ["baseline", "acquisition"]
+    assert np.allclose(top[1].x, lf_answer, atol=1e-6)  # the low answer is tried first
     sf_engine = Engine(sweep_problem(layout))
-    sf_obs, _ = run(sf_engine, [high])
-    # the biased low fidelity does not cost the answer: the top level still sweeps
+    sf_obs, _ = run(sf_engine, [ToyFarm(layout)])
+    reason = engine.should_stop(obs).reason
+    # whatever the low fidelity says, the answer is as good as the single-fidelity one
     assert engine.best(obs).y >= 0.999 * sf_engine.best(sf_obs).y
+    if shift == 1.0:
+        assert "hf refined it" in reason, reason
+        assert len(top) < 0.85 * len(sf_obs)  # a faithful low fidelity saves top evaluations
+    else:
+        assert "hf swept from zero yaw" in reason, reason
+        assert len(top) <= len(sf_obs) + 1  # a misleading one costs one top evaluation
