@@ -131,7 +131,9 @@ class Problem:
             the sweep at its fidelity.
         sweep_trust: With several fidelities, the next one only refines the lower one's
             answer if there it keeps at least this fraction of the gain the lower fidelity
-            promised for it; otherwise it sweeps the whole range from zero yaw.
+            promised for it, and ...
+        sweep_seen: ... the lower fidelity promised at least this fraction of the gain the
+            next one finds there; otherwise the next one sweeps the whole range from zero yaw.
     """
 
     lower: tuple[float, ...]
@@ -157,6 +159,7 @@ class Problem:
     sweep_rounds: int = 3
     sweep_tolerance: float = 1e-4
     sweep_trust: float = 0.9
+    sweep_seen: float = 0.5
     _names: tuple[str, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -301,6 +304,10 @@ class Problem:
         if not 0.0 <= trust <= 1.0:
             raise ValueError(f"Problem.sweep_trust: expected a fraction in [0, 1], got {trust}")
         object.__setattr__(self, "sweep_trust", trust)
+        seen = _finite(self.sweep_seen, "Problem.sweep_seen")
+        if not 0.0 < seen <= 1.0:
+            raise ValueError(f"Problem.sweep_seen: expected a fraction in (0, 1], got {seen}")
+        object.__setattr__(self, "sweep_seen", seen)
         from .strategies import resolve_strategy
 
         resolve_strategy(self)  # an unknown name fails here, where it is set

@@ -167,9 +167,11 @@ class WakeSweep:
         self, answer: np.ndarray, below: _Lookup, seen: _Lookup, level: int
     ) -> tuple[np.ndarray, bool, str]:
         """Where the sweep at ``level`` starts, judged from the data: the lower fidelity's
-        answer, refined only, if at this fidelity it keeps ``sweep_trust`` of the gain the
-        lower fidelity promised; otherwise zero yaw and the whole range (as with no lower
-        fidelity). Raises ``_Need`` until this fidelity has both points."""
+        answer, refined only, if the two fidelities agree on its gain (this one keeps at
+        least ``sweep_trust`` of what the lower one promised, and the lower one saw at least
+        ``sweep_seen`` of what this one finds: else it missed the mechanism, as Gauss misses
+        secondary steering); otherwise zero yaw and the whole range, as with no lower
+        fidelity. Raises ``_Need`` until this fidelity has both points."""
         p = self.problem
         zero_here, answer_here = seen.get([self.start, answer]).sum(axis=1)
         zero_below, answer_below = below.get([self.start, answer]).sum(axis=1)
@@ -180,7 +182,7 @@ class WakeSweep:
             f"{names[0]}'s answer gave {100 * kept:+.3g} % at {names[1]} against "
             f"{100 * promised:+.3g} % at {names[0]}"
         )
-        if promised > 0 and kept >= p.sweep_trust * promised:
+        if promised > 0 and p.sweep_trust * promised <= kept <= promised / p.sweep_seen:
             return answer.copy(), True, f"{words}: {names[1]} refined it"
         return self.start.copy(), False, f"{words}: {names[1]} swept from zero yaw"
 
