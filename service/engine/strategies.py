@@ -23,6 +23,11 @@ if TYPE_CHECKING:  # pragma: no cover
 #: known layout, ``"auto"`` picks the wake sweep, whose cost grows with the number of waves
 #: rather than with the dimension.
 AUTO_SWEEP_MIN_DIM = 12
+#: The same with several fidelities. NARGP + MFUCB serves one yaw (two turbines: 99 % of the
+#: single-fidelity gain in 7-8 GCH evaluations against 6), but on the 10-turbine row a low
+#: fidelity without secondary steering (Gauss, Jensen) held it at +6.4 % against +17.5 %;
+#: the sweep lets the data decide how far to trust the lower fidelity (``sweep.py``).
+AUTO_SWEEP_MIN_DIM_MF = 2
 
 
 class Strategy(Protocol):
@@ -70,13 +75,17 @@ def resolve_strategy(problem: Problem) -> str:
     """The registered name a problem's ``strategy`` stands for.
 
     ``"auto"``: ``"wake_sweep"`` when the problem knows its layout and has at least
-    :data:`AUTO_SWEEP_MIN_DIM` design variables, otherwise ``"gp"``.
+    :data:`AUTO_SWEEP_MIN_DIM` design variables (:data:`AUTO_SWEEP_MIN_DIM_MF` with several
+    fidelities), otherwise ``"gp"``.
     """
     _load_builtin()
     name = problem.strategy
     if name == "auto":
-        big = problem.layout is not None and problem.dim >= AUTO_SWEEP_MIN_DIM
-        name = "wake_sweep" if big else "gp"
+        sweep = problem.layout is not None and (
+            problem.dim >= AUTO_SWEEP_MIN_DIM
+            or (problem.n_fidelities > 1 and problem.dim >= AUTO_SWEEP_MIN_DIM_MF)
+        )
+        name = "wake_sweep" if sweep else "gp"
     if name not in _REGISTRY:
         raise ValueError(
             f"Problem.strategy: unknown strategy {name!r}; expected one of {strategy_names()}"

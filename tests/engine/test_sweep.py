@@ -126,6 +126,17 @@ def test_auto_picks_the_sweep_for_farms_and_the_gp_otherwise():
     assert resolve_strategy(small) == "gp"
     assert resolve_strategy(big) == "wake_sweep"
     assert resolve_strategy(no_layout) == "gp"
+    two = (FidelityConfig(name="lf", initial_points=1), FidelityConfig(name="hf"))
+    assert resolve_strategy(dataclasses.replace(small, fidelities=two)) == "wake_sweep"
+    one_yaw = sweep_problem(
+        grid(1, 2, 7, 7),
+        strategy="auto",
+        controlled=(0,),
+        fidelities=two,
+        lower=(-40.0,),
+        upper=(40.0,),
+    )
+    assert resolve_strategy(one_yaw) == "gp"  # two turbines, one yaw: the paper's NARGP
     with pytest.raises(ValueError, match="unknown strategy 'nope'"):
         dataclasses.replace(big, strategy="nope")
     with pytest.raises(ValueError, match="needs Problem.layout"):
