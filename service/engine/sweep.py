@@ -10,10 +10,12 @@ the turbines of one column are varied together, so a pass costs as many evaluati
 The search itself follows Serial-Refine (Fleming et al., FLORIS): pass ``p`` tries
 ``sweep_passes[p]`` yaws per turbine, upstream waves first, each turbine taking the yaw that
 maximises the summed power of its closed cone; each later pass tries a finer grid spanning
-one step of the previous grid around the chosen yaw. At every fidelity below the highest the
-sweep runs in full, and the next fidelity starts from its result: the lower fidelity only
-chooses the starting point, and the higher one still tries the whole yaw range in its first
-pass, so a misleading low fidelity costs evaluations but not the answer.
+one step of the previous grid around the chosen yaw; later rounds refine the last answer
+until a round gains less than ``sweep_tolerance``. With several fidelities the sweep runs at
+the lowest first; each next fidelity evaluates the lower one's answer and, if the two agree on
+its gain, only refines it; if they do not (a low fidelity that misses secondary steering), it
+sweeps from zero yaw as if alone. A misleading low fidelity so costs one evaluation of the
+higher one, and a faithful one saves most of its sweep.
 
 Everything is replayed from the observations on each call (no hidden state): a point that is
 needed and already observed at that fidelity is reused; the missing ones are proposed; once a
@@ -144,7 +146,7 @@ class WakeSweep:
                     notes.append(note)
                 x, gains, moved = self._sweep_level(x, seen, refine)
             except _Need as need:
-                return _Replay(level=level, x=x, needed=need.points)
+                return _Replay(level=level, x=x, needed=need.points, notes=notes)
             except _Cut:
                 cut.append(level)
                 x = seen.best_x if seen.best_x is not None else x
@@ -285,7 +287,11 @@ class WakeSweep:
                 f"no yaw more than {state.last_pass_max_move:.3g} deg{cut}"
                 + "".join(f"; {note}" for note in state.notes),
             )
-        return stopping.budget_decision(self.problem, observations, pending, converged=False)
+        decision = stopping.budget_decision(self.problem, observations, pending, converged=False)
+        if decision.stop and state.notes:
+            notes = "".join(f"; {note}" for note in state.notes)
+            return StopDecision(True, False, decision.reason + notes)
+        return decision
 
 
 class _Lookup:
