@@ -241,3 +241,34 @@ def test_multi_fidelity_sweep_refines_a_faithful_low_answer_and_distrusts_a_misl
     else:
         assert "hf swept from zero yaw" in reason, reason
         assert len(top) <= len(sf_obs) + 1  # a misleading one costs one top evaluation
+
+
+def test_partly_controlled_farm_judges_yaws_by_every_turbine_in_the_cone():
+    layout = grid(1, 4, 6, 6)
+    farm = ToyFarm(layout)
+
+    class Partial:  # the design variables are the yaws of turbines 0 and 2
+        def observe(self, cand):
+            full = np.zeros(4)
+            full[[0, 2]] = cand.x
+            p = farm.powers(full)
+            return Observation(
+                x=cand.x,
+                fidelity=0,
+                y=float(p.sum()),
+                source=cand.source,
+                turbine_powers=tuple(p),
+            )
+
+    problem = sweep_problem(layout, controlled=(0, 2), lower=(-40.0,) * 2, upper=(40.0,) * 2)
+    engine = Engine(problem)
+    assert [list(s) for s in engine._strategy.judged] == [[0, 1, 2, 3], [2, 3]]
+    obs, _ = run(engine, [Partial()])
+    best = engine.best(obs)
+    base = farm.powers(np.zeros(4)).sum()
+    grid_best = max(
+        farm.powers(np.array([a, 0.0, b, 0.0])).sum()
+        for a in np.arange(-40, 40.1, 1.0)
+        for b in np.arange(-40, 40.1, 1.0)
+    )
+    assert best.y / base - 1 >= (grid_best / base - 1) - 1e-3
