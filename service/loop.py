@@ -55,6 +55,8 @@ class Record:
         source: ``initial``, ``baseline`` or ``acquisition``.
         status: ``queued``, ``running``, ``succeeded`` or ``failed``.
         farm_power: the objective [W] once succeeded, else None.
+        turbine_powers: each turbine's power [W] once succeeded (the wake sweep judges a
+            turbine's yaw by the powers of the turbines in its wake).
         key: the evaluation's id (service) or its index (``run_local``): how it is cited.
         error: why it failed, if it did.
     """
@@ -64,19 +66,24 @@ class Record:
     source: str
     status: str = SUCCEEDED
     farm_power: float | None = None
+    turbine_powers: tuple[float, ...] | None = None
     key: int | None = None
     error: str | None = None
 
     @classmethod
     def of_row(cls, row: Any) -> Record:
         """The record of a row of the evaluations table (an ORM object or a plain row with
-        ``id, status, fidelity_index, x, farm_power, source, error``)."""
+        ``id, status, fidelity_index, x, farm_power, source, error``, and ``turbine_powers``
+        where the reader needs them: summaries do not, the engine does)."""
         return cls(
             level=row.fidelity_index,
             x=tuple(row.x),
             source=str(row.source),
             status=str(row.status),
             farm_power=row.farm_power,
+            turbine_powers=(
+                tuple(powers) if (powers := getattr(row, "turbine_powers", None)) else None
+            ),
             key=row.id,
             error=row.error,
         )
@@ -261,7 +268,13 @@ def plan(
         return Plan(Action.WAIT, summary, reason="waiting for the initial design")
 
     observations = [
-        Observation(x=r.x, fidelity=r.level, y=r.farm_power, source=r.source)
+        Observation(
+            x=r.x,
+            fidelity=r.level,
+            y=r.farm_power,
+            source=r.source,
+            turbine_powers=r.turbine_powers,
+        )
         for r in records
         if r.succeeded
     ]

@@ -73,7 +73,12 @@ def _evaluate(
 
 def _record(r: Mapping[str, Any]) -> Record:
     return Record(
-        level=r["level"], x=tuple(r["x"]), source=r["source"], farm_power=r["y"], key=r["index"]
+        level=r["level"],
+        x=tuple(r["x"]),
+        source=r["source"],
+        farm_power=r["y"],
+        turbine_powers=tuple(r["turbine_powers"]),
+        key=r["index"],
     )
 
 

@@ -92,6 +92,7 @@ def _record_rows() -> Any:
             Evaluation.fidelity_index,
             Evaluation.x,
             Evaluation.farm_power,
+            Evaluation.turbine_powers,
             Evaluation.source,
             Evaluation.error,
         )
