@@ -24,11 +24,12 @@ ROW = Path(__file__).resolve().parents[2] / "cases" / "horns_rev_row.yaml"
 ITERATIONS = 4
 
 
-def nine_dimensional_spec():
+def nine_dimensional_spec(strategy: str = "gp"):
     data = load_spec(ROW).model_dump()
     data["controls"]["turbines"] = list(range(9))
     data["fidelities"][0]["initial_points"] = 12
     data["optimizer"]["max_evaluations"] = {"gch": 13 + ITERATIONS}
+    data["optimizer"]["strategy"] = strategy
     return load_spec(data)
 
 
@@ -49,8 +50,11 @@ def drive(sessions, study_id: int) -> None:
                 return
 
 
-def test_service_and_run_local_make_the_same_proposals(sessions):
-    spec = nine_dimensional_spec()
+@pytest.mark.parametrize("strategy", ["gp", "wake_sweep"])
+def test_service_and_run_local_make_the_same_proposals(sessions, strategy):
+    """The GP strategy, and the wake sweep (which reads every turbine's power from the
+    stored rows)."""
+    spec = nine_dimensional_spec(strategy)
     local = run_local(spec)
     with sessions.begin() as session:
         study = scheduler.create_study(session, spec)
