@@ -145,23 +145,24 @@ def _columns(active_dims: torch.Tensor | None) -> slice | list[int]:
     return dims
 
 
-class ExactGPModel(gpytorch.models.ExactGP):
-    """Zero-mean exact GP (the paper's prior): ``f ~ GP(0, k)``."""
+class Hyperparameters(torch.nn.Module):
+    """A GP's hyperparameters as GPyTorch modules: its kernel and its Gaussian likelihood.
+
+    The GP is evaluated one way only, by :class:`GPCore`'s closed form (Cholesky factor of
+    the kernel matrix; the paper's zero-mean prior), which is what the fits and the
+    acquisition differentiate; the modules hold the parameters, their constraints and
+    their names (the warm-start state). ``tests/engine/test_surrogates.py`` checks the
+    closed form against GPyTorch's own ``ExactGP`` and marginal likelihood on these modules.
+    """
 
     def __init__(
         self,
-        train_x: torch.Tensor,
-        train_y: torch.Tensor,
         likelihood: gpytorch.likelihoods.GaussianLikelihood,
         covar_module: gpytorch.kernels.Kernel,
     ) -> None:
-        super().__init__(train_x, train_y, likelihood)
-        self.mean_module = gpytorch.means.ZeroMean()
+        super().__init__()
+        self.likelihood = likelihood
         self.covar_module = covar_module
-
-    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
-        """Prior at ``x`` (``n x q``): a MultivariateNormal of size ``n``."""
-        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
 class GPCore:
@@ -195,7 +196,7 @@ class GPCore:
             )
         )
         empty = torch.zeros(0, 1, dtype=DTYPE)
-        self.model = ExactGPModel(empty, empty[:, 0], likelihood, covar_module).to(DTYPE)
+        self.model = Hyperparameters(likelihood, covar_module).to(DTYPE)
         self.learn_noise = learn_noise
         self.noise_floor = noise_floor
         raw_noise = likelihood.noise_covar.raw_noise
@@ -414,7 +415,6 @@ class GPCore:
     def condition(self, z: torch.Tensor, t: torch.Tensor) -> None:
         """Use data ``(z, t)`` with the current hyperparameters (no refit): cache the factor."""
         self.z, self.t = z.to(DTYPE), t.to(DTYPE)
-        self.model.set_train_data(self.z, self.t, strict=False)
         with torch.no_grad():
             self._chol = self._cholesky(self._kernel_matrix(self.z))
             self._alpha = torch.cholesky_solve(self.t[:, None], self._chol)[:, 0]

@@ -59,10 +59,18 @@ def test_likelihood_equals_gpytorch_exact_marginal_likelihood():
     y = np.sin(x[:, 0] / 9) + 0.3 * np.cos(x[:, 1] / 7) * x[:, 2] / 40
     gp = GP(kernel="matern52", noise=0.05).fit(x, y)
     core = gp._core
-    core.model.train()
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(core.model.likelihood, core.model)
+
+    class Reference(gpytorch.models.ExactGP):  # GPyTorch's own zero-mean exact GP
+        def forward(self, z):
+            return gpytorch.distributions.MultivariateNormal(
+                gpytorch.means.ZeroMean()(z), core.model.covar_module(z)
+            )
+
+    reference = Reference(core.z, core.t, core.model.likelihood)
+    reference.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(core.model.likelihood, reference)
     with torch.no_grad():
-        theirs = -mll(core.model(core.z), core.t).item() * core.t.numel()
+        theirs = -mll(reference(core.z), core.t).item() * core.t.numel()
         ours = core.negative_mll().item()
     assert abs(theirs - ours) < 1e-8 * max(1.0, abs(ours))
 
