@@ -21,6 +21,7 @@ from typing import Any
 import httpx
 import pytest
 import redis
+import yaml
 from sqlalchemy import create_engine, text
 
 from service.supervisor import Cluster, free_port
@@ -136,3 +137,92 @@ def test_concurrent_results_through_two_api_processes(two_api_processes, tmp_pat
     proposed = [r for r in rows if r["source"] == "acquisition"]
     assert len(proposed) == 1, proposed  # 20 events on one state: one proposal
     assert proposed[0]["status"] == "queued"
+
+
+def test_api_server_killed_and_restarted_mid_study(tmp_path, postgres_url, redis_url, new_key):
+    """An external evaluator serves a study's high fidelity through the API; the API server
+    is SIGKILLed mid-study and started again on the same port. The evaluator's client waits
+    through the gap (it retries refused connections), and the study completes with every
+    evaluation stored once."""
+    import signal
+
+    from service.supervisor import _wait_for_server
+
+    schema = f"r_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
+    database_url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    env = {
+        **os.environ,
+        "MFBO_DATABASE_URL": database_url,
+        "MFBO_BROKER_URL": redis_url,
+        "MFBO_BROKER_KEY_PREFIX": f"{schema}:",
+        "MFBO_LEASE_S": "20",
+        "MFBO_HEARTBEAT_S": "2",
+        "OMP_NUM_THREADS": "1",
+    }
+    port = free_port("127.0.0.1")
+    url = f"http://127.0.0.1:{port}"
+    logs = []
+
+    def process(*argv: str) -> subprocess.Popen:
+        log = (tmp_path / f"{argv[0].rsplit('/', 1)[-1]}-{len(logs)}.log").open("w")
+        logs.append(log)
+        return subprocess.Popen(
+            [sys.executable, *argv], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )  # fmt: skip
+
+    serve = ("-m", "service", "serve", "--port", str(port))
+    started = [process(*serve), process("-m", "workers", "--queue", "scheduler", "--beat")]
+    started.append(process("-m", "workers", "--queue", "floris"))
+    try:
+        _wait_for_server(url, started, 120)
+        user = new_key(database_url, "user", "ops")
+        spec = yaml.safe_load((ROOT / "cases" / "two_turbines_mf.yaml").read_text())
+        spec["fidelities"][1] = {"name": "gch", "evaluator": "external", "initial_points": 2}
+        spec["optimizer"]["max_evaluations"] = {"gauss": 10, "gch": 6}
+        headers = {"Authorization": f"Bearer {user}"}
+        study = httpx.post(f"{url}{API}/studies", json=spec, headers=headers, timeout=60).json()
+        env["MFBO_API_KEY"] = new_key(database_url, "worker", "ops")
+        evaluator = process(
+            str(ROOT / "examples" / "external_evaluator.py"), "--study", str(study["id"]),
+            "--fidelity", "gch", "--worker", "w1", "--lease", "20", "--poll", "0.2",
+            "--url", url,
+        )  # fmt: skip
+        started.append(evaluator)
+
+        def gch_done() -> int:
+            rows = httpx.get(f"{url}{API}/studies/{study['id']}/evaluations", headers=headers)
+            return sum(r["fidelity"] == "gch" and r["status"] == "succeeded" for r in rows.json())
+
+        deadline = time.monotonic() + 240
+        while gch_done() < 2:
+            assert time.monotonic() < deadline and evaluator.poll() is None, logs[-1].name
+            time.sleep(0.3)
+        os.killpg(started[0].pid, signal.SIGKILL)  # the API server, mid-study
+        started[0].wait()
+        time.sleep(1.5)
+        started[0] = process(*serve)
+        assert evaluator.wait(timeout=300) == 0, (tmp_path / logs[-2].name).read_text()[-3000:]
+        final = httpx.get(f"{url}{API}/studies/{study['id']}", headers=headers).json()
+        rows = httpx.get(f"{url}{API}/studies/{study['id']}/evaluations", headers=headers).json()
+    finally:
+        for proc in started:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        for log in logs:
+            log.close()
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+        admin.dispose()
+        broker = redis.Redis.from_url(redis_url)
+        for key in broker.scan_iter(match=f"{schema}:*"):
+            broker.delete(key)
+        broker.close()
+    assert final["status"] == "completed", final
+    gch = [r for r in rows if r["fidelity"] == "gch"]
+    assert len(gch) == 6 and all(r["status"] == "succeeded" for r in gch)
+    assert final["best"] is not None and final["gain_percent"] is not None
