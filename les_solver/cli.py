@@ -195,10 +195,11 @@ def run_case(
     t_end = spinup + average
     hub = float(np.mean([t.hub_height for t in config.turbines])) if config.turbines else 90.0
     hub = min(max(hub, float(grid.zc[0])), float(grid.zc[-1]))
-    recorder = TurbineRecorder(t_start=spinup)
+    every = config.output.sample_every
+    expected_steps = int(t_end / config.time.dt) + 2 if config.time.dt else 1024
+    recorder = TurbineRecorder(t_start=spinup, capacity=expected_steps // every + 1)
     slice_average = HubSliceAverage(grid, hub)
     progress = Progress(spinup, t_end, config.output.progress_every)
-    every = config.output.sample_every
 
     def callback(s: Simulation) -> None:
         if s.steps % every:

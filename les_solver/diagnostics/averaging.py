@@ -3,6 +3,12 @@
 `TurbineRecorder` keeps the per-turbine power, thrust and u_d time series and averages them
 over the averaging window; `HubSliceAverage` keeps the running mean of the velocity on the
 horizontal plane at hub height (linear interpolation between the two nearest levels).
+
+Both own storage that is allocated once and written in place. A run allocates and frees many
+multi-megabyte temporaries per step; a small buffer that outlives the step, allocated anew
+every step (a list entry per sample, a running sum rebuilt as `sum + plane`), lands among
+them in glibc's heap, pins the freed space around it and makes the heap grow with the run's
+length (tests/les_turbines/test_memory.py measures the peak RSS against the run's length).
 """
 
 from __future__ import annotations
@@ -13,41 +19,72 @@ from torch import Tensor
 
 from les_solver.grid import Grid
 
+QUANTITIES = ("power", "thrust", "u_d")
+"""The per-turbine quantities a `TurbineRecorder` keeps, in its storage order."""
+
 
 class TurbineRecorder:
     """Per-turbine time series, (T, B, N) each, and their means after ``t_start``.
 
+    Samples go into a preallocated float64 buffer (T_capacity, 3, B, N) on the values' device
+    that doubles when full, so recording allocates nothing per step.
+
     Args:
         t_start: start of the averaging window [s] (the end of the spin-up).
+        capacity: expected number of samples (a hint; the buffer grows past it).
     """
 
-    def __init__(self, t_start: float) -> None:
+    def __init__(self, t_start: float, capacity: int = 1024) -> None:
         self.t_start = float(t_start)
-        self.times: list[float] = []
-        self._power: list[np.ndarray] = []
-        self._thrust: list[np.ndarray] = []
-        self._disc_velocity: list[np.ndarray] = []
+        self._capacity = max(int(capacity), 16)
+        self._times = np.empty(self._capacity, dtype=np.float64)
+        self._values: Tensor | None = None
+        self.count = 0
 
     def record(self, t: float, power: Tensor, thrust: Tensor, disc_velocity: Tensor) -> None:
         """Append one sample at time ``t`` [s]: power [W], thrust [N], u_d [m/s], each (B, N)."""
-        self.times.append(float(t))
-        for store, value in (
-            (self._power, power),
-            (self._thrust, thrust),
-            (self._disc_velocity, disc_velocity),
-        ):
-            store.append(value.detach().to("cpu", torch.float64).numpy().copy())
+        if self._values is None:
+            self._values = torch.empty(
+                (self._capacity, len(QUANTITIES), *power.shape),
+                dtype=torch.float64,
+                device=power.device,
+            )
+        if self.count == self._values.shape[0]:
+            self._grow()
+        row = self._values[self.count]
+        for i, value in enumerate((power, thrust, disc_velocity)):
+            row[i].copy_(value.detach())
+        self._times[self.count] = float(t)
+        self.count += 1
+
+    def _grow(self) -> None:
+        assert self._values is not None
+        capacity = 2 * self._values.shape[0]
+        values = torch.empty(
+            (capacity, *self._values.shape[1:]), dtype=torch.float64, device=self._values.device
+        )
+        values[: self.count].copy_(self._values[: self.count])
+        times = np.empty(capacity, dtype=np.float64)
+        times[: self.count] = self._times[: self.count]
+        self._values, self._times = values, times
+
+    @property
+    def times(self) -> np.ndarray:
+        """Sample times [s], (T,)."""
+        return self._times[: self.count].copy()
 
     def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(times (T,), power, thrust, disc_velocity (T, B, N))."""
-        if not self.times:
+        if self.count == 0 or self._values is None:
             raise ValueError("TurbineRecorder: no samples recorded")
-        return (
-            np.asarray(self.times),
-            np.stack(self._power),
-            np.stack(self._thrust),
-            np.stack(self._disc_velocity),
-        )
+        values = self._values[: self.count].cpu().numpy()
+        return self.times, values[:, 0].copy(), values[:, 1].copy(), values[:, 2].copy()
+
+    def averaging_window(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times (T_w,), power (T_w, B, N)) of the samples with ``t > t_start``."""
+        times, power, _, _ = self.series()
+        window = times > self.t_start
+        return times[window], power[window]
 
     def means(self) -> dict[str, np.ndarray]:
         """Means over the samples with ``t > t_start``: keys power, thrust, u_d, each (B, N)."""
@@ -66,7 +103,9 @@ class TurbineRecorder:
 
 
 class HubSliceAverage:
-    """Running mean of u, v, w on the plane z = ``height``.
+    """Running mean of u, v, w (and of u^2) on the plane z = ``height``.
+
+    The sums are float64, allocated at the first sample and accumulated in place.
 
     Args:
         grid: the flow's grid.
@@ -88,38 +127,47 @@ class HubSliceAverage:
         self._k0, self._k1 = k - 1, k
         self._weight = (height - float(zc[k - 1])) / grid.dz
         self.count = 0
-        self._sums: list[Tensor] | None = None
-        self._u_squares: Tensor | None = None
+        # rows: sum u, sum v, sum w, sum u^2; each (B, nx, ny)
+        self._sums: Tensor | None = None
 
-    def _plane(self, field: Tensor, at_faces: bool) -> Tensor:
-        if at_faces:  # w at z = k dz: average the faces around each centre first
-            top = torch.cat([field[..., 1:], torch.zeros_like(field[..., :1])], dim=-1)
-            field = 0.5 * (field + top)
-        return (1.0 - self._weight) * field[..., self._k0] + self._weight * field[..., self._k1]
+    def _plane(self, field: Tensor, at_faces: bool, out: Tensor) -> Tensor:
+        """Accumulate the interpolated plane of ``field`` into ``out`` (float64); returns it."""
+        w0, w1 = 1.0 - self._weight, self._weight
+        if at_faces:  # w at z = k dz: the centre k is the mean of the faces k and k + 1
+            levels = ((self._k0, 0.5 * w0), (self._k0 + 1, 0.5 * (w0 + w1)))
+            if self._k1 + 1 < field.shape[-1]:
+                levels += ((self._k1 + 1, 0.5 * w1),)
+        else:
+            levels = ((self._k0, w0), (self._k1, w1))
+        for k, weight in levels:
+            out.add_(field[..., k], alpha=weight)
+        return out
 
     def add(self, u: Tensor, v: Tensor, w: Tensor) -> None:
         """Add one sample of the fields (B, nx, ny, nz); w lives on the faces."""
-        planes = [self._plane(u, False), self._plane(v, False), self._plane(w, True)]
-        planes = [p.detach().to(torch.float64) for p in planes]
         if self._sums is None:
-            self._sums = planes
-            self._u_squares = planes[0] * planes[0]
-        else:
-            self._sums = [s + p for s, p in zip(self._sums, planes, strict=True)]
-            self._u_squares = self._u_squares + planes[0] * planes[0]
+            self._sums = torch.zeros((4, *u.shape[:-1]), dtype=torch.float64, device=u.device)
+            self._plane_u = torch.empty(u.shape[:-1], dtype=torch.float64, device=u.device)
+        sums, plane_u = self._sums, self._plane_u
+        plane_u.zero_()
+        self._plane(u, False, plane_u)
+        sums[0].add_(plane_u)
+        sums[3].addcmul_(plane_u, plane_u)
+        self._plane(v, False, sums[1])
+        self._plane(w, True, sums[2])
         self.count += 1
 
     def mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Mean (u, v, w) [m/s] on the plane, each (B, nx, ny)."""
         if self._sums is None:
             raise ValueError("HubSliceAverage: no samples added")
-        u, v, w = (s.cpu().numpy() / self.count for s in self._sums)
+        u, v, w = (s.cpu().numpy() / self.count for s in self._sums[:3])
         return u, v, w
 
     def u_std(self) -> np.ndarray:
         """Standard deviation in time of u [m/s] on the plane, (B, nx, ny) (hub TI = u_std / U)."""
-        if self._sums is None or self._u_squares is None:
+        if self._sums is None:
             raise ValueError("HubSliceAverage: no samples added")
         mean = self._sums[0].cpu().numpy() / self.count
-        square = self._u_squares.cpu().numpy() / self.count
+        square = self._sums[3].cpu().numpy() / self.count
         return np.sqrt(np.clip(square - mean * mean, 0.0, None))
