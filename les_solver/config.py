@@ -77,6 +77,13 @@ class TimeConfig:
         spinup: simulated time [s] before averaging starts.
         average: simulated averaging time [s] after the spin-up.
         scheme: time stepper name (see `les_solver.time_stepping.SCHEMES`).
+        block: length [s] of the blocks whose means give the batch-means standard errors
+            (at least 300 s: longer than the integral time of a turbine's power).
+        target_se: stop averaging once the paired standard error of every yaw set's gain is
+            at most this fraction of the zero-yaw reference's farm power (e.g. 0.0025);
+            None averages for `average` seconds. With a target, `average` is the cap.
+        min_blocks: blocks needed before the target is checked (an SE from fewer blocks is
+            itself too uncertain to stop on).
     """
 
     dt: float | None = None
@@ -85,6 +92,9 @@ class TimeConfig:
     spinup: float = 0.0
     average: float = 0.0
     scheme: str = "rk3"
+    block: float = 300.0
+    target_se: float | None = None
+    min_blocks: int = 4
 
     def __post_init__(self) -> None:
         if (self.dt is None) == (self.cfl is None):
@@ -94,6 +104,13 @@ class TimeConfig:
         _positive("time.max_cfl", self.max_cfl)
         _positive("time.spinup", self.spinup, allow_zero=True)
         _positive("time.average", self.average, allow_zero=True)
+        _positive("time.block", self.block)
+        _positive("time.target_se", self.target_se)
+        if self.min_blocks < 2:
+            _fail(
+                "time.min_blocks",
+                f"must be >= 2 (a standard error needs two blocks), got {self.min_blocks}",
+            )
         from les_solver.time_stepping import SCHEMES
 
         if self.scheme not in SCHEMES:
@@ -163,6 +180,10 @@ class PrecursorConfig:
         record_every: record one y-z plane every this many steps.
         cache_dir: directory of the on-disk precursor cache.
         seed: seed of the initial perturbations.
+        shift: spanwise shift [m] of the precursor's streamwise-periodic copy (shifted
+            periodic boundary conditions, Munters, Meneveau & Meyers 2016): the flow that
+            leaves at x = lx re-enters at x = 0 moved by `shift` in y, so that the ABL's
+            streaks cannot lock in place. 0 is the plain periodic box.
     """
 
     lx: float | None = None
@@ -171,14 +192,40 @@ class PrecursorConfig:
     record_every: int = 1
     cache_dir: str = "var/precursors"
     seed: int = 0
+    shift: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("inflow.precursor.lx", self.lx)
+        _positive("inflow.precursor.shift", self.shift, allow_zero=True)
         if self.nx is not None and (self.nx < 4 or self.nx % 2):
             _fail("inflow.precursor.nx", f"must be an even integer >= 4, got {self.nx}")
         _positive("inflow.precursor.spinup", self.spinup, allow_zero=True)
         if self.record_every < 1:
             _fail("inflow.precursor.record_every", f"must be >= 1, got {self.record_every}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class InflowMemberConfig:
+    """One inflow realisation that a run advances for every yaw set (a batch member).
+
+    The member sees the recorded precursor planes (and starts from its 3-D field) mirrored
+    and then shifted in span. Both are exact symmetries of a neutral ABL without Coriolis
+    force over a flat, spanwise-periodic domain, so each member is an equally likely inflow;
+    a yaw set's power is the mean over its members.
+
+    Attributes:
+        shift: spanwise shift [m] of the planes (rounded to whole grid cells).
+        mirror: mirror the planes about y = ly / 2 (y -> ly - y, v -> -v) before shifting.
+            A mirrored member that yaws by theta is the mirror image of the recorded inflow
+            meeting the mirrored layout at -theta: in the recorded inflow's frame its yaw's
+            sign is flipped (`les_solver.physics.inflow.InflowMembers`).
+    """
+
+    shift: float = 0.0
+    mirror: bool = False
+
+    def __post_init__(self) -> None:
+        _positive("inflow.members[].shift", self.shift, allow_zero=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -193,6 +240,11 @@ class InflowConfig:
         fringe_end: end of the fringe as a fraction of lx.
         fringe_rate: peak relaxation rate [1/s] of the fringe.
         precursor: precursor settings (kind "precursor").
+        shift: kind "periodic" only: spanwise shift [m] of the streamwise-periodic copy,
+            applied through a fringe that relaxes toward the shifted plane just upstream of
+            it (see `PrecursorConfig.shift`); 0 is plain periodicity, without a fringe.
+        members: the inflow realisations of kind "precursor" advanced for every yaw set
+            (default: the recorded planes as they are).
     """
 
     kind: Literal["uniform", "precursor", "periodic"] = "uniform"
@@ -201,6 +253,8 @@ class InflowConfig:
     fringe_end: float = 1.0
     fringe_rate: float = 0.5
     precursor: PrecursorConfig = field(default_factory=PrecursorConfig)
+    shift: float = 0.0
+    members: tuple[InflowMemberConfig, ...] = (InflowMemberConfig(),)
 
     def __post_init__(self) -> None:
         _positive("inflow.speed", self.speed, allow_zero=True)
@@ -211,6 +265,13 @@ class InflowConfig:
                 f"{self.fringe_start} and {self.fringe_end}",
             )
         _positive("inflow.fringe_rate", self.fringe_rate)
+        _positive("inflow.shift", self.shift, allow_zero=True)
+        if self.shift and self.kind != "periodic":
+            _fail("inflow.shift", f"only applies to kind periodic (got kind {self.kind!r})")
+        if not self.members:
+            _fail("inflow.members", "needs at least one member (e.g. [{shift: 0.0}])")
+        if self.kind != "precursor" and self.members != (InflowMemberConfig(),):
+            _fail("inflow.members", f"only applies to kind precursor (got kind {self.kind!r})")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,7 +1,10 @@
 """The neutral ABL precursor: run once per (inflow, grid, dt), record inflow planes, cache.
 
 The precursor is a periodic channel of the turbine domain's cross-section (same ly, lz, ny, nz,
-dt and physics, its own lx and nx) driven by the mean pressure gradient. After its spin-up it
+dt and physics, its own lx and nx) driven by the mean pressure gradient. With
+`inflow.precursor.shift` its streamwise periodicity is shifted in span (Munters et al. 2016):
+a fringe at its end relaxes toward the shifted plane just upstream of it, so that the streaks
+of the ABL drift across the span instead of staying in place. After its spin-up it
 records the y-z plane at x = 0 every `record_every` steps for the turbine run's whole length
 (spin-up + averaging), and the 3-D field at the start of the recording. The record is stored
 under `inflow.precursor.cache_dir/<key>.pt`, where the key hashes everything that changes it;
@@ -26,6 +29,7 @@ from les_solver.config import (
     GridConfig,
     InflowConfig,
     OutputConfig,
+    TimeConfig,
     config_key,
 )
 from les_solver.grid import Grid
@@ -68,12 +72,29 @@ def precursor_case(config: CaseConfig) -> CaseConfig:
     settings = config.inflow.precursor
     lx = settings.lx if settings.lx is not None else config.domain.lx
     nx = settings.nx if settings.nx is not None else config.grid.nx
+    inflow = config.inflow
+    # the averaging controls of the turbine run do not change the precursor (nor its key)
+    time_defaults = TimeConfig(dt=1.0)
     return CaseConfig(
         domain=DomainConfig(lx=lx, ly=config.domain.ly, lz=config.domain.lz),
         grid=GridConfig(nx=nx, ny=config.grid.ny, nz=config.grid.nz),
-        time=dataclasses.replace(config.time, spinup=settings.spinup, average=0.0),
+        time=dataclasses.replace(
+            config.time,
+            spinup=settings.spinup,
+            average=0.0,
+            block=time_defaults.block,
+            target_se=None,
+            min_blocks=time_defaults.min_blocks,
+        ),
         physics=dataclasses.replace(config.physics, pressure_gradient=True),
-        inflow=InflowConfig(kind="periodic", precursor=settings),
+        inflow=InflowConfig(
+            kind="periodic",
+            precursor=settings,
+            shift=settings.shift,
+            fringe_start=inflow.fringe_start if settings.shift else InflowConfig.fringe_start,
+            fringe_end=inflow.fringe_end if settings.shift else InflowConfig.fringe_end,
+            fringe_rate=inflow.fringe_rate if settings.shift else InflowConfig.fringe_rate,
+        ),
         turbines=(),
         output=OutputConfig(),
     )
@@ -88,14 +109,11 @@ def precursor_key(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> 
     case = precursor_case(config)
     settings = dataclasses.replace(case.inflow.precursor, cache_dir="")
     duration = config.time.spinup + config.time.average
-    return config_key(
-        case.domain,
-        case.grid,
-        case.time,
-        case.physics,
-        settings,
-        {"duration": duration, "dtype": str(dtype), "version": les_solver.__version__},
-    )
+    extra = {"duration": duration, "dtype": str(dtype), "version": les_solver.__version__}
+    if settings.shift:  # the fringe that applies the shift changes the flow
+        inflow = case.inflow
+        extra["fringe"] = [inflow.fringe_start, inflow.fringe_end, inflow.fringe_rate]
+    return config_key(case.domain, case.grid, case.time, case.physics, settings, extra)
 
 
 def precursor_path(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> Path:
@@ -135,19 +153,30 @@ def run_precursor(
     t_start = sim.t
     state = sim.state
     field = torch.stack((state.u[0], state.v[0], state.w[0])).cpu()
-    times = [0.0]
-    planes = [field[:, 0].clone()]
+    # one buffer for all planes, doubled when full: a small tensor kept per step would
+    # fragment the heap among the step's temporaries (les_solver/diagnostics/averaging.py)
+    step = case.time.dt or sim.dt
+    capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
+    times = torch.zeros(capacity, dtype=torch.float64)
+    planes = torch.empty((capacity, *field[:, 0].shape), dtype=field.dtype)
+    planes[0] = field[:, 0]
+    count = 1
     while sim.t - t_start < duration - 1e-9:
         sim.step()
         report(sim)
         if sim.steps % settings.record_every == 0:
+            if count == len(times):
+                times = torch.cat((times, torch.zeros_like(times)))
+                planes = torch.cat((planes, torch.empty_like(planes)))
             state = sim.state
-            times.append(sim.t - t_start)
-            planes.append(torch.stack((state.u[0, 0], state.v[0, 0], state.w[0, 0])).cpu())
+            times[count] = sim.t - t_start
+            for i, f in enumerate((state.u, state.v, state.w)):
+                planes[count, i].copy_(f[0, 0])
+            count += 1
     return PrecursorRecord(
         key=precursor_key(config, dtype=dtype),
-        times=torch.tensor(times, dtype=torch.float64),
-        planes=torch.stack(planes),
+        times=times[:count].clone(),
+        planes=planes[:count].clone(),
         field=field,
         lx=case.domain.lx,
     )

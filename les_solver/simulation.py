@@ -23,7 +23,14 @@ from les_solver.grid import Grid
 from les_solver.operators import HorizontalSpectral, c2f, ddz_c2f, ddz_f2c, f2c
 from les_solver.physics.base import FlowState, ForcingTerm
 from les_solver.physics.forcing import MeanPressureGradient
-from les_solver.physics.inflow import Fringe, InflowTarget, PlaneSequence, UniformTarget
+from les_solver.physics.inflow import (
+    Fringe,
+    InflowMembers,
+    InflowTarget,
+    PlaneSequence,
+    ShiftedPeriodicFringe,
+    UniformTarget,
+)
 from les_solver.physics.sgs import make_sgs
 from les_solver.physics.wall import make_wall
 from les_solver.pressure import PressureProjection
@@ -107,10 +114,13 @@ class Simulation:
         if config.pressure_gradient:
             self.forcings.append(MeanPressureGradient(physics))
         self.precursor_initial: tuple[Tensor, Tensor, Tensor] | None = None
+        self.precursor_key: str | None = None
         if config.inflow.kind != "periodic":
             if inflow_target is None:
                 inflow_target = self._default_target()
             self.forcings.append(Fringe(grid, config.inflow, inflow_target))
+        elif config.inflow.shift:
+            self.forcings.append(ShiftedPeriodicFringe(grid, config.inflow))
         self.inflow_target = inflow_target
         self.t = 0.0
         self.steps = 0
@@ -127,8 +137,22 @@ class Simulation:
         from les_solver.precursor import ensure_precursor
 
         record = ensure_precursor(self.config, device=self.grid.device, dtype=self.grid.dtype)
-        self.precursor_initial = record.initial_field(self.grid)
-        return PlaneSequence(record.times, record.planes, self.grid)
+        self.precursor_key = record.key
+        members = InflowMembers(self.grid, inflow.members)
+        if self.batch % members.count:
+            raise ValueError(
+                f"batch {self.batch} is not a multiple of the {members.count} inflow members "
+                "(inflow.members): every yaw set runs on every member"
+            )
+        repeats = self.batch // members.count
+        initial = record.initial_field(self.grid)
+        if not members.identity:  # each member starts from its own image of the field
+            field = members.apply(torch.cat(initial), y_dim=2).repeat(repeats, 1, 1, 1, 1)
+            initial = (field[:, 0], field[:, 1], field[:, 2])
+        self.precursor_initial = initial
+        return PlaneSequence(
+            record.times, record.planes, self.grid, members=members, repeats=repeats
+        )
 
     def _initial_state(
         self, initial: tuple[Tensor, Tensor, Tensor] | None
@@ -367,15 +391,18 @@ class Simulation:
         self.dt = dt
         self.steps += 1
 
-    def run(self, t_end: float, callback: Callable[[Simulation], None] | None = None) -> None:
+    def run(
+        self, t_end: float, callback: Callable[[Simulation], bool | None] | None = None
+    ) -> None:
         """Step until the simulated time reaches `t_end` [s]; `callback(self)` after each step.
 
         With a fixed dt the loop stops at the first step that reaches t_end within 1e-9 dt.
+        A callback that returns True ends the run there (e.g. averaging that has converged).
         """
         while self.t < t_end - 1e-9 * (self.dt if math.isfinite(self.dt) else 1.0):
             self.step()
-            if callback is not None:
-                callback(self)
+            if callback is not None and callback(self):
+                return
 
     # ----------------------------------------------------------------- checkpoints
     def checkpoint(self, path: str | Path) -> Path:

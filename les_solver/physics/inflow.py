@@ -8,12 +8,13 @@ smooth profile keeps the forcing band-limited for the spectral derivatives).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import torch
 from torch import Tensor
 
-from les_solver.config import InflowConfig
+from les_solver.config import InflowConfig, InflowMemberConfig
 from les_solver.grid import Grid
 from les_solver.physics.base import FlowState
 
@@ -58,6 +59,51 @@ class UniformTarget:
         return self.u, self.zero, self.zero
 
 
+class InflowMembers:
+    """Spanwise shifts and mirror images of recorded velocities: one per inflow member.
+
+    Member m maps a velocity (u, v, w)(y) to (u, s v, w)(src_m(y)): with ``mirror`` the
+    field is first reflected about y = ly / 2 (y -> ly - y, which takes grid point j to
+    ny - j, and v -> -v), then it is moved by ``shift`` (whole cells) toward +y. Both are exact
+    symmetries of the discrete equations on the periodic grid (the spectral derivatives in y
+    are odd under j -> -j, like v), so a mirrored inflow with mirrored yaw angles and layout
+    gives the mirrored flow (tests/les_turbines/test_members.py). For a layout symmetric about
+    y = ly / 2, a mirrored member yawed by theta is therefore the recorded inflow at -theta:
+    the mirror flips the sign of yaw in the recorded inflow's frame.
+
+    Args:
+        grid: the grid (ny, dy).
+        members: the members' shifts [m] and mirror flags.
+    """
+
+    def __init__(self, grid: Grid, members: Sequence[InflowMemberConfig]) -> None:
+        j = torch.arange(grid.ny)
+        sources, signs = [], []
+        for member in members:
+            cells = int(round(member.shift / grid.dy))
+            source = (j - cells) % grid.ny
+            if member.mirror:
+                source = (-source) % grid.ny
+            sources.append(source)
+            signs.append(-1.0 if member.mirror else 1.0)
+        self.count = len(sources)
+        self.identity = all(
+            bool((src == j).all()) and sign > 0 for src, sign in zip(sources, signs, strict=True)
+        )
+        self._sources = [s.to(grid.device) for s in sources]
+        self._signs = signs
+
+    def apply(self, velocity: Tensor, y_dim: int) -> Tensor:
+        """(M, 3, ...) members of a velocity (3, ...) whose y axis is ``y_dim`` (of the input)."""
+        out = []
+        for source, sign in zip(self._sources, self._signs, strict=True):
+            moved = velocity.index_select(y_dim, source)
+            if sign < 0:
+                moved[1].neg_()
+            out.append(moved)
+        return torch.stack(out)
+
+
 class PlaneSequence:
     """Recorded precursor y-z planes, linearly interpolated in time (and repeated past the end).
 
@@ -65,9 +111,20 @@ class PlaneSequence:
         times: (T,) recording times [s], increasing, relative to the start of the recording.
         planes: (T, 3, ny, nz) velocities u, v (centres) and w (faces) [m/s].
         grid: the turbine-domain grid (its ny, nz must match the planes).
+        members: the inflow members; the target is then (repeats * M, 1, ny, nz), member m of
+            repeat k at batch index k M + m (default: one member, the planes as recorded).
+        repeats: how many times the members repeat along the batch (the yaw sets).
     """
 
-    def __init__(self, times: Tensor, planes: Tensor, grid: Grid) -> None:
+    def __init__(
+        self,
+        times: Tensor,
+        planes: Tensor,
+        grid: Grid,
+        *,
+        members: InflowMembers | None = None,
+        repeats: int = 1,
+    ) -> None:
         if planes.shape[-2:] != (grid.ny, grid.nz):
             raise ValueError(
                 f"precursor planes have (ny, nz) = {tuple(planes.shape[-2:])}, the turbine grid "
@@ -76,6 +133,8 @@ class PlaneSequence:
         self.times = times.to(dtype=torch.float64, device="cpu")
         self.planes = planes.to(dtype=grid.dtype, device=grid.device)
         self.period = float(self.times[-1] - self.times[0]) if len(self.times) > 1 else 0.0
+        self.members = None if members is None or members.identity else members
+        self.repeats = repeats
 
     def __call__(self, t: float) -> tuple[Tensor, Tensor, Tensor]:
         times = self.times
@@ -89,8 +148,43 @@ class PlaneSequence:
             weight = (t - float(times[i])) / float(times[i + 1] - times[i])
             weight = min(max(weight, 0.0), 1.0)
             plane = (1.0 - weight) * self.planes[i] + weight * self.planes[i + 1]
-        plane = plane.unsqueeze(1)  # (3, 1, ny, nz): broadcast over x
-        return plane[0:1], plane[1:2], plane[2:3]
+        if self.members is None:
+            plane = plane.unsqueeze(1)  # (3, 1, ny, nz): broadcast over x and the batch
+            return plane[0:1], plane[1:2], plane[2:3]
+        batch = self.members.apply(plane, y_dim=1).repeat(self.repeats, 1, 1, 1)
+        batch = batch.unsqueeze(2)  # (B, 3, 1, ny, nz)
+        return batch[:, 0], batch[:, 1], batch[:, 2]
+
+
+class ShiftedPeriodicFringe:
+    """Shifted streamwise periodicity (Munters, Meneveau & Meyers 2016), a `ForcingTerm`.
+
+    The fringe at the end of a periodic domain relaxes the flow toward the y-z plane just
+    upstream of the fringe, moved by `shift` in y (rounded to whole cells): what re-enters at
+    x = 0 is the outflow displaced in span, so a streak advances across the span on every
+    pass instead of reconnecting with itself.
+
+    Args:
+        grid: the grid.
+        inflow: the fringe extent and rate and the shift [m] (`InflowConfig.shift`).
+    """
+
+    def __init__(self, grid: Grid, inflow: InflowConfig) -> None:
+        self.rate = fringe_profile(grid, inflow).view(1, grid.nx, 1, 1)
+        self.source = max(int(inflow.fringe_start * grid.nx) - 1, 0)
+        self.cells = int(round(inflow.shift / grid.dy)) % grid.ny
+        if self.cells == 0:
+            raise ValueError(
+                f"inflow.shift = {inflow.shift} m is a multiple of ly = {grid.ly} m at "
+                f"dy = {grid.dy} m; give a shift of at least one cell that is not a period"
+            )
+
+    def __call__(self, state: FlowState, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        i, rate = self.source, self.rate
+        return tuple(  # type: ignore[return-value]
+            rate * (torch.roll(f[:, i : i + 1], self.cells, dims=2) - f)
+            for f in (state.u, state.v, state.w)
+        )
 
 
 class Fringe:
