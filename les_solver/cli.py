@@ -42,7 +42,9 @@ import torch
 import les_solver
 from les_solver.config import CaseConfig, ConfigError, config_key
 from les_solver.diagnostics import HubSliceAverage, TurbineRecorder
+from les_solver.diagnostics.gains import paired_gains
 from les_solver.io import (
+    PROGRESS_FILE,
     RESULT_FILE,
     SLICE_FILE,
     TIMESERIES_FILE,
@@ -151,6 +153,22 @@ class Progress:
         )
 
 
+def with_reference(yaw_sets: list[list[float]]) -> tuple[list[list[float]], int]:
+    """The batch's yaw sets and the index of its zero-yaw reference.
+
+    The first requested all-zero set is the reference; without one, a zero set is appended
+    (run, but not listed in ``result.json``'s ``yaw_sets``).
+    """
+    for k, angles in enumerate(yaw_sets):
+        if all(a == 0.0 for a in angles):
+            return yaw_sets, k
+    return [*yaw_sets, [0.0] * len(yaw_sets[0])], len(yaw_sets)
+
+
+def _none_if_nan(value: float) -> float | None:
+    return None if not math.isfinite(value) else float(value)
+
+
 def run_case(
     config: CaseConfig,
     yaw_sets: list[list[float]],
@@ -160,29 +178,41 @@ def run_case(
     dtype: torch.dtype = torch.float64,
     case_name: str = "",
 ) -> dict[str, Any]:
-    """Run a case for all yaw sets at once and write the output files into ``out``.
+    """Run a case for all yaw sets at once, paired with a zero-yaw reference; write ``out``.
+
+    Every yaw set runs on every inflow member (``inflow.members``), and the batch always
+    holds a zero-yaw reference (the first all-zero requested set, or one appended). Averaging
+    lasts ``time.average`` seconds, or ends earlier at a block boundary once every gain's
+    paired standard error is below ``time.target_se`` of the reference's power.
 
     Args:
         config: the validated case.
-        yaw_sets: B lists of N yaw angles [deg].
+        yaw_sets: K lists of N yaw angles [deg].
         out: output directory (created).
         device: torch device ("cpu" or "cuda").
         dtype: float64 or float32.
         case_name: shown in result.json.
 
     Returns:
-        The dictionary written to ``out/result.json``.
+        The dictionary written to ``out/result.json`` (format: `les_solver/io/README.md`).
     """
     from les_solver.physics.turbines import ActuatorDiscs
     from les_solver.simulation import Simulation, grid_from_config
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / RESULT_FILE).unlink(missing_ok=True)
+    for name in (RESULT_FILE, PROGRESS_FILE):
+        (out / name).unlink(missing_ok=True)
     wall_start, cpu_start = time.perf_counter(), time.process_time()
-    batch = len(yaw_sets)
+    requested = len(yaw_sets)
+    batch_sets, reference = with_reference(yaw_sets)
+    members = config.inflow.members if config.inflow.kind == "precursor" else ()
+    n_members = max(len(members), 1)
+    n_sets = len(batch_sets)
+    batch = n_sets * n_members
+    member_yaw = [angles for angles in batch_sets for _ in range(n_members)]  # b = k M + m
     grid = grid_from_config(config, device=device, dtype=dtype)
     discs = (
-        ActuatorDiscs(config.turbines, grid, yaw_deg=yaw_sets, rho=config.physics.rho)
+        ActuatorDiscs(config.turbines, grid, yaw_deg=member_yaw, rho=config.physics.rho)
         if config.turbines
         else None
     )
@@ -191,29 +221,72 @@ def run_case(
 
         ensure_precursor(config, device=device, dtype=dtype)
     sim = Simulation(config, [discs] if discs else [], device=device, dtype=dtype, batch=batch)
-    spinup, average = config.time.spinup, config.time.average
+    timing = config.time
+    spinup, average = timing.spinup, timing.average
     t_end = spinup + average
     hub = float(np.mean([t.hub_height for t in config.turbines])) if config.turbines else 90.0
     hub = min(max(hub, float(grid.zc[0])), float(grid.zc[-1]))
     every = config.output.sample_every
-    expected_steps = int(t_end / config.time.dt) + 2 if config.time.dt else 1024
+    expected_steps = int(t_end / timing.dt) + 2 if timing.dt else 1024
     recorder = TurbineRecorder(t_start=spinup, capacity=expected_steps // every + 1)
     slice_average = HubSliceAverage(grid, hub)
     progress = Progress(spinup, t_end, config.output.progress_every)
+    next_check = [spinup + timing.block]
+    stopped = ["cap"]
 
-    def callback(s: Simulation) -> None:
+    def summary() -> dict[str, Any]:
+        return _summarise(
+            config,
+            batch_sets,
+            requested,
+            reference,
+            n_members,
+            recorder,
+            sim=sim,
+            grid=grid,
+            device=device,
+            dtype=dtype,
+            case_name=case_name,
+            stopped=stopped[0],
+            wall=time.perf_counter() - wall_start,
+            cpu=time.process_time() - cpu_start,
+        )
+
+    def callback(s: Simulation) -> bool:
         if s.steps % every:
-            return
+            return False
         if discs is not None:
             recorder.record(s.t, discs.power, discs.thrust, discs.disc_velocity)
         if s.t > spinup:
             state = s.state
             slice_average.add(state.u, state.v, state.w)
         progress(s.t, s.steps)
+        if discs is None or s.t < next_check[0] - 1e-9:
+            return False
+        next_check[0] += timing.block
+        snapshot = summary()
+        write_json_atomic(out / PROGRESS_FILE, snapshot)
+        worst = snapshot["averaging"]["worst_gain_se_relative"]
+        if (
+            timing.target_se is not None
+            and snapshot["averaging"]["blocks"] >= timing.min_blocks
+            and worst is not None
+            and worst <= timing.target_se
+        ):
+            stopped[0] = "target"
+            _log(
+                f"averaging converged after {s.t - spinup:.0f} s: paired gain SE "
+                f"{100 * worst:.3f} % <= target {100 * timing.target_se:.3f} % of P0"
+            )
+            return True
+        return False
 
     _log(
         f"{case_name or 'case'}: {grid.nx} x {grid.ny} x {grid.nz} = {grid.cells} cells, "
-        f"{batch} yaw set(s), spin-up {spinup} s + averaging {average} s, device {device}, {dtype}"
+        f"{n_sets} yaw set(s) (reference: set {reference}) x {n_members} inflow member(s), "
+        f"spin-up {spinup} s + averaging {average} s"
+        + (f" (or to a paired SE of {timing.target_se:g} P0)" if timing.target_se else "")
+        + f", device {device}, {dtype}"
     )
     sim.run(t_end, callback=callback)
     progress(sim.t, sim.steps, force=True)
@@ -221,35 +294,12 @@ def run_case(
         state = sim.state
         slice_average.add(state.u, state.v, state.w)
 
-    turbines_out: list[list[dict[str, float]]] = [[] for _ in range(batch)]
-    times = np.zeros(0)
     if discs is not None:
         times, power, thrust, u_d = recorder.series()
-        means = recorder.means()
-        for b in range(batch):
-            for i, t in enumerate(config.turbines):
-                values = {
-                    "index": i,
-                    "x": t.x,
-                    "y": t.y,
-                    "yaw": yaw_sets[b][i],
-                    "power": float(means["power"][b, i]),
-                    "thrust": float(means["thrust"][b, i]),
-                    "u_d": float(means["u_d"][b, i]),
-                }
-                bad = [k for k, v in values.items() if not math.isfinite(float(v))]
-                if bad:
-                    raise RunError(f"mean {bad[0]} of turbine {i} is not finite")
-                turbines_out[b].append(values)
-        write_power_timeseries(out / TIMESERIES_FILE, times, power, thrust, u_d)
+        write_power_timeseries(out / TIMESERIES_FILE, times, power, thrust, u_d, members=n_members)
     else:
-        write_power_timeseries(
-            out / TIMESERIES_FILE,
-            [],
-            np.zeros((0, batch, 0)),
-            np.zeros((0, batch, 0)),
-            np.zeros((0, batch, 0)),
-        )
+        empty = np.zeros((0, batch, 0))
+        write_power_timeseries(out / TIMESERIES_FILE, [], empty, empty, empty)
     u_mean, v_mean, w_mean = slice_average.mean()
     if not np.isfinite(u_mean).all():
         raise RunError("the mean hub-height velocity is not finite")
@@ -261,42 +311,141 @@ def run_case(
         u=u_mean,
         v=v_mean,
         w=w_mean,
-        yaw_deg=np.asarray(yaw_sets, dtype=np.float64).reshape(batch, len(config.turbines)),
+        yaw_deg=np.asarray(member_yaw, dtype=np.float64).reshape(batch, len(config.turbines)),
         u_std=slice_average.u_std(),
     )
-    wall = time.perf_counter() - wall_start
-    cpu = time.process_time() - cpu_start
-    result: dict[str, Any] = {
+    result = summary()
+    write_json_atomic(out / RESULT_FILE, result)
+    return result
+
+
+def _summarise(
+    config: CaseConfig,
+    batch_sets: list[list[float]],
+    requested: int,
+    reference: int,
+    n_members: int,
+    recorder: TurbineRecorder,
+    *,
+    sim: Any,
+    grid: Any,
+    device: str,
+    dtype: torch.dtype,
+    case_name: str,
+    stopped: str,
+    wall: float,
+    cpu: float,
+) -> dict[str, Any]:
+    """The content of result.json (and of progress.json while the run goes on)."""
+    n_sets, n_turbines = len(batch_sets), len(config.turbines)
+    timing = config.time
+    entries: list[dict[str, Any]] = []
+    averaging: dict[str, Any] = {
+        "block": timing.block,
+        "blocks": 0,
+        "samples": 0,
+        "time": max(sim.t - timing.spinup, 0.0),
+        "target_se": timing.target_se,
+        "cap": timing.average,
+        "stopped": stopped,
+        "worst_gain_se_relative": None,
+    }
+    if n_turbines:
+        times, power, thrust, u_d = recorder.series()
+        shape = (len(times), n_sets, n_members, n_turbines)
+        gains = paired_gains(
+            times,
+            power.reshape(shape),
+            reference=reference,
+            t_start=timing.spinup,
+            block=timing.block,
+        )
+        window = times > timing.spinup
+        thrust_mean = thrust.reshape(shape)[window].mean(axis=(0, 2))
+        u_d_mean = u_d.reshape(shape)[window].mean(axis=(0, 2))
+        p0 = float(gains.farm_power[reference])
+        for k, angles in enumerate(batch_sets):
+            turbines = []
+            for i, t in enumerate(config.turbines):
+                values = {
+                    "index": i,
+                    "x": t.x,
+                    "y": t.y,
+                    "yaw": angles[i],
+                    "power": float(gains.turbine_power[k, i]),
+                    "power_se": _none_if_nan(gains.turbine_power_se[k, i]),
+                    "thrust": float(thrust_mean[k, i]),
+                    "u_d": float(u_d_mean[k, i]),
+                }
+                bad = [
+                    key
+                    for key in ("power", "thrust", "u_d")
+                    if not math.isfinite(float(values[key]))  # type: ignore[arg-type]
+                ]
+                if bad:
+                    raise RunError(f"mean {bad[0]} of turbine {i} (yaw set {k}) is not finite")
+                turbines.append(values)
+            gain_se = _none_if_nan(gains.gain_se[k])
+            entries.append(
+                {
+                    "yaw": angles,
+                    "turbines": turbines,
+                    "farm_power": float(gains.farm_power[k]),
+                    "farm_power_se": _none_if_nan(gains.farm_power_se[k]),
+                    "gain": float(gains.gain[k]),
+                    "gain_se": gain_se,
+                    "gain_relative": float(gains.gain[k]) / p0,
+                    "gain_se_relative": None if gain_se is None else gain_se / p0,
+                    "is_reference": k == reference,
+                    "members": n_members,
+                }
+            )
+        averaging.update(
+            blocks=gains.blocks,
+            samples=gains.samples,
+            worst_gain_se_relative=_none_if_nan(gains.worst_relative_gain_se())
+            if n_sets > 1
+            else 0.0,
+        )
+    else:
+        entries = [
+            {"yaw": a, "turbines": [], "farm_power": 0.0, "is_reference": k == reference}
+            for k, a in enumerate(batch_sets)
+        ]
+    listed = entries[:requested]
+    first = listed[0]
+    return {
         "version": les_solver.__version__,
         "case": case_name,
         "case_hash": config_key(config),
-        "yaw": yaw_sets[0],
-        "turbines": turbines_out[0],
-        "farm_power": float(sum(t["power"] for t in turbines_out[0])),
-        "yaw_sets": [
-            {
-                "yaw": yaw_sets[b],
-                "turbines": turbines_out[b],
-                "farm_power": float(sum(t["power"] for t in turbines_out[b])),
-            }
-            for b in range(batch)
-        ],
+        "precursor_key": getattr(sim, "precursor_key", None),
+        # the first requested yaw set, as before batching (kept for older readers)
+        "yaw": first["yaw"],
+        "turbines": first["turbines"],
+        "farm_power": first["farm_power"],
+        "yaw_sets": listed,
+        "reference": entries[reference],
+        "reference_index": reference if reference < requested else None,
+        "inflow_members": [{"shift": m.shift, "mirror": m.mirror} for m in config.inflow.members]
+        if config.inflow.kind == "precursor"
+        else [],
+        "averaging": averaging,
         "wall_time": wall,
         "core_seconds": cpu,
+        "core_seconds_per_yaw_set": cpu / requested,
         "threads": torch.get_num_threads(),
         "cells": grid.cells,
+        "batch": n_sets * n_members,
         "steps": sim.steps,
         "dt": sim.t / sim.steps if sim.steps else config.time.dt,
         "simulated_time": sim.t,
-        "spinup": spinup,
-        "average": average,
-        "samples": int(recorder.means()["samples"]) if discs is not None else 0,
+        "spinup": timing.spinup,
+        "average": timing.average,
+        "samples": averaging["samples"],
         "device": str(device),
         "dtype": str(dtype).removeprefix("torch."),
         "files": {"hub_slice": SLICE_FILE, "power_timeseries": TIMESERIES_FILE},
     }
-    write_json_atomic(out / RESULT_FILE, result)
-    return result
 
 
 def _load(path: str, cache: Path | None) -> CaseConfig:

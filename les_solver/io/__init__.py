@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from les_solver.io.results import (
+    PROGRESS_FILE,
     RESULT_FILE,
     SLICE_FILE,
     TIMESERIES_FILE,
@@ -13,6 +14,7 @@ from les_solver.io.results import (
 )
 
 __all__ = [
+    "PROGRESS_FILE",
     "RESULT_FILE",
     "SLICE_FILE",
     "TIMESERIES_FILE",

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 
 RESULT_FILE = "result.json"
+PROGRESS_FILE = "progress.json"
+"""result.json's content so far, rewritten after every averaging block (not for harvesting)."""
 SLICE_FILE = "hub_slice.npz"
 TIMESERIES_FILE = "power_timeseries.csv"
 
@@ -99,26 +101,33 @@ def write_power_timeseries(
     power: np.ndarray,
     thrust: np.ndarray,
     disc_velocity: np.ndarray,
+    *,
+    members: int = 1,
 ) -> Path:
     """Write one row per sample: time, then power [W], thrust [N] and u_d [m/s] per turbine.
 
     Args:
         path: the ``.csv`` file to write.
         times: sample times [s], (T,).
-        power, thrust, disc_velocity: (T, B, N) samples. Columns are named ``power_{i}`` for
-            turbine i when B = 1, ``set{b}_power_{i}`` when several yaw sets share the run.
+        power, thrust, disc_velocity: (T, B, N) samples, B = K yaw sets x M inflow members
+            (batch index k M + m). Columns are named ``power_{i}`` for turbine i when B = 1,
+            ``set{k}_power_{i}`` with one member and ``set{k}_member{m}_power_{i}`` with more.
+        members: M.
     """
     path = Path(path)
     power = np.asarray(power)
-    n_sets, n_turbines = power.shape[1], power.shape[2]
+    n_batch, n_turbines = power.shape[1], power.shape[2]
 
     def name(quantity: str, b: int, i: int) -> str:
-        return f"{quantity}_{i}" if n_sets == 1 else f"set{b}_{quantity}_{i}"
+        if n_batch == 1:
+            return f"{quantity}_{i}"
+        k, m = divmod(b, members)
+        return f"set{k}_{quantity}_{i}" if members == 1 else f"set{k}_member{m}_{quantity}_{i}"
 
     columns = [
         (name(q, b, i), arr[:, b, i])
         for q, arr in (("power", power), ("thrust", thrust), ("u_d", disc_velocity))
-        for b in range(n_sets)
+        for b in range(n_batch)
         for i in range(n_turbines)
     ]
     with open(path, "w", newline="") as handle:

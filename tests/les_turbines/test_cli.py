@@ -67,15 +67,17 @@ def test_run_writes_result_slice_and_timeseries(tiny_run):
         assert t["power"] == pytest.approx(t["thrust"] * t["u_d"], rel=0.02)
     assert result["farm_power"] == pytest.approx(sum(t["power"] for t in turbines))
     with np.load(out / "hub_slice.npz") as data:
-        assert data["u"].shape == (1, 24, 8) and data["x"].shape == (24,)
+        # the requested set and the zero-yaw reference the run adds to its batch
+        assert data["u"].shape == (2, 24, 8) and data["x"].shape == (24,)
+        np.testing.assert_array_equal(data["yaw_deg"], [[20.0, 0.0], [0.0, 0.0]])
         assert float(data["z"]) == pytest.approx(252.0)
         assert np.isfinite(data["u"]).all() and 0 < data["u"].mean() < 9
         assert data["u_std"].shape == data["u"].shape and (data["u_std"] >= 0).all()
     with open(out / "power_timeseries.csv") as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 20
-    assert set(rows[0]) >= {"t", "power_0", "power_1", "thrust_0", "u_d_1"}
-    averaged = [float(r["power_0"]) for r in rows if float(r["t"]) > 20.0]
+    assert set(rows[0]) >= {"t", "set0_power_0", "set1_power_1", "set0_thrust_0", "set1_u_d_1"}
+    averaged = [float(r["set0_power_0"]) for r in rows if float(r["t"]) > 20.0]
     assert np.mean(averaged) == pytest.approx(turbines[0]["power"], rel=1e-9)
     assert not list(out.glob(".*tmp"))  # the atomic write left no temporary file
 
