@@ -30,6 +30,7 @@ import argparse
 import dataclasses
 import math
 import os
+import resource
 import sys
 import time
 from collections.abc import Sequence
@@ -432,6 +433,7 @@ def _summarise(
         "averaging": averaging,
         "wall_time": wall,
         "core_seconds": cpu,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "core_seconds_per_yaw_set": cpu / requested,
         "threads": torch.get_num_threads(),
         "cells": grid.cells,

@@ -158,3 +158,53 @@ def test_negative_first_angle_is_a_yaw_not_an_option(tiny_run, tmp_path):
     assert negative["turbines"][0]["power"] == pytest.approx(
         positive["turbines"][0]["power"], rel=1e-4
     )
+
+
+def test_result_pairs_every_yaw_set_with_a_zero_yaw_reference(tmp_path):
+    out = tmp_path / "o"
+    args = ["run", str(TINY), "--yaw", "20,0", "--yaw", "-10,0", "--yaw", "5,5", "--out"]
+    assert main([*args, str(out)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    # one entry per requested set, in the order given; the reference is extra
+    assert [s["yaw"] for s in result["yaw_sets"]] == [[20.0, 0.0], [-10.0, 0.0], [5.0, 5.0]]
+    assert result["reference"]["yaw"] == [0.0, 0.0] and result["reference_index"] is None
+    assert result["reference"]["gain"] == 0.0 and result["batch"] == 4
+    p0 = result["reference"]["farm_power"]
+    for entry in result["yaw_sets"]:
+        assert entry["gain"] == pytest.approx(entry["farm_power"] - p0, rel=1e-9, abs=1e-6)
+        assert entry["gain_relative"] == pytest.approx(entry["gain"] / p0)
+        assert not entry["is_reference"] and entry["members"] == 1
+    assert result["yaw_sets"][0]["gain"] < 0  # yawing the front disc of a uniform inflow
+    # 20 s of averaging is less than two 300 s blocks: no standard error yet
+    assert result["yaw_sets"][0]["gain_se"] is None and result["averaging"]["blocks"] == 0
+    assert result["precursor_key"] is None and result["peak_rss_mb"] > 0
+    # a requested zero set is the reference itself
+    zero_out = str(tmp_path / "z")
+    assert main(["run", str(TINY), "--yaw", "10,0", "--yaw", "0,0", "--out", zero_out]) == 0
+    zero = json.loads((tmp_path / "z" / "result.json").read_text())
+    assert zero["reference_index"] == 1 and zero["batch"] == 2
+    assert zero["yaw_sets"][1]["is_reference"] and zero["yaw_sets"][1]["gain_se"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("target", "stopped", "t_end"), [(1.0, "target", 60.0), (1e-15, "cap", 220.0)]
+)
+def test_averaging_stops_at_the_target_se_or_at_the_cap(tmp_path, target, stopped, t_end):
+    case = write_case(
+        tmp_path,
+        time__average=200.0,
+        time__block=20.0,
+        time__min_blocks=2,
+        time__target_se=target,
+    )
+    out = tmp_path / "o"
+    assert main(["run", str(case), "--yaw", "20,0", "--out", str(out)]) == 0
+    result = json.loads((out / "result.json").read_text())
+    averaging = result["averaging"]
+    assert averaging["stopped"] == stopped
+    assert result["simulated_time"] == pytest.approx(t_end)
+    assert averaging["blocks"] == round((t_end - 20.0) / 20.0)
+    se = result["yaw_sets"][0]["gain_se_relative"]
+    assert se is not None and se > 0
+    assert (se <= target) == (stopped == "target")
+    assert (out / "progress.json").is_file()

@@ -1,0 +1,237 @@
+"""The two-turbine yaw-gain curve on the HF LES level, paired and with error bars (issue 12).
+
+Runs `les_solver/examples/two_turbines_d8.yaml` (float32, one thread) in two batches on the
+same cached precursor, theta_2 = 0:
+
+* batch "symmetry": theta_1 in {0, +15, -15, +25, -25} deg;
+* batch "curve": theta_1 in {+10, -10, +20, -20} deg (plus its own zero-yaw reference).
+
+Each yaw set runs on the case's inflow members and averages until the paired standard error
+of every gain is below the case's `time.target_se` (0.25 % of P0), or to its cap. Reported:
+
+* |P(+g) - P(-g)| / P0 at g = 15 and 25 deg (target <= 0.3 %; without Coriolis force and with a
+  non-rotating disc the two are the same by symmetry), with the SE of that difference;
+* the largest paired SE of a gain, relative to P0 (target <= 0.25 %), and the cost in
+  core-minutes per yaw set (target <= 15);
+* the gain curve (P - P0) / P0 beside FLORIS GCH on the same inflow (the precursor's hub
+  speed and TI), plotted into docs/validation/gain_curve.png. The paper's LES peak: 0.9 -
+  1.5 % at 17.7 - 19.1 deg.
+
+`--batches symmetry` runs one batch only; `--reuse` reads finished (or, with `--partial`,
+running: progress.json) batches from `--out` without running anything.
+
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/les_gain_validation.py \\
+        --json bench/out/gain_d8.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import add_json_arg, limit_threads, report  # noqa: E402
+
+from les_solver.cli import run_case  # noqa: E402
+from les_solver.config import CaseConfig  # noqa: E402
+from les_solver.io import PROGRESS_FILE, RESULT_FILE  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
+BATCHES = {"symmetry": [0.0, 15.0, -15.0, 25.0, -25.0], "curve": [10.0, -10.0, 20.0, -20.0]}
+ASYMMETRY_TARGET = 0.003
+SE_TARGET = 0.0025
+COST_TARGET_CORE_MIN = 15.0
+PAPER_PEAK = {"gain_percent": (0.9, 1.5), "theta_deg": (17.7, 19.1)}
+
+
+def run_batch(name: str, out: Path, cache: Path) -> dict:
+    """Run one batch (theta_2 = 0) and return its result.json."""
+    config = CaseConfig.from_yaml(CASE)
+    if cache is not None:
+        settings = dataclasses.replace(config.inflow.precursor, cache_dir=str(cache))
+        config = config.replace(inflow=dataclasses.replace(config.inflow, precursor=settings))
+    yaw_sets = [[theta, 0.0] for theta in BATCHES[name]]
+    return run_case(config, yaw_sets, out / name, dtype=torch.float32, case_name=CASE.name)
+
+
+def read_batch(name: str, out: Path, partial: bool) -> dict | None:
+    for file in (RESULT_FILE, PROGRESS_FILE) if partial else (RESULT_FILE,):
+        path = out / name / file
+        if path.is_file():
+            result = json.loads(path.read_text())
+            result["finished"] = file == RESULT_FILE
+            return result
+    return None
+
+
+def gch_gains(thetas: list[float], speed: float, ti: float) -> list[float]:
+    """FLORIS v4 GCH gains (P - P0) / P0 [-] of theta_1 (theta_2 = 0), 7D apart."""
+    from floris import FlorisModel
+
+    config = FlorisModel.get_defaults()
+    config["logging"]["console"]["enable"] = False
+    config["farm"]["layout_x"] = [0.0, 882.0]
+    config["farm"]["layout_y"] = [0.0, 0.0]
+    config["farm"]["turbine_type"] = ["nrel_5MW"]
+    model = FlorisModel(config)  # the defaults are GCH: gauss + secondary steering + YAR
+    yaw = np.array([[0.0, 0.0], *[[t, 0.0] for t in thetas]])
+    n = len(yaw)
+    model.set(
+        wind_speeds=np.full(n, speed),
+        wind_directions=np.full(n, 270.0),
+        turbulence_intensities=np.full(n, ti),
+        yaw_angles=yaw,
+    )
+    model.run()
+    farm = model.get_turbine_powers().sum(axis=1)
+    return [float(p / farm[0] - 1.0) for p in farm[1:]]
+
+
+def points(results: dict[str, dict]) -> list[dict]:
+    """(theta_1, gain, SE) relative to each batch's own P0, sorted by theta_1."""
+    rows = []
+    for name, result in results.items():
+        for entry in result["yaw_sets"]:
+            rows.append(
+                {
+                    "batch": name,
+                    "theta": entry["yaw"][0],
+                    "gain": entry["gain_relative"],
+                    "se": entry["gain_se_relative"],
+                    "farm_power": entry["farm_power"],
+                }
+            )
+    return sorted(rows, key=lambda r: r["theta"])
+
+
+def plot(rows: list[dict], floris: dict[float, float], path: Path, note: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    theta = [r["theta"] for r in rows]
+    gain = [100 * r["gain"] for r in rows]
+    se = [100 * (r["se"] or 0.0) for r in rows]
+    ax.errorbar(theta, gain, yerr=[2 * s for s in se], fmt="o", capsize=3, label="LES D/8 (2 SE)")
+    grid = sorted(floris)
+    ax.plot(grid, [100 * floris[t] for t in grid], "-", label="FLORIS GCH, same inflow")
+    for sign in (1, -1):
+        ax.add_patch(
+            plt.Rectangle(
+                (
+                    sign * PAPER_PEAK["theta_deg"][0] if sign > 0 else -PAPER_PEAK["theta_deg"][1],
+                    PAPER_PEAK["gain_percent"][0],
+                ),
+                PAPER_PEAK["theta_deg"][1] - PAPER_PEAK["theta_deg"][0],
+                PAPER_PEAK["gain_percent"][1] - PAPER_PEAK["gain_percent"][0],
+                alpha=0.25,
+                color="gray",
+                label="paper's LES peak" if sign > 0 else None,
+            )
+        )
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("theta_1 [deg] (theta_2 = 0)")
+    ax.set_ylabel("farm power gain (P - P0) / P0 [%]")
+    ax.set_title(note, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def summarise(results: dict[str, dict]) -> dict:
+    figures: dict = {}
+    sym = results.get("symmetry")
+    if sym is not None:
+        p0 = sym["reference"]["farm_power"]
+        by_theta = {e["yaw"][0]: e for e in sym["yaw_sets"]}
+        for g in (15.0, 25.0):
+            plus, minus = by_theta[g], by_theta[-g]
+            diff = abs(plus["farm_power"] - minus["farm_power"]) / p0
+            se = [plus["gain_se"], minus["gain_se"]]
+            figures[f"asymmetry_{g:g}"] = diff
+            figures[f"asymmetry_{g:g}_se"] = (
+                math.hypot(*se) / p0 if all(s is not None for s in se) else None
+            )
+        figures["asymmetry_target"] = ASYMMETRY_TARGET
+    worst, cost = [], []
+    for name, result in results.items():
+        worst.append(result["averaging"]["worst_gain_se_relative"])
+        cost.append(result["core_seconds_per_yaw_set"] / 60.0)
+        figures[f"{name}_finished"] = result["finished"]
+        figures[f"{name}_averaged_s"] = result["averaging"]["time"]
+        figures[f"{name}_blocks"] = result["averaging"]["blocks"]
+        figures[f"{name}_stopped"] = result["averaging"]["stopped"] if result["finished"] else None
+        figures[f"{name}_core_min_per_yaw_set"] = cost[-1]
+        figures[f"{name}_peak_rss_mb"] = result.get("peak_rss_mb")
+    figures["worst_gain_se_relative"] = max((w for w in worst if w is not None), default=None)
+    figures["se_target"] = SE_TARGET
+    figures["cost_target_core_min"] = COST_TARGET_CORE_MIN
+    return figures
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "var" / "gain_d8")
+    parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
+    parser.add_argument("--batches", nargs="+", default=list(BATCHES), choices=list(BATCHES))
+    parser.add_argument(
+        "--inflow",
+        type=Path,
+        default=ROOT / "bench" / "out" / "inflow_d8.json",
+        help="bench/les_inflow_validation.py's figures of the precursor (FLORIS's inflow)",
+    )
+    parser.add_argument("--reuse", action="store_true", help="read results, run nothing")
+    parser.add_argument("--partial", action="store_true", help="with --reuse: progress.json too")
+    parser.add_argument(
+        "--plot", type=Path, default=ROOT / "docs" / "validation" / "gain_curve.png"
+    )
+    add_json_arg(parser)
+    args = parser.parse_args(argv)
+    limit_threads()
+    results: dict[str, dict] = {}
+    for name in args.batches:
+        result = read_batch(name, args.out, args.partial) if args.reuse else None
+        if result is None and not args.reuse:
+            result = run_batch(name, args.out, args.cache)
+            result["finished"] = True
+        if result is not None:
+            results[name] = result
+    if not results:
+        raise SystemExit(f"no batch results under {args.out}")
+    rows = points(results)
+    inflow = json.loads(args.inflow.read_text())
+    speed, ti = inflow["u_hub_mean"], inflow["hub_ti"]
+    thetas = [float(t) for t in np.linspace(-30, 30, 61)]
+    floris = dict(zip(thetas, gch_gains(thetas, speed, ti), strict=True))
+    figures = summarise(results)
+    figures["points"] = rows
+    figures["floris_inflow"] = {"speed": speed, "ti": ti}
+    figures["floris_gch_at_points"] = {
+        r["theta"]: gch_gains([r["theta"]], speed, ti)[0] for r in rows
+    }
+    state = "finished" if all(r["finished"] for r in results.values()) else "partial (running)"
+    plot(
+        rows,
+        floris,
+        args.plot,
+        f"two turbines 7D, D/8 LES, {state}; U {speed:.2f} m/s, TI {100 * ti:.1f} %",
+    )
+    figures["plot"] = str(args.plot)
+    report(figures, args.json, title="two-turbine yaw gains (LES D/8)")
+    return figures
+
+
+if __name__ == "__main__":
+    main()
