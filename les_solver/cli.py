@@ -4,19 +4,23 @@
     python -m les_solver run CASE.yaml --yaw 20,0 --out DIR [--device cpu|cuda]
                                        [--dtype float32|float64] [--cache DIR]
 
-``run`` validates the case, spins the flow up for ``time.spinup`` seconds, then averages over
-``time.average`` seconds, reporting progress on stderr, and writes into DIR:
+``run`` validates the case, spins the flow up for ``time.spinup`` seconds, then averages for
+``time.average`` seconds at most (less once every gain's paired SE reaches
+``time.target_se``), reporting progress on stderr, and writes into DIR:
 
 * ``power_timeseries.csv``: time, power [W], thrust [N] and u_d [m/s] of every turbine, every
   ``output.sample_every`` steps (the values of the step's last Runge-Kutta stage);
 * ``hub_slice.npz``: the mean velocity on the plane at the (mean) hub height, its coordinates,
   and ``u_std``, the standard deviation in time of u there (hub TI = u_std / u);
-* ``result.json`` (last, atomically): per turbine mean power [W], thrust [N], u_d [m/s] and
-  yaw [deg], and the run's wall_time [s], core_seconds, cells, steps, dt [s], version and
-  case_hash. This is what the service's LES worker harvests.
+* ``result.json`` (last, atomically): per requested yaw set, in the order given, the member-
+  and time-mean farm and turbine powers, the paired gain against the run's zero-yaw
+  reference and the batch-means standard errors, the precursor key, the averaging (blocks,
+  why it stopped) and the run's cost; ``progress.json`` holds the same after every block.
+  This is what the service's LES worker harvests; the format is in ``les_solver/README.md``.
 
 ``--yaw`` takes one angle per turbine [deg]; repeat it to run several yaw sets in one batched
-run (they share the inflow; ``result.json`` then also lists ``yaw_sets``).
+run. A zero-yaw reference is always in the batch (the first all-zero set, or one appended),
+and every set runs on each of the case's ``inflow.members``.
 
 Exit codes: 0 success, 2 bad case or arguments, 3 simulation error (non-finite values, CFL).
 
