@@ -124,25 +124,27 @@ class MfboClient:
 
     # -- plumbing -------------------------------------------------------------------------------
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        """One request, retried while the server says it is unavailable (503: nothing was
-        changed) or cannot be connected to (nothing was sent), with a growing wait."""
+        """One request, tried again with a growing wait while the server says it is
+        unavailable (503: nothing was changed), cannot be connected to, or drops the
+        connection (a server restarting). Every endpoint is safe to repeat: reads change
+        nothing, a repeated result is refused (409) with the first one kept, and a claim
+        whose answer was lost only leaves a lease that runs out."""
         for attempt in range(self.retries + 1):
             wait = min(0.5 * 2**attempt, 8.0)
             try:
                 response = self._http.request(method, path, **kwargs)
-            except httpx.ConnectError as exc:
+            except httpx.TransportError as exc:
                 if attempt < self.retries:
                     time.sleep(wait)
                     continue
+                what = (
+                    "cannot reach"
+                    if isinstance(exc, httpx.ConnectError)
+                    else "lost the connection to"
+                )
                 raise MfboError(
-                    f"cannot reach the MFBO server at {self.url} ({exc.__class__.__name__}: "
-                    f"{exc}); start it with `mfbo up` or `mfbo serve`, or pass --url / set "
-                    "MFBO_URL"
-                ) from exc
-            except httpx.TransportError as exc:
-                raise MfboError(
-                    f"lost the connection to the MFBO server at {self.url} "
-                    f"({exc.__class__.__name__}: {exc})"
+                    f"{what} the MFBO server at {self.url} ({exc.__class__.__name__}: {exc}); "
+                    "start it with `mfbo up` or `mfbo serve`, or pass --url / set MFBO_URL"
                 ) from exc
             if response.status_code != 503 or attempt == self.retries:
                 break
