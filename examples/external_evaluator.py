@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--url", default=None, help=f"server URL (default {default_url()})")
     args = parser.parse_args(argv)
 
-    # a daemon: it waits out a server restart (about 50 s of retries) rather than exit
+    # a daemon: it waits out a server restart (about 40 s of retries) rather than exit
     with MfboClient(args.url, retries=8) as client:
         while True:
             study = client.get(args.study)
