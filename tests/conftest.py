@@ -39,6 +39,43 @@ def new_key():
 
 
 @pytest.fixture
+def scratch_stack(postgres_url: str, redis_url: str):
+    """``{"database_url", "broker_url", "prefix", "env"}``: a PostgreSQL schema and a Redis
+    key prefix of the test's own (the ``MFBO_*`` variables that select them in ``env``),
+    both dropped afterwards."""
+    import uuid
+
+    import redis
+    from sqlalchemy import create_engine, text
+
+    schema = f"s_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
+    database_url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    env = {
+        "MFBO_DATABASE_URL": database_url,
+        "MFBO_BROKER_URL": redis_url,
+        "MFBO_BROKER_KEY_PREFIX": f"{schema}:",
+    }
+    try:
+        yield {
+            "database_url": database_url,
+            "broker_url": redis_url,
+            "prefix": f"{schema}:",
+            "env": env,
+        }
+    finally:
+        with admin.connect() as connection:
+            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+        admin.dispose()
+        broker = redis.Redis.from_url(redis_url)
+        for key in broker.scan_iter(match=f"{schema}:*"):
+            broker.delete(key)
+        broker.close()
+
+
+@pytest.fixture
 def sqlite_url(tmp_path) -> str:
     return f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
 

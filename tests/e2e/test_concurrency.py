@@ -13,7 +13,6 @@ import os
 import subprocess
 import sys
 import time
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,6 @@ import httpx
 import pytest
 import redis
 import yaml
-from sqlalchemy import create_engine, text
 
 from service.supervisor import Cluster, free_port
 
@@ -38,37 +36,19 @@ def _powers(yaw: list[float]) -> list[float]:
 
 
 @pytest.fixture
-def two_api_processes(tmp_path, postgres_url, redis_url, new_key):
-    schema = f"c_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    database_url = f"{postgres_url}?options=-csearch_path%3D{schema}"
-    env = {
-        "MFBO_DATABASE_URL": database_url,
-        "MFBO_BROKER_URL": redis_url,
-        "MFBO_BROKER_KEY_PREFIX": f"{schema}:",
-        "MFBO_LOCAL_KEY_PATH": str(tmp_path / "api-key"),
-    }
+def two_api_processes(tmp_path, scratch_stack, new_key):
+    database_url = scratch_stack["database_url"]
+    env = {**scratch_stack["env"], "MFBO_LOCAL_KEY_PATH": str(tmp_path / "api-key")}
     cluster = Cluster("127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=tmp_path, queues=())
     cluster.commands[0] += ["--workers", "2"]
-    try:
-        with cluster:
-            yield {
-                "url": cluster.url + API,
-                "env": {**os.environ, **env},
-                "user": new_key(database_url, "user", "alice"),
-                "worker": new_key(database_url, "worker", "alice"),
-                "database_url": database_url,
-            }
-    finally:
-        with admin.connect() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin.dispose()
-        broker = redis.Redis.from_url(redis_url)
-        for key in broker.scan_iter(match=f"{schema}:*"):
-            broker.delete(key)
-        broker.close()
+    with cluster:
+        yield {
+            "url": cluster.url + API,
+            "env": {**os.environ, **env},
+            "user": new_key(database_url, "user", "alice"),
+            "worker": new_key(database_url, "worker", "alice"),
+            "database_url": database_url,
+        }
 
 
 def test_concurrent_results_through_two_api_processes(two_api_processes, tmp_path) -> None:
@@ -139,7 +119,7 @@ def test_concurrent_results_through_two_api_processes(two_api_processes, tmp_pat
     assert proposed[0]["status"] == "queued"
 
 
-def test_api_server_killed_and_restarted_mid_study(tmp_path, postgres_url, redis_url, new_key):
+def test_api_server_killed_and_restarted_mid_study(tmp_path, scratch_stack, new_key):
     """An external evaluator serves a study's high fidelity through the API; the API server
     is SIGKILLed mid-study and started again on the same port. The evaluator's client waits
     through the gap (it retries refused connections), and the study completes with every
@@ -148,16 +128,10 @@ def test_api_server_killed_and_restarted_mid_study(tmp_path, postgres_url, redis
 
     from service.supervisor import _wait_for_server
 
-    schema = f"r_{uuid.uuid4().hex[:10]}"
-    admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    database_url = f"{postgres_url}?options=-csearch_path%3D{schema}"
+    database_url = scratch_stack["database_url"]
     env = {
         **os.environ,
-        "MFBO_DATABASE_URL": database_url,
-        "MFBO_BROKER_URL": redis_url,
-        "MFBO_BROKER_KEY_PREFIX": f"{schema}:",
+        **scratch_stack["env"],
         "MFBO_LEASE_S": "20",
         "MFBO_HEARTBEAT_S": "2",
         "OMP_NUM_THREADS": "1",
@@ -215,13 +189,6 @@ def test_api_server_killed_and_restarted_mid_study(tmp_path, postgres_url, redis
                 proc.wait()
         for log in logs:
             log.close()
-        with admin.connect() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin.dispose()
-        broker = redis.Redis.from_url(redis_url)
-        for key in broker.scan_iter(match=f"{schema}:*"):
-            broker.delete(key)
-        broker.close()
     assert final["status"] == "completed", final
     gch = [r for r in rows if r["fidelity"] == "gch"]
     assert len(gch) == 6 and all(r["status"] == "succeeded" for r in gch)
