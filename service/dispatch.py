@@ -48,12 +48,16 @@ def queues() -> list[str]:
     return [SCHEDULER_QUEUE, *sorted({r.queue for r in routes() if r.queue is not None})]
 
 
-def _broker_conf(broker_url: str, key_prefix: str = "") -> dict[str, Any]:
+def _broker_conf(
+    broker_url: str, key_prefix: str = "", visibility_timeout_s: float | None = None
+) -> dict[str, Any]:
     if not broker_url.startswith("sqla+"):
-        options = {"global_keyprefix": key_prefix} if key_prefix else {}
+        options: dict[str, Any] = {"global_keyprefix": key_prefix} if key_prefix else {}
+        if visibility_timeout_s is not None and broker_url.startswith("redis"):
+            options["visibility_timeout"] = visibility_timeout_s
         return {"broker_url": broker_url, "broker_transport_options": options}
     url = broker_url.removeprefix("sqla+")
-    options: dict[str, Any] = {}
+    options = {}
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         if parsed.database and parsed.database != ":memory:":
@@ -79,7 +83,11 @@ def create_celery_app(settings: Settings | None = None, include: Sequence[str] =
     settings = settings or get_settings()
     app = Celery("mfbo", include=list(include))
     app.conf.update(
-        **_broker_conf(settings.broker_url, settings.broker_key_prefix),
+        **_broker_conf(
+            settings.broker_url,
+            settings.broker_key_prefix,
+            settings.broker_visibility_timeout_s,
+        ),
         task_routes={
             Task.STUDY_ADVANCE.value: {"queue": SCHEDULER_QUEUE},
             Task.STUDY_RECONCILE.value: {"queue": SCHEDULER_QUEUE},

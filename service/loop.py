@@ -226,6 +226,26 @@ def free_slots(spec: StudySpec, pending: Sequence[Candidate]) -> int:
     return sum(max(f.max_in_flight - in_flight[m], 0) for m, f in enumerate(spec.fidelities))
 
 
+def _fatal_failure(spec: StudySpec, failed: Sequence[Record]) -> str | None:
+    """Why the study's failed evaluations end it, or None while it can go on without them."""
+    if not failed:
+        return None
+
+    def words(r: Record) -> str:
+        return f"evaluation {r.key} ({spec.fidelities[r.level].name}) failed: {r.error}"
+
+    base = next((r for r in failed if r.source == "baseline"), None)
+    if base is not None:
+        return f"{words(base)}; it is the zero-yaw baseline, without which there is no gain"
+    limit = spec.optimizer.max_failed
+    if len(failed) > limit:
+        return (
+            f"{len(failed)} evaluations failed for good, more than optimizer.max_failed = "
+            f"{limit}; the last: {words(failed[-1])}"
+        )
+    return None
+
+
 def plan(
     spec: StudySpec,
     records: Sequence[Record],
@@ -240,7 +260,12 @@ def plan(
     ``sequential`` studies (the paper's loop) wait until nothing is in flight and then
     propose one candidate; ``async`` studies wait for the initial design, then fill each
     fidelity's free ``max_in_flight`` slots (at most ``optimizer.batch_size`` per step, if
-    set), the evaluations in flight passed to the engine as pending points. A permanently failed evaluation ends the study.
+    set), the evaluations in flight passed to the engine as pending points.
+
+    An evaluation that failed for good (its retries spent) is passed to the engine as failed:
+    it is not proposed again, proposals steer away from it and it counts against the
+    budgets. The study goes on without it, unless it is the zero-yaw baseline or more than
+    ``optimizer.max_failed`` evaluations have failed (then ``FAIL``).
 
     Args:
         spec: the study.
@@ -255,9 +280,8 @@ def plan(
     """
     summary = summarize(spec, records)
     failed = [r for r in records if r.status == FAILED]
-    if failed:
-        name = spec.fidelities[failed[0].level].name
-        error = f"evaluation {failed[0].key} ({name}) failed: {failed[0].error}"
+    error = _fatal_failure(spec, failed)
+    if error is not None:
         return Plan(Action.FAIL, summary, reason="evaluation failed", error=error)
     if sequential is None:
         sequential = spec.optimizer.mode == "sequential"
@@ -279,9 +303,10 @@ def plan(
         if r.succeeded
     ]
     pending = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in in_flight]
+    lost = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in failed]
     engine = _engine(spec, seed, state)
     started = clock()
-    decision = engine.should_stop(observations, pending)
+    decision = engine.should_stop(observations, pending, lost)
     if decision.stop:
         if pending:  # stop once what is in flight is in
             return Plan(Action.WAIT, summary, decision=decision, reason="stopping: draining")
@@ -289,7 +314,7 @@ def plan(
     k = 1 if sequential else free_slots(spec, pending)
     if not sequential and spec.optimizer.batch_size is not None:
         k = min(k, spec.optimizer.batch_size)
-    candidates = tuple(engine.suggest(observations, pending, k=k)) if k > 0 else ()
+    candidates = tuple(engine.suggest(observations, pending, k=k, failed=lost)) if k > 0 else ()
     seconds = clock() - started
     if not candidates:
         reason = "no free slot" if k == 0 else "the engine proposed no further candidates"

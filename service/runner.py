@@ -20,7 +20,7 @@ import numpy as np
 
 from service import loop
 from service.engine.records import Candidate
-from service.evaluators import farm_power, get_evaluator
+from service.evaluators import EvaluationError, farm_power, get_evaluator
 from service.loop import Record
 from service.spec import StudySpec, load_spec
 
@@ -38,7 +38,9 @@ def stderr_progress(line: str) -> None:
 def _evaluate(
     spec: StudySpec, candidates: Sequence[Candidate], start_index: int
 ) -> list[dict[str, Any]]:
-    """Evaluate candidates, one evaluator call per fidelity, and return history records.
+    """Evaluate candidates, one evaluator call per fidelity (per run of a launched
+    evaluator's ``batch_size``), and return history records. A call that raises
+    :class:`EvaluationError` records its evaluations as failed.
 
     Records come back in the candidates' order, whatever order the fidelity groups ran in.
     """
@@ -46,39 +48,67 @@ def _evaluate(
     levels = sorted({c.fidelity for c in candidates})
     for level in levels:
         fidelity = spec.fidelities[level]
-        idx = [i for i, c in enumerate(candidates) if c.fidelity == level]
-        yaw_sets = spec.full_yaw(np.array([candidates[i].x for i in idx], dtype=float))
-        results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaw_sets)
-        if len(results) != len(idx):
-            raise RuntimeError(
-                f"evaluator {fidelity.evaluator!r} returned {len(results)} results for "
-                f"{len(idx)} yaw sets (fidelity {fidelity.name!r})"
-            )
-        for i, result in zip(idx, results, strict=True):
-            c = candidates[i]
-            records[i] = {
-                "index": start_index + i,
-                "x": [float(v) for v in c.x],
-                "fidelity": fidelity.name,
-                "level": level,
-                "source": c.source,
-                "acquisition": c.acquisition,
-                "y": farm_power(result.turbine_powers),
-                "turbine_powers": list(result.turbine_powers),
-                "wall_time": result.wall_time,
-                "cost": fidelity.cost,
-            }
+        evaluator = get_evaluator(fidelity.evaluator)
+        every = [i for i, c in enumerate(candidates) if c.fidelity == level]
+        # a launched evaluator's run takes batch_size() yaw sets, as in the service: a run
+        # that fails fails those evaluations only
+        size = evaluator.batch_size(fidelity) if hasattr(evaluator, "batch_size") else len(every)
+        for start in range(0, len(every), max(size, 1)):
+            _evaluate_group(spec, candidates, every[start : start + size], start_index, records)
     return [r for r in records if r is not None]
 
 
+def _evaluate_group(
+    spec: StudySpec,
+    candidates: Sequence[Candidate],
+    idx: list[int],
+    start_index: int,
+    records: list[dict[str, Any] | None],
+) -> None:
+    """One evaluator call on ``candidates[idx]`` (one fidelity), written into ``records``."""
+    level = candidates[idx[0]].fidelity
+    fidelity = spec.fidelities[level]
+    evaluator = get_evaluator(fidelity.evaluator)
+    yaw_sets = spec.full_yaw(np.array([candidates[i].x for i in idx], dtype=float))
+    try:
+        results: list[Any] = list(evaluator.evaluate(spec, fidelity, yaw_sets))
+        error = None
+    except EvaluationError as exc:  # the run failed (e.g. an LES diverged): as the
+        results, error = [None] * len(idx), str(exc)  # service, the study goes on
+    if len(results) != len(idx):
+        raise RuntimeError(
+            f"evaluator {fidelity.evaluator!r} returned {len(results)} results for "
+            f"{len(idx)} yaw sets (fidelity {fidelity.name!r})"
+        )
+    for i, result in zip(idx, results, strict=True):
+        c = candidates[i]
+        records[i] = {
+            "index": start_index + i,
+            "x": [float(v) for v in c.x],
+            "fidelity": fidelity.name,
+            "level": level,
+            "source": c.source,
+            "acquisition": c.acquisition,
+            "status": loop.SUCCEEDED if result is not None else loop.FAILED,
+            "error": error,
+            "y": farm_power(result.turbine_powers) if result is not None else None,
+            "turbine_powers": list(result.turbine_powers) if result is not None else None,
+            "wall_time": result.wall_time if result is not None else None,
+            "cost": fidelity.cost,
+        }
+
+
 def _record(r: Mapping[str, Any]) -> Record:
+    powers = r["turbine_powers"]
     return Record(
         level=r["level"],
         x=tuple(r["x"]),
         source=r["source"],
+        status=r.get("status", loop.SUCCEEDED),
         farm_power=r["y"],
-        turbine_powers=tuple(r["turbine_powers"]),
+        turbine_powers=tuple(powers) if powers is not None else None,
         key=r["index"],
+        error=r.get("error"),
     )
 
 
@@ -137,6 +167,8 @@ def run_local(
             stop_reason = "max_iterations"
             break
         step = loop.plan(spec, records, state, seed=seed)
+        if step.action == loop.Action.FAIL:
+            raise EvaluationError(f"study {spec.name!r} failed: {step.error}")
         if step.action != loop.Action.PROPOSE:
             stop_reason = step.reason
             converged = bool(step.decision and step.decision.converged)
@@ -147,10 +179,15 @@ def run_local(
         records.extend(_record(r) for r in new)
         iterations += 1
         best, last = loop.summarize(spec, records), new[-1]
+        outcome = (
+            f"eta {last['y'] / first.baseline_power:.5f}"
+            if last["y"] is not None
+            else f"failed ({last['error']})"
+        )
         say(
             f"[{spec.name}] iteration {iterations}: {last['fidelity']} at "
-            f"[{', '.join(f'{v:.2f}' for v in last['x'])}] deg -> eta "
-            f"{last['y'] / first.baseline_power:.5f}; best eta {best.best_efficiency:.5f}"
+            f"[{', '.join(f'{v:.2f}' for v in last['x'])}] deg -> {outcome}; "
+            f"best eta {best.best_efficiency:.5f}"
         )
 
     summary = summarize(
@@ -227,5 +264,8 @@ def summarize(
         "iterations": iterations,
         "converged": bool(converged),
         "stop_reason": stop_reason,
-        "history": [{**r, "eta": float(r["y"]) / baseline} for r in history],
+        "failed": sum(1 for r in history if r.get("status") == loop.FAILED),
+        "history": [
+            {**r, "eta": float(r["y"]) / baseline if r["y"] is not None else None} for r in history
+        ],
     }

@@ -43,6 +43,12 @@ class Settings(BaseSettings):
         reconcile_interval_s: period of the reconcile pass (Celery beat) [s].
         harvest_interval_s: period of the LES harvest pass (Celery beat) [s].
         task_time_limit_s: hard time limit of one Celery task [s].
+        broker_visibility_timeout_s: Redis only: a message taken and not acknowledged within
+            this long is delivered again [s] (kombu's ``visibility_timeout``). Claims in the
+            database make a second delivery harmless: no evaluation runs twice at once.
+        les_time_limit_s: wall-clock limit of one LES run [s] (a fidelity's
+            ``options.time_limit_s`` overrides it); the harvest pass kills a run past it and
+            its evaluations fail with that reason (then retry as ``max_attempts`` allows).
         les_command: command template of one LES run; placeholders ``{ranks}``,
             ``{python}``, ``{case}``, ``{yaws}`` (one ``--yaw=DEG,DEG,...`` per yaw set of
             the run's batch) or ``{yaw}`` (one set only: comma separated degrees), ``{out}``.
@@ -81,6 +87,8 @@ class Settings(BaseSettings):
     reconcile_interval_s: float = Field(default=15.0, gt=0)
     harvest_interval_s: float = Field(default=10.0, gt=0)
     task_time_limit_s: float = Field(default=600.0, gt=0)
+    broker_visibility_timeout_s: float = Field(default=3600.0, gt=0, le=30 * 24 * 3600)
+    les_time_limit_s: float = Field(default=48 * 3600.0, gt=0, le=90 * 24 * 3600)
     les_command: str = (
         "mpirun -n {ranks} {python} -m les_solver run {case} {yaws} --out {out} --dtype float32"
     )

@@ -258,6 +258,9 @@ class OptimizerSpec(_Frozen):
         strategy: the engine's search strategy (``service.engine.strategies``): ``auto``,
             ``gp`` (one GP / NARGP over every yaw) or ``wake_sweep`` (per-turbine powers over
             wake cones; for whole farms).
+        max_failed: evaluations that may fail for good (after their retries, e.g. an LES that
+            diverged) while the study goes on without them; one more fails the study. A
+            failed zero-yaw baseline always fails it (the gain has no reference).
     """
 
     beta: float = Field(1.0, gt=0.0, le=1e3)
@@ -273,6 +276,7 @@ class OptimizerSpec(_Frozen):
     nested: bool = True
     finish: FinishSpec = Field(default_factory=FinishSpec)
     strategy: Literal["auto", "gp", "wake_sweep"] = "auto"
+    max_failed: int = Field(3, ge=0, le=10_000)
 
 
 class StudySpec(_Frozen):

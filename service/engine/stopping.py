@@ -31,23 +31,31 @@ def counts(problem: Problem, items: Sequence[Observation | Candidate]) -> list[i
 
 
 def spent_cost(
-    problem: Problem, observations: Sequence[Observation], pending: Sequence[Candidate]
+    problem: Problem,
+    observations: Sequence[Observation],
+    pending: Sequence[Candidate],
+    failed: Sequence[Candidate] = (),
 ) -> float:
-    """Summed ``FidelityConfig.cost`` of finished and pending evaluations."""
-    return float(sum(problem.fidelities[i.fidelity].cost for i in (*observations, *pending)))
+    """Summed ``FidelityConfig.cost`` of finished, pending and failed evaluations (a failed
+    run was paid for)."""
+    items = (*observations, *pending, *failed)
+    return float(sum(problem.fidelities[i.fidelity].cost for i in items))
 
 
 def available_fidelities(
-    problem: Problem, observations: Sequence[Observation], pending: Sequence[Candidate]
+    problem: Problem,
+    observations: Sequence[Observation],
+    pending: Sequence[Candidate],
+    failed: Sequence[Candidate] = (),
 ) -> list[int]:
     """Fidelities that may take one more evaluation now.
 
     A fidelity is available when fewer than ``max_in_flight`` of its evaluations are pending,
-    fewer than ``max_evaluations`` exist (finished + pending) and one more fits in
+    fewer than ``max_evaluations`` exist (finished + pending + failed) and one more fits in
     ``max_cost``.
     """
-    done, running = counts(problem, observations), counts(problem, pending)
-    spent = spent_cost(problem, observations, pending)
+    done, running = counts(problem, [*observations, *failed]), counts(problem, pending)
+    spent = spent_cost(problem, observations, pending, failed)
     out = []
     for m, fid in enumerate(problem.fidelities):
         if running[m] >= fid.max_in_flight:
@@ -147,7 +155,10 @@ def finishing(problem: Problem, observations: Sequence[Observation]) -> bool:
 
 
 def should_stop(
-    problem: Problem, observations: Sequence[Observation], pending: Sequence[Candidate]
+    problem: Problem,
+    observations: Sequence[Observation],
+    pending: Sequence[Candidate],
+    failed: Sequence[Candidate] = (),
 ) -> StopDecision:
     """The stop decision for a study.
 
@@ -159,7 +170,8 @@ def should_stop(
     created (pending ones count), or two consecutive ones (the first compared with the point
     that met lambda) differ by less than ``Problem.finish_tolerance``. Stopped without
     convergence when the highest fidelity's evaluation budget or the cost budget is used up
-    (pending evaluations count as used), or no fidelity has budget left.
+    (pending and failed evaluations count as used), or no fidelity has budget left. Failed
+    evaluations are not points of the lambda criterion.
     """
     top = problem.highest
     name = problem.fidelities[top].name
@@ -192,7 +204,9 @@ def should_stop(
                 f"converged: lambda met ({lam:.3g} deg per variable < {problem.tolerance_deg}), "
                 f"then the {problem.finish_evaluations} finishing evaluations",
             )
-    decision = budget_decision(problem, observations, pending, converged=met is not None)
+    decision = budget_decision(
+        problem, observations, pending, converged=met is not None, failed=failed
+    )
     stalled = stalled_at(problem, observations) if met is None else None
     if decision.stop and stalled is not None:
         t, short = stalled
@@ -212,14 +226,16 @@ def budget_decision(
     pending: Sequence[Candidate],
     *,
     converged: bool,
+    failed: Sequence[Candidate] = (),
 ) -> StopDecision:
-    """Stop when a budget is used up (pending evaluations count as used): the highest
-    fidelity's ``max_evaluations``, ``max_cost``, or every fidelity's ``max_evaluations``.
+    """Stop when a budget is used up (pending and failed evaluations count as used): the
+    highest fidelity's ``max_evaluations``, ``max_cost``, or every fidelity's
+    ``max_evaluations``.
 
     ``converged`` is what a stop then reports as convergence (the strategy's own criterion).
     """
     top = problem.highest
-    done, running = counts(problem, observations), counts(problem, pending)
+    done, running = counts(problem, [*observations, *failed]), counts(problem, pending)
     fid = problem.fidelities[top]
     if fid.max_evaluations is not None and done[top] + running[top] >= fid.max_evaluations:
         return StopDecision(
@@ -228,7 +244,7 @@ def budget_decision(
             f"budget: {fid.name} reached max_evaluations = {fid.max_evaluations}",
         )
     if problem.max_cost is not None:
-        spent = spent_cost(problem, observations, pending)
+        spent = spent_cost(problem, observations, pending, failed)
         cheapest = min(f.cost for f in problem.fidelities)
         if spent + cheapest > problem.max_cost * (1 + 1e-12):
             return StopDecision(

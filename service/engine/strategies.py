@@ -2,7 +2,7 @@
 
 A strategy owns three decisions for a study: its initial design, its proposals and when it
 stops. Each is a pure function of the problem and the observations (plus the pending
-candidates), so that the service's scheduler and ``run_local`` stay identical. New strategies
+candidates, and the failed ones: never proposed again, counted against the budgets), so that the service's scheduler and ``run_local`` stay identical. New strategies
 register a factory under a name; ``Problem.strategy`` picks one (``"auto"`` resolves from the
 problem's shape, see :func:`resolve_strategy`).
 """
@@ -36,11 +36,18 @@ class Strategy(Protocol):
     def initial_design(self) -> list[Candidate]: ...
 
     def suggest(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate], k: int
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        k: int,
+        failed: Sequence[Candidate] = (),
     ) -> list[Candidate]: ...
 
     def should_stop(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate]
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        failed: Sequence[Candidate] = (),
     ) -> StopDecision: ...
 
 

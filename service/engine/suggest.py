@@ -184,6 +184,7 @@ class Engine:
         observations: Sequence[Observation],
         pending: Sequence[Candidate] = (),
         k: int = 1,
+        failed: Sequence[Candidate] = (),
     ) -> list[Candidate]:
         """Up to ``k`` new candidates ``(x, fidelity)``.
 
@@ -194,10 +195,16 @@ class Engine:
         among the fidelities with room left (``max_in_flight``, ``max_evaluations``,
         ``max_cost``); a point equal to a pending one at the same fidelity is never returned.
 
+        A failed candidate (its evaluation failed for good, e.g. an LES that diverged) stays
+        a fantasy at the lowest value its fidelity has seen, so proposals leave its
+        neighbourhood, and it is never proposed again; it counts against ``max_evaluations``
+        and ``max_cost`` but not ``max_in_flight``.
+
         Args:
             observations: Finished evaluations, in the order their candidates were created.
             pending: Candidates still in flight.
             k: Maximum number of candidates.
+            failed: Candidates whose evaluation failed for good.
 
         Returns:
             Between 0 and ``k`` candidates; none while some fidelity has no observation yet
@@ -205,39 +212,49 @@ class Engine:
         """
         self._check(observations, "observations")
         self._check(pending, "pending")
+        self._check(failed, "failed")
         with single_threaded():
-            return self._strategy.suggest(observations, list(pending), k)
+            return self._strategy.suggest(observations, list(pending), k, list(failed))
 
     def _suggest(
-        self, observations: Sequence[Observation], pending: list[Candidate], k: int
+        self,
+        observations: Sequence[Observation],
+        pending: list[Candidate],
+        k: int,
+        failed: list[Candidate] | None = None,
     ) -> list[Candidate]:
         self._check(observations, "observations")
         self._check(pending, "pending")
+        failed = failed or []
         if k < 1:
             return []
-        if not stopping.available_fidelities(self.problem, observations, pending):
+        if not stopping.available_fidelities(self.problem, observations, pending, failed):
             return []
         model = self._fit(observations)
         if model is None:
             return []
         xs, ys = self._datasets(observations)
         real = ([x.copy() for x in xs], [y.copy() for y in ys])
-        fantasised = bool(pending)
-        if pending:
+        fantasised = bool(pending or failed)
+        if fantasised:
             for cand in pending:
                 self._add_fantasy(model, xs, ys, cand)
+            for cand in failed:  # a pessimistic fantasy: the search leaves the region
+                self._add_fantasy(model, xs, ys, cand, worst=True)
             self._condition(model, xs, ys)
 
         finish = stopping.finishing(self.problem, observations)
         out: list[Candidate] = []
         for i in range(k):
-            allowed = stopping.available_fidelities(self.problem, observations, pending + out)
+            allowed = stopping.available_fidelities(
+                self.problem, observations, pending + out, failed
+            )
             if finish:  # the finishing phase evaluates the highest fidelity only
                 allowed = [m for m in allowed if m == self.problem.highest]
             if not allowed:
                 break
             rng = self._rng(len(observations), len(pending), 1 + i)
-            cand = self._propose(model, observations, pending + out, allowed, rng, finish)
+            cand = self._propose(model, observations, pending + failed + out, allowed, rng, finish)
             if cand is None:
                 break
             out.append(cand)
@@ -251,11 +268,20 @@ class Engine:
 
     @staticmethod
     def _add_fantasy(
-        model: GP | NARGP, xs: list[np.ndarray], ys: list[np.ndarray], cand: Candidate
+        model: GP | NARGP,
+        xs: list[np.ndarray],
+        ys: list[np.ndarray],
+        cand: Candidate,
+        worst: bool = False,
     ) -> None:
+        """Add ``cand`` to the data with its posterior mean (kriging believer), or with
+        ``worst`` the lowest value its fidelity has seen (a constant liar for a point that
+        failed: its neighbourhood looks bad, so that proposals do not crowd around it)."""
         x = np.asarray(cand.x, dtype=float)[None, :]
         level = cand.fidelity if isinstance(model, NARGP) else None
         mean, _ = model.predict(x, level=level)
+        if worst and ys[cand.fidelity].size:
+            mean = np.minimum(mean, ys[cand.fidelity].min())
         xs[cand.fidelity] = np.concatenate([xs[cand.fidelity], x], axis=0)
         ys[cand.fidelity] = np.concatenate([ys[cand.fidelity], mean])
 
@@ -336,13 +362,18 @@ class Engine:
 
     # -- stopping and results --------------------------------------------------------------
     def should_stop(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate] = ()
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate] = (),
+        failed: Sequence[Candidate] = (),
     ) -> StopDecision:
-        """The strategy's stop rule, and budgets. ``"gp"``: the lambda criterion on
-        consecutive highest-fidelity acquisition points and the finishing phase."""
+        """The strategy's stop rule, and budgets (failed evaluations count as used). ``"gp"``:
+        the lambda criterion on consecutive highest-fidelity acquisition points and the
+        finishing phase."""
         self._check(observations, "observations")
         self._check(pending, "pending")
-        return self._strategy.should_stop(observations, pending)
+        self._check(failed, "failed")
+        return self._strategy.should_stop(observations, pending, list(failed))
 
     def best(self, observations: Sequence[Observation]) -> Observation | None:
         """The highest-fidelity observation with the largest ``y`` (first one on ties)."""
@@ -413,14 +444,21 @@ class GlobalBO:
         return self.engine._lhs_design()
 
     def suggest(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate], k: int
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        k: int,
+        failed: Sequence[Candidate] = (),
     ) -> list[Candidate]:
-        return self.engine._suggest(observations, list(pending), k)
+        return self.engine._suggest(observations, list(pending), k, list(failed))
 
     def should_stop(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate]
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        failed: Sequence[Candidate] = (),
     ) -> StopDecision:
-        return stopping.should_stop(self.engine.problem, observations, pending)
+        return stopping.should_stop(self.engine.problem, observations, pending, failed)
 
 
 def _crosses_power(n: int, base: float) -> bool:

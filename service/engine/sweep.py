@@ -24,6 +24,7 @@ step's points are all in, the choices are made and the next step's points follow
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -123,12 +124,20 @@ class WakeSweep:
         return out
 
     # -- replay ------------------------------------------------------------------------------
-    def _replay(self, observations: Sequence[Observation], pending: Sequence[Candidate]) -> _Replay:
+    def _replay(
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        failed: Sequence[Candidate] = (),
+    ) -> _Replay:
         p = self.problem
         found: list[dict[tuple[float, ...], Observation]] = [{} for _ in p.fidelities]
         for o in observations:
             found[o.fidelity].setdefault(_key(o.x), o)
-        used = stopping.counts(p, observations)
+        lost: list[set[tuple[float, ...]]] = [set() for _ in p.fidelities]
+        for c in failed:
+            lost[c.fidelity].add(_key(c.x))
+        used = stopping.counts(p, [*observations, *failed])
         running = stopping.counts(p, pending)
         x = self.start.copy()
         cut: list[int] = []
@@ -138,7 +147,12 @@ class WakeSweep:
             spent = fid.max_evaluations is not None and (
                 used[level] + running[level] >= fid.max_evaluations
             )
-            seen = _Lookup(found[level], len(p.layout), cut_short=spent and level < p.highest)
+            seen = _Lookup(
+                found[level],
+                len(p.layout),
+                cut_short=spent and level < p.highest,
+                failed=lost[level],
+            )
             try:
                 refine = False
                 if below is not None:
@@ -199,7 +213,7 @@ class WakeSweep:
         """
         p = self.problem
         x = start.copy()
-        before = float(seen.get([x])[0].sum())
+        before = seen.farm(x)
         gains: list[float] = []
         moved = 0.0
         coarse = (self.upper - self.lower) / (p.sweep_passes[0] - 1)
@@ -225,44 +239,55 @@ class WakeSweep:
                     powers = seen.get(step_points)
                     for var in wave:
                         score = powers[:, self.judged[var]].sum(axis=1)
+                        if np.isnan(score).all():  # every trial failed: keep the yaw
+                            continue
+                        score = np.where(np.isnan(score), -np.inf, score)  # a failed trial
                         best = step_points[int(np.argmax(score))][var]  # first wins ties
                         moved = max(moved, abs(best - x[var]))
                         x[var] = best
                     half = 0.5 * (grid[:, 1] - grid[:, 0])
                     lo[wave] = np.clip(x[wave] - half, self.lower[wave], self.upper[wave])
                     hi[wave] = np.clip(x[wave] + half, self.lower[wave], self.upper[wave])
-            after = float(seen.get([x])[0].sum())  # the round's answer, evaluated
-            gains.append(after / before - 1.0)
-            if seen.best_y > after:  # interactions the cones miss: keep the best point seen
-                x = seen.best_x.copy()
-            before = max(before, after)
+            after = seen.farm(x)  # the round's answer, evaluated (NaN if that failed)
+            gains.append(after / before - 1.0 if math.isfinite(after / before) else 0.0)
+            if seen.best_x is not None and (seen.best_y > after or math.isnan(after)):
+                x = seen.best_x.copy()  # interactions the cones miss (or the answer failed)
+            before = after if math.isnan(before) else max(before, after)  # NaN: keeps before
             if gains[-1] < p.sweep_tolerance:
                 break
         return x, gains, moved
 
     # -- proposals and stopping --------------------------------------------------------------
     def suggest(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate], k: int
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        k: int,
+        failed: Sequence[Candidate] = (),
     ) -> list[Candidate]:
-        """The current step's points not yet observed or pending, up to ``k`` and the level's
-        room (``max_in_flight``, ``max_evaluations``, ``max_cost``)."""
-        state = self._replay(observations, pending)
+        """The current step's points not yet observed, pending or failed, up to ``k`` and the
+        level's room (``max_in_flight``, ``max_evaluations``, ``max_cost``). A failed trial
+        point drops out of its pass (it cannot win it)."""
+        state = self._replay(observations, pending, failed)
         if state.done or k < 1:
             return []
         in_flight = {_key(c.x) for c in pending if c.fidelity == state.level}
         todo = [t for t in state.needed if _key(t) not in in_flight]
-        room = _room(self.problem, state.level, observations, pending)
+        room = _room(self.problem, state.level, observations, pending, failed)
         return [
             Candidate(x=tuple(float(v) for v in t), fidelity=state.level, source="acquisition")
             for t in todo[: min(k, room)]
         ]
 
     def should_stop(
-        self, observations: Sequence[Observation], pending: Sequence[Candidate]
+        self,
+        observations: Sequence[Observation],
+        pending: Sequence[Candidate],
+        failed: Sequence[Candidate] = (),
     ) -> StopDecision:
         """Converged once every pass at every fidelity is done and its answer evaluated;
         otherwise the budgets decide (as for the GP strategy)."""
-        state = self._replay(observations, pending)
+        state = self._replay(observations, pending, failed)
         if state.done:
             p = self.problem
             cut = (
@@ -287,7 +312,9 @@ class WakeSweep:
                 f"no yaw more than {state.last_pass_max_move:.3g} deg{cut}"
                 + "".join(f"; {note}" for note in state.notes),
             )
-        decision = stopping.budget_decision(self.problem, observations, pending, converged=False)
+        decision = stopping.budget_decision(
+            self.problem, observations, pending, converged=False, failed=failed
+        )
         if decision.stop and state.notes:
             notes = "".join(f"; {note}" for note in state.notes)
             return StopDecision(True, False, decision.reason + notes)
@@ -298,26 +325,39 @@ class _Lookup:
     """Per-turbine powers of the observed points of one fidelity, and the best one so far."""
 
     def __init__(
-        self, found: dict[tuple[float, ...], Observation], n_turbines: int, cut_short: bool
+        self,
+        found: dict[tuple[float, ...], Observation],
+        n_turbines: int,
+        cut_short: bool,
+        failed: set[tuple[float, ...]] | None = None,
     ) -> None:
         self.found = found
+        self.failed = failed or set()
         self.n_turbines = n_turbines
         self.cut_short = cut_short
         self.best_x: np.ndarray | None = None
         self.best_y = -np.inf
 
     def get(self, points: list[np.ndarray]) -> np.ndarray:
-        """``(len(points), n_turbines)`` powers [W]; ``_Need`` / ``_Cut`` if some are missing."""
-        missing = [t for t in points if _key(t) not in self.found]
+        """``(len(points), n_turbines)`` powers [W] (NaN rows for failed points); ``_Need`` /
+        ``_Cut`` if some are missing."""
+        missing = [t for t in points if _key(t) not in self.found and _key(t) not in self.failed]
         if missing:
             raise _Cut() if self.cut_short else _Need(missing)
         rows = []
         for t in points:
-            obs = self.found[_key(t)]
+            obs = self.found.get(_key(t))
+            if obs is None:
+                rows.append(np.full(self.n_turbines, np.nan))
+                continue
             if obs.y > self.best_y:
                 self.best_y, self.best_x = obs.y, np.asarray(obs.x, dtype=float)
             rows.append(_turbine_powers(obs, self.n_turbines))
         return np.array(rows)
+
+    def farm(self, x: np.ndarray) -> float:
+        """The farm power at ``x`` [W], NaN if its evaluation failed."""
+        return float(self.get([x])[0].sum())
 
 
 def _turbine_powers(obs: Observation, n_turbines: int) -> np.ndarray:
@@ -336,16 +376,17 @@ def _room(
     level: int,
     observations: Sequence[Observation],
     pending: Sequence[Candidate],
+    failed: Sequence[Candidate] = (),
 ) -> int:
     """How many more evaluations of ``level`` may be started now."""
     fid = problem.fidelities[level]
-    done = stopping.counts(problem, observations)[level]
+    done = stopping.counts(problem, [*observations, *failed])[level]
     running = stopping.counts(problem, pending)[level]
     room = fid.max_in_flight - running
     if fid.max_evaluations is not None:
         room = min(room, fid.max_evaluations - done - running)
     if problem.max_cost is not None:
-        spent = stopping.spent_cost(problem, observations, pending)
+        spent = stopping.spent_cost(problem, observations, pending, failed)
         room = min(room, int((problem.max_cost * (1 + 1e-12) - spent) // fid.cost))
     return max(room, 0)
 

@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # pragma: no cover - imported for type hints only
     from service.spec import FidelitySpec, StudySpec
 
 __all__ = [
+    "EvaluationError",
     "EvaluationResult",
     "Evaluator",
     "EvaluatorUnavailable",
@@ -109,6 +110,12 @@ class Evaluator(Protocol):
         study spec is validated.
         """
         ...
+
+
+class EvaluationError(RuntimeError):
+    """An evaluation ran and failed (an LES that diverged or ran out of time, powers that are
+    not finite). The study records the evaluation as failed and goes on without it
+    (``service.loop.plan``); ``run-local`` does the same."""
 
 
 class EvaluatorUnavailable(LookupError):

@@ -19,6 +19,7 @@ import math
 import os
 import shlex
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -31,7 +32,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from service.evaluators import EvaluationResult, Runs, farm_power, register_evaluator
+from service.evaluators import (
+    EvaluationError,
+    EvaluationResult,
+    Runs,
+    farm_power,
+    register_evaluator,
+)
 from service.settings import get_settings
 
 if TYPE_CHECKING:  # pragma: no cover - type hints only
@@ -43,10 +50,12 @@ LAUNCH_FILE = "launch.json"
 STDOUT_FILE = "stdout.log"
 STDERR_FILE = "stderr.log"
 CASE_FILE = "case.yaml"
+STOPPED_FILE = "stopped"  # written, with the reason, when a run is stopped for its time limit
 #: options of an LES fidelity: MPI ranks of a run, and how many of a study's queued
 #: evaluations one run takes as yaw sets of its batch (plus its zero-yaw reference)
-OPTION_TYPES = {"ranks": int, "batch": int}
+OPTION_TYPES = {"ranks": int, "batch": int, "time_limit_s": int}
 MAX_BATCH = 64
+MAX_TIME_LIMIT_S = 90 * 24 * 3600
 
 
 def case_file(case: str) -> Path | None:
@@ -88,8 +97,13 @@ def _copy_case(case: Path, target: Path) -> None:
         shutil.copyfile(case, target)
 
 
-class LESRunFailed(RuntimeError):
+class LESRunFailed(EvaluationError):
     """An LES run ended without a usable result; the message says why and where to look."""
+
+
+def time_limit(fidelity: FidelitySpec) -> float:
+    """Wall-clock limit of one run [s]: ``options.time_limit_s``, else the setting."""
+    return float(fidelity.options.get("time_limit_s", get_settings().les_time_limit_s))
 
 
 def _ranks(fidelity: FidelitySpec) -> int:
@@ -186,6 +200,7 @@ def launch(
         "host": socket.gethostname(),
         "command": command,
         "started": time.time(),
+        "time_limit_s": time_limit(fidelity),
         "sets": len(yaw_sets),
     }
     (run_dir / LAUNCH_FILE).write_text(json.dumps(handle, indent=2) + "\n")
@@ -214,6 +229,9 @@ def harvest(run_dir: str | Path, index: int = 0) -> EvaluationResult | None:
     result_file = run_dir / RESULT_FILE
     if result_file.is_file():
         return _read_result(result_file, index)
+    stopped = _tail(run_dir / STOPPED_FILE)
+    if stopped:
+        raise LESRunFailed(f"LES run in {run_dir} {stopped}")
     exit_code = _tail(run_dir / EXIT_CODE_FILE)
     if not exit_code:
         return None
@@ -260,6 +278,39 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         core_seconds=core_seconds / len(sets),
         extra=extra,
     )
+
+
+def stop_if_overdue(handle: dict[str, Any], now: float | None = None) -> bool:
+    """Stop a run past its time limit (its whole process group: ``mpirun`` and its ranks)
+    and leave the reason in its folder, where :func:`harvest` reports it.
+
+    Returns:
+        True when the run was past its limit (and is now stopped), False otherwise (or when
+        it runs on another host, whose harvest does this).
+    """
+    limit = handle.get("time_limit_s")
+    now = time.time() if now is None else now
+    if limit is None or now - float(handle["started"]) <= float(limit):
+        return False
+    if handle.get("host") != socket.gethostname():
+        return False
+    run_dir = Path(handle["run_dir"])
+    (run_dir / STOPPED_FILE).write_text(
+        f"exceeded its time limit of {float(limit):.0f} s (options.time_limit_s or "
+        f"MFBO_LES_TIME_LIMIT_S) and was stopped after {now - float(handle['started']):.0f} s\n"
+    )
+    pid = int(handle["pid"])
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pid, sig)  # the run is its own session: pid is its group's id
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + 5.0
+        while is_alive(handle) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not is_alive(handle):
+            break
+    return True
 
 
 def is_alive(handle: dict[str, Any]) -> bool | None:
@@ -325,6 +376,10 @@ class LESEvaluator:
         """Whether the run's process lives (None: on another host); see :func:`is_alive`."""
         return is_alive(handle)
 
+    def stop_if_overdue(self, handle: dict[str, Any]) -> bool:
+        """Stop a run past its time limit; see :func:`stop_if_overdue`."""
+        return stop_if_overdue(handle)
+
     def evaluate(
         self, spec: StudySpec, fidelity: FidelitySpec, yaw_sets: np.ndarray
     ) -> list[EvaluationResult]:
@@ -346,6 +401,7 @@ class LESEvaluator:
             for i, handle in enumerate(handles):
                 if runs[i] is not None:
                     continue
+                stop_if_overdue(handle)
                 found = harvest(handle["run_dir"])
                 if found is None and is_alive(handle) is False:
                     found = harvest(handle["run_dir"])  # it may have just finished
@@ -365,7 +421,8 @@ class LESEvaluator:
 
     def check_fidelity(self, spec: StudySpec, fidelity: FidelitySpec) -> list[tuple[str, str]]:
         """An LES fidelity names a case of the registry; ``options`` may only set ``ranks``
-        (1 to ``Settings.les_max_ranks``) and ``batch`` (1 to 64)."""
+        (1 to ``Settings.les_max_ranks``), ``batch`` (1 to 64) and ``time_limit_s`` (1 s to
+        90 days)."""
         problems: list[tuple[str, str]] = []
         if not fidelity.case:
             problems.append(
@@ -388,7 +445,7 @@ class LESEvaluator:
                     )
                 )
             else:
-                top = most if key == "ranks" else MAX_BATCH
+                top = {"ranks": most, "batch": MAX_BATCH, "time_limit_s": MAX_TIME_LIMIT_S}[key]
                 if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
                     problems.append(
                         (f"options.{key}", f"expected an integer from 1 to {top}, got {value!r}")

@@ -170,18 +170,27 @@ def test_reconcile_resends_old_messages_and_expired_leases(sessions, monkeypatch
         get_settings.cache_clear()
 
 
-def test_a_failed_evaluation_fails_the_study(sessions):
+def test_a_failed_evaluation_is_left_out_and_a_failed_baseline_fails_the_study(sessions):
     with sessions.begin() as session:
         study = scheduler.create_study(session, tiny_spec())
         ids = scheduler.start_study(session, study)
         study_id = study.id
+        sources = [str(session.get(Evaluation, i).source) for i in ids]
+    first, baseline = ids[0], ids[sources.index("baseline")]
     with sessions.begin() as session:
-        ev.claim(session, ids[0], "w", lease_s=60)
-        ev.record_failure(session, ids[0], "w", "FLORIS exploded", retry=False)
+        ev.claim(session, first, "w", lease_s=60)
+        ev.record_failure(session, first, "w", "FLORIS exploded", retry=False)
+    with sessions.begin() as session:
+        scheduler.advance(session, study_id)
+        assert session.get(Study, study_id).status == StudyStatus.RUNNING  # goes on
+    with sessions.begin() as session:
+        ev.claim(session, baseline, "w", lease_s=60)
+        ev.record_failure(session, baseline, "w", "LES diverged", retry=False)
     with sessions.begin() as session:
         scheduler.advance(session, study_id)
         study = session.get(Study, study_id)
-        assert study.status == StudyStatus.FAILED and "FLORIS exploded" in study.error
+        assert study.status == StudyStatus.FAILED
+        assert "LES diverged" in study.error and "zero-yaw baseline" in study.error
 
 
 def test_two_steps_planned_on_one_state_are_written_once(sessions):
