@@ -150,6 +150,12 @@ def run_local(
     records = [_record(r) for r in history]
     first = loop.summarize(spec, records)
     if first.baseline_power is None:
+        base = next((r for r in records if r.source == "baseline"), None)
+        if base is not None and base.error:
+            raise EvaluationError(
+                f"study {spec.name!r}: the zero-yaw baseline ({spec.highest.name}) failed: "
+                f"{base.error}"
+            )
         raise RuntimeError(
             f"no zero-yaw baseline at the highest fidelity {spec.highest.name!r} in the "
             "initial design"

@@ -212,4 +212,5 @@ def kit() -> Any:
         wait=wait_until_final,
         migrated=migrated,
         stand_in_dir=HERE,
+        stand_in_command=STAND_IN_COMMAND,
     )

@@ -5,7 +5,9 @@ documented format (docs/architecture.md section 6), so that the service's real l
 (command template, detached process, harvest) is tested without running an LES. Powers follow
 a smooth two-turbine wake-steering shape: the yawed front turbine loses cos^1.88 of its power,
 the one behind gains as the wake is deflected. ``fail: true`` in the case makes it exit with
-code 3 and no result, like a diverged run.
+code 3 and no result, like a diverged run; ``fail_above: DEG`` does so when some yaw of the
+batch is larger than DEG in magnitude. With ``STAND_IN_START_LOG`` set, every start appends
+its ``--out`` folder to that file (one line per run started).
 """
 
 from __future__ import annotations
@@ -46,9 +48,14 @@ def main() -> int:
     rank = int(os.environ.get("OMPI_COMM_WORLD_RANK", "0"))
     if rank != 0:
         return 0
+    log = os.environ.get("STAND_IN_START_LOG")
+    if log:
+        with open(log, "a") as starts:
+            starts.write(f"{args.out}\n")
     case = yaml.safe_load(Path(args.case).read_text())
     time.sleep(float(case.get("sleep", 0.0)))
-    if case.get("fail"):
+    yaws = [abs(float(v)) for yaw in args.yaw for v in yaw.split(",")]
+    if case.get("fail") or max(yaws) > float(case.get("fail_above", math.inf)):
         print("stand-in LES: CFL exceeded at step 17 (as asked by the case)", file=sys.stderr)
         return 3
     reference = sum(powers([0.0] * len(args.yaw[0].split(","))))

@@ -133,6 +133,9 @@ def _harvest_one(
     run_dir, index = handle["run_dir"], int(handle.get("index", 0))
     try:
         result = evaluator.harvest(run_dir, index)
+        if result is None and getattr(evaluator, "stop_if_overdue", None) is not None:
+            if evaluator.stop_if_overdue(handle):
+                result = evaluator.harvest(run_dir, index)  # raises: stopped for its limit
         if result is None and evaluator.is_alive(handle) is False:
             result = evaluator.harvest(run_dir, index)  # it may have finished since the first look
             if result is None:
@@ -189,8 +192,10 @@ def harvest() -> dict[str, str]:
             )
         except evaluations.EvaluationError as exc:  # finished or taken over meanwhile
             log.info("harvest: %s", exc)
-    finished = {
-        (row.study_id, row.evaluator) for row in rows if outcome.get(str(row.id)) == "succeeded"
+    finished = {  # a run that ended, well or not, frees its slot for the queued ones
+        (row.study_id, row.evaluator)
+        for row in rows
+        if outcome.get(str(row.id)) in ("succeeded", "failed")
     }
     for study_id, evaluator in sorted(finished):
         _send_waiting(study_id, evaluator)
