@@ -2,7 +2,7 @@
 
 ``GPCore`` is one exact GP on already-scaled inputs and standardised targets: it fits its
 hyperparameters by maximising the exact marginal likelihood with multi-start L-BFGS-B (scipy,
-on exact torch gradients, with box bounds on the log-hyperparameters), can be re-conditioned
+on exact analytic gradients in numpy, with box bounds on the log-hyperparameters), can be re-conditioned
 on new data with its hyperparameters held fixed (used for fantasies), and predicts with a
 cached Cholesky factor, differentiably in its inputs. ``GP`` is the public single-fidelity
 surrogate: inputs are scaled from their box to the unit cube and outputs standardised.
@@ -18,6 +18,7 @@ from typing import Any
 import gpytorch
 import numpy as np
 import torch
+from scipy.linalg import lapack
 from scipy.optimize import minimize
 
 from ._threads import single_threaded_blas
@@ -145,6 +146,98 @@ def _columns(active_dims: torch.Tensor | None) -> slice | list[int]:
     return dims
 
 
+# A kernel for the fit: ``evaluate(sqdiff, vec) -> (K, backward)`` on the training inputs'
+# per-column squared differences ``sqdiff`` (``q x n x n``) and the raw (log) hyperparameter
+# vector ``vec``; ``backward(G, grad)`` adds ``sum(G * dK/dvec_i)`` into ``grad`` for a loss
+# with ``dloss/dK = G``.
+Backward = Callable[[np.ndarray, np.ndarray], None]
+FitKernelFn = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, Backward]]
+
+
+def fit_kernel(
+    kernel: gpytorch.kernels.Kernel, slot_of: Callable[[torch.Tensor], slice]
+) -> FitKernelFn:
+    """Numpy evaluator of a GPyTorch kernel's training matrix with its exact gradient in the
+    raw (log) hyperparameters, for the marginal-likelihood fit.
+
+    The same kernels as :func:`compile_kernel`, differentiated by hand (reverse mode through
+    Scale, Product and Additive nodes; ARD RBF and Matern-5/2 leaves with
+    ``dK/dlog l_j = K'(r^2) * (-2 d_j / l_j^2)``). A fit evaluates the likelihood a few
+    hundred times on a few dozen points, where torch's autograd and per-op overhead cost
+    about ten times the arithmetic; the prediction stays in torch (differentiable in ``x``).
+
+    Args:
+        kernel: The kernel (``exp``-parametrised hyperparameters, see ``_log_positive``).
+        slot_of: Where a raw hyperparameter tensor sits in the fit's parameter vector.
+    """
+    if isinstance(kernel, gpytorch.kernels.ScaleKernel):
+        base = fit_kernel(kernel.base_kernel, slot_of)
+        scale_slot = slot_of(kernel.raw_outputscale)
+
+        def scale_k(sqdiff: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, Backward]:
+            scale = math.exp(vec[scale_slot][0])
+            k_base, base_back = base(sqdiff, vec)
+            k = scale * k_base
+
+            def back(g: np.ndarray, grad: np.ndarray) -> None:
+                grad[scale_slot] += np.vdot(g, k)
+                base_back(scale * g, grad)
+
+            return k, back
+
+        return scale_k
+    if isinstance(kernel, gpytorch.kernels.ProductKernel | gpytorch.kernels.AdditiveKernel):
+        parts = [fit_kernel(sub, slot_of) for sub in kernel.kernels]
+        product = isinstance(kernel, gpytorch.kernels.ProductKernel)
+
+        def combo_k(sqdiff: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, Backward]:
+            values, backs = zip(*(part(sqdiff, vec) for part in parts), strict=True)
+            k = values[0]
+            for value in values[1:]:
+                k = k * value if product else k + value
+
+            def back(g: np.ndarray, grad: np.ndarray) -> None:
+                for i, part_back in enumerate(backs):
+                    g_i = g
+                    if product:
+                        for j, value in enumerate(values):
+                            if j != i:
+                                g_i = g_i * value
+                    part_back(g_i, grad)
+
+            return k, back
+
+        return combo_k
+    if isinstance(kernel, gpytorch.kernels.RBFKernel | gpytorch.kernels.MaternKernel):
+        matern = isinstance(kernel, gpytorch.kernels.MaternKernel)
+        if matern and kernel.nu != 2.5:
+            raise NotImplementedError(f"fit_kernel: Matern nu={kernel.nu}; only 2.5 is used")
+        columns = _columns(kernel.active_dims)
+        ls_slot = slot_of(kernel.raw_lengthscale)
+
+        def stationary_k(sqdiff: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, Backward]:
+            inv_ls2 = np.exp(-2.0 * vec[ls_slot])
+            diffs = sqdiff[columns]  # k x n x n
+            sq = np.tensordot(inv_ls2, diffs, axes=1)
+            if matern:
+                r = np.sqrt(sq)
+                decay = np.exp(-_SQRT5 * r)
+                k = (1.0 + _SQRT5 * r + (5.0 / 3.0) * sq) * decay
+                dk_dsq = (-5.0 / 6.0) * (1.0 + _SQRT5 * r) * decay
+            else:
+                k = np.exp(-0.5 * sq)
+                dk_dsq = -0.5 * k
+
+            def back(g: np.ndarray, grad: np.ndarray) -> None:
+                weighted = (g * dk_dsq).reshape(-1)
+                grad[ls_slot] += -2.0 * inv_ls2 * (diffs.reshape(diffs.shape[0], -1) @ weighted)
+
+            return k, back
+
+        return stationary_k
+    raise NotImplementedError(f"fit_kernel: unsupported kernel {type(kernel).__name__}")
+
+
 class Hyperparameters(torch.nn.Module):
     """A GP's hyperparameters as GPyTorch modules: its kernel and its Gaussian likelihood.
 
@@ -211,12 +304,21 @@ class GPCore:
                 if default_init and name in default_init:
                     param.fill_(default_init[name])
         self._default = self._vector()
-        self._priors = [(param, float(mu), float(sd)) for param, mu, sd in log_normal_priors]
         self._k, self._diag = compile_kernel(self.model.covar_module)
         noise_covar = likelihood.noise_covar
         self._noise = lambda: noise_covar.raw_noise_constraint.transform(noise_covar.raw_noise)
-        self.z = empty
-        self.t = empty[:, 0]
+        self._slots: dict[int, slice] = {}
+        offset = 0
+        for param in self._params:
+            self._slots[id(param)] = slice(offset, offset + param.numel())
+            offset += param.numel()
+        self._priors = [
+            (self._slot_of(param), float(mu), float(sd)) for param, mu, sd in log_normal_priors
+        ]
+        self._fit_k = fit_kernel(self.model.covar_module, self._slot_of)
+        self._noise_slot = self._slots.get(id(raw_noise))
+        self._fixed_noise = float(self._noise().detach())
+        self._set_data(empty, empty[:, 0])
         self._chol: torch.Tensor | None = None
         self._alpha: torch.Tensor | None = None
 
@@ -280,6 +382,15 @@ class GPCore:
         return True
 
     # -- likelihood and fitting --------------------------------------------------------------
+    def _slot_of(self, param: torch.Tensor) -> slice:
+        if id(param) not in self._slots:
+            raise NotImplementedError("GPCore: every kernel hyperparameter must be learned")
+        return self._slots[id(param)]
+
+    def _set_data(self, z: torch.Tensor, t: torch.Tensor) -> None:
+        self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        self._sqdiff: np.ndarray | None = None  # computed on the first likelihood evaluation
+
     def _kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
         k = self._k(z, z)
         return k + self._noise().reshape(()) * torch.eye(z.shape[0], dtype=DTYPE)
@@ -293,37 +404,70 @@ class GPCore:
                 return chol
         raise torch.linalg.LinAlgError("kernel matrix is not positive definite")
 
-    def negative_mll(self) -> torch.Tensor:
-        """Negative exact log marginal likelihood of the training data (a scalar tensor)."""
-        chol = self._cholesky(self._kernel_matrix(self.z))
-        alpha = torch.cholesky_solve(self.t[:, None], chol)[:, 0]
-        n = self.t.shape[0]
-        return (
-            0.5 * (self.t @ alpha)
-            + torch.log(torch.diagonal(chol)).sum()
-            + 0.5 * n * math.log(2 * math.pi)
-        )
+    def _loss_at(
+        self, vec: np.ndarray, *, gradient: bool = True, priors: bool = True
+    ) -> tuple[float, np.ndarray | None]:
+        """Negative log marginal likelihood (plus the log-normal priors) of the training data
+        at raw hyperparameters ``vec``, and its gradient in ``vec``: ``dL/dK = (K^-1 - a a^T)/2``
+        with ``a = K^-1 t``, pulled back through the kernel by hand (see ``fit_kernel``).
 
-    def loss(self) -> torch.Tensor:
+        Raises:
+            LinAlgError: if the kernel matrix is not positive definite even with added jitter.
+        """
+        if self._sqdiff is None:
+            columns = self.z.numpy().T
+            self._sqdiff = (columns[:, :, None] - columns[:, None, :]) ** 2  # q x n x n
+        k, back = self._fit_k(self._sqdiff, vec)
+        t = self.t.numpy()
+        n = t.shape[0]
+        noise = self._fixed_noise
+        if self._noise_slot is not None:
+            noise = self.noise_floor + math.exp(vec[self._noise_slot][0])
+        for extra in (0.0, 1e-8, 1e-6, 1e-4):  # as in _cholesky
+            a = k.copy()
+            a.flat[:: n + 1] += noise + extra
+            chol, info = lapack.dpotrf(a, lower=1, clean=1, overwrite_a=1)
+            if info == 0:
+                break
+        else:
+            raise torch.linalg.LinAlgError("kernel matrix is not positive definite")
+        alpha, _ = lapack.dpotrs(chol, t, lower=1)
+        loss = 0.5 * float(t @ alpha) + float(np.log(np.diagonal(chol)).sum())
+        loss += 0.5 * n * math.log(2 * math.pi)
+        if priors:
+            for slot, mu, sd in self._priors:
+                loss += 0.5 * float((((vec[slot] - mu) / sd) ** 2).sum())
+        if not gradient:
+            return loss, None
+        k_inv, _ = lapack.dpotri(chol, lower=1)
+        k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T
+        g = 0.5 * (k_inv - np.outer(alpha, alpha))
+        grad = np.zeros_like(vec)
+        back(g, grad)
+        if self._noise_slot is not None:
+            grad[self._noise_slot] += np.trace(g) * (noise - self.noise_floor)
+        if priors:
+            for slot, mu, sd in self._priors:
+                grad[slot] += (vec[slot] - mu) / sd**2
+        return loss, grad
+
+    def negative_mll(self) -> float:
+        """Negative exact log marginal likelihood of the training data at the current
+        hyperparameters."""
+        return self._loss_at(self._vector(), gradient=False, priors=False)[0]
+
+    def loss(self) -> float:
         """What the fit minimises: the negative log marginal likelihood plus the priors."""
-        out = self.negative_mll()
-        for param, mu, sd in self._priors:
-            out = out + 0.5 * (((param - mu) / sd) ** 2).sum()
-        return out
+        return self._loss_at(self._vector(), gradient=False)[0]
 
     def _objective(self, vec: np.ndarray) -> tuple[float, np.ndarray]:
-        self._set_vector(vec)
-        for p in self._params:
-            p.grad = None
         try:
-            loss = self.loss()
+            loss, grad = self._loss_at(vec)
         except torch.linalg.LinAlgError:
             return 1e25, np.zeros_like(vec)
-        loss.backward()
-        grad = np.concatenate([p.grad.reshape(-1).numpy() for p in self._params])
-        if not np.isfinite(grad).all() or not math.isfinite(loss.item()):
+        if not np.isfinite(grad).all() or not math.isfinite(loss):
             return 1e25, np.zeros_like(vec)
-        return loss.item(), grad
+        return loss, grad
 
     def fit(
         self,
@@ -357,12 +501,12 @@ class GPCore:
         Returns:
             The best negative log marginal likelihood.
         """
-        self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        self._set_data(z, t)
         starts: list[np.ndarray] = []
         if warm_start is not None and self.load_state(warm_start):
             if not optimize:
                 self.condition(self.z, self.t)
-                return float(self.loss().detach())
+                return self.loss()
             starts.append(self._vector())
         else:
             starts.append(self._default)
@@ -384,13 +528,11 @@ class GPCore:
         lo, hi = np.array(bounds).T
         draws = [np.clip(self._random_vector(rng), lo, hi) for _ in range(SCREEN_FACTOR * restarts)]
         scores = []
-        with torch.no_grad():
-            for vec in draws:
-                self._set_vector(vec)
-                try:
-                    scores.append(float(self.loss()))
-                except torch.linalg.LinAlgError:
-                    scores.append(math.inf)
+        for vec in draws:
+            try:
+                scores.append(self._loss_at(vec, gradient=False)[0])
+            except torch.linalg.LinAlgError:
+                scores.append(math.inf)
         order = np.argsort(scores, kind="stable")[:restarts]
         return [draws[i] for i in order]
 
@@ -414,7 +556,7 @@ class GPCore:
 
     def condition(self, z: torch.Tensor, t: torch.Tensor) -> None:
         """Use data ``(z, t)`` with the current hyperparameters (no refit): cache the factor."""
-        self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        self._set_data(z, t)
         with torch.no_grad():
             self._chol = self._cholesky(self._kernel_matrix(self.z))
             self._alpha = torch.cholesky_solve(self.t[:, None], self._chol)[:, 0]

@@ -51,16 +51,12 @@ def test_compiled_kernel_matches_gpytorch(kind):
     assert torch.allclose(k_odd(x1, x2), odd(x1, x2).to_dense(), atol=1e-12)
 
 
-def test_likelihood_equals_gpytorch_exact_marginal_likelihood():
+def _gpytorch_negative_mll(core):
+    """GPyTorch's own zero-mean exact GP and marginal likelihood on ``core``'s modules and data
+    (a scalar tensor, differentiable in the raw hyperparameters)."""
     import gpytorch
 
-    rng = np.random.default_rng(3)
-    x = rng.uniform(-40, 40, (25, 3))
-    y = np.sin(x[:, 0] / 9) + 0.3 * np.cos(x[:, 1] / 7) * x[:, 2] / 40
-    gp = GP(kernel="matern52", noise=0.05).fit(x, y)
-    core = gp._core
-
-    class Reference(gpytorch.models.ExactGP):  # GPyTorch's own zero-mean exact GP
+    class Reference(gpytorch.models.ExactGP):
         def forward(self, z):
             return gpytorch.distributions.MultivariateNormal(
                 gpytorch.means.ZeroMean()(z), core.model.covar_module(z)
@@ -69,10 +65,65 @@ def test_likelihood_equals_gpytorch_exact_marginal_likelihood():
     reference = Reference(core.z, core.t, core.model.likelihood)
     reference.train()
     mll = gpytorch.mlls.ExactMarginalLogLikelihood(core.model.likelihood, reference)
-    with torch.no_grad():
-        theirs = -mll(reference(core.z), core.t).item() * core.t.numel()
-        ours = core.negative_mll().item()
-    assert abs(theirs - ours) < 1e-8 * max(1.0, abs(ours))
+    return -mll(reference(core.z), core.t) * core.t.numel()
+
+
+def _check_likelihood_and_gradient(core, vec, rtol=1e-8):
+    """Our negative log marginal likelihood and its analytic gradient at raw hyperparameters
+    ``vec`` against GPyTorch's likelihood differentiated by autograd, to ``rtol`` of the
+    likelihood's size (rounding grows with the kernel matrix's condition number)."""
+    core._set_vector(vec)
+    for param in core._params:
+        param.grad = None
+    theirs = _gpytorch_negative_mll(core)
+    theirs.backward()
+    their_grad = np.concatenate([p.grad.reshape(-1).numpy() for p in core._params])
+    ours, our_grad = core._loss_at(vec, priors=False)
+    scale = max(1.0, abs(ours))
+    assert abs(theirs.item() - ours) < rtol * scale
+    assert core.negative_mll() == pytest.approx(ours, rel=1e-12)
+    assert np.allclose(our_grad, their_grad, rtol=100 * rtol, atol=100 * rtol * scale)
+
+
+def test_likelihood_and_gradient_equal_gpytorch_exact_marginal_likelihood():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-40, 40, (25, 3))
+    y = np.sin(x[:, 0] / 9) + 0.3 * np.cos(x[:, 1] / 7) * x[:, 2] / 40
+    core = GP(kernel="matern52", noise=0.05).fit(x, y)._core  # learned noise
+    fitted = core._vector()
+    _check_likelihood_and_gradient(core, fitted)
+    _check_likelihood_and_gradient(core, fitted + rng.normal(0.0, 0.5, fitted.shape))
+
+
+@pytest.mark.parametrize("kind", ["rbf", "matern52"])
+def test_nargp_level_likelihood_gradient_equals_gpytorch(kind):
+    """The upper level's kernel (scale * product + scale, fixed jitter or learned nugget), and
+    the prior on k_f's lengthscale adds its own term to the loss and the gradient."""
+    from service.engine.nargp import CROSS_LENGTHSCALE_PRIOR
+
+    rng = np.random.default_rng(4)
+    x_lo = rng.uniform(size=(30, 3))
+    x_hi = x_lo[:10]
+
+    def low(x):
+        return np.sin(4 * x[:, 0]) + x[:, 1] * x[:, 2]
+
+    for nugget in (False, True):
+        model = NARGP(seed=0, kernel=kind, nugget=nugget, restarts=0)
+        model.fit([x_lo, x_hi], [low(x_lo), low(x_hi) ** 2 + x_hi[:, 0]])
+        core = model._cores[1]
+        vec = core._vector() + rng.normal(0.0, 0.3, core._vector().shape)
+        # with deterministic data (jitter 1e-6) K's condition number is ~1e10 here
+        _check_likelihood_and_gradient(core, vec, rtol=1e-6)
+        k_f = core.model.covar_module.kernels[0].base_kernel.kernels[1]
+        slot = core._slot_of(k_f.raw_lengthscale)
+        mu, sd = CROSS_LENGTHSCALE_PRIOR
+        with_prior, grad_with = core._loss_at(vec)
+        without, grad_without = core._loss_at(vec, priors=False)
+        assert with_prior - without == pytest.approx(0.5 * ((vec[slot][0] - mu) / sd) ** 2)
+        assert grad_with[slot][0] - grad_without[slot][0] == pytest.approx(
+            (vec[slot][0] - mu) / sd**2
+        )
 
 
 def test_gp_interpolates_and_is_uncertain_away_from_data():
