@@ -2,11 +2,11 @@
 
 ``GPCore`` is one exact GP on already-scaled inputs and standardised targets: it fits its
 hyperparameters by maximising the exact marginal likelihood with multi-start L-BFGS-B (scipy,
-on exact analytic gradients in numpy, with box bounds on the log-hyperparameters), can be re-conditioned
-on new data with its hyperparameters held fixed (used for fantasies), and predicts with a
-cached Cholesky factor, differentiably in its inputs. ``GP`` is the public single-fidelity
-surrogate: inputs are scaled from their box to the unit cube and outputs standardised.
-NARGP (``nargp.py``) stacks ``GPCore`` levels.
+on exact gradients derived by hand in numpy, with box bounds on the log-hyperparameters), can
+be re-conditioned on new data with its hyperparameters held fixed (used for fantasies), and
+predicts with a cached Cholesky factor, differentiably in its inputs (torch). ``GP`` is the
+public single-fidelity surrogate: inputs are scaled from their box to the unit cube and
+outputs standardised. NARGP (``nargp.py``) stacks ``GPCore`` levels.
 """
 
 from __future__ import annotations
@@ -82,8 +82,9 @@ def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, DiagFn]:
     They read the kernel modules' own raw hyperparameters through their constraints at every
     call, so they follow the fit; they skip GPyTorch's lazy-tensor and module-attribute
     machinery, whose per-call overhead dominates at the sizes BO works with (a few hundred
-    points, thousands of likelihood evaluations). Supports Scale, Product and Additive kernels
-    over ARD RBF and Matern-5/2; a test checks them against GPyTorch's own evaluation.
+    points, thousands of posterior evaluations per acquisition optimisation). Supports Scale,
+    Product and Additive kernels over ARD RBF and Matern-5/2; a test checks them against
+    GPyTorch's own evaluation. The hyperparameter fit uses :func:`fit_kernel` instead.
     """
     if isinstance(kernel, gpytorch.kernels.ScaleKernel):
         base, base_diag = compile_kernel(kernel.base_kernel)
@@ -163,8 +164,8 @@ def fit_kernel(
     The same kernels as :func:`compile_kernel`, differentiated by hand (reverse mode through
     Scale, Product and Additive nodes; ARD RBF and Matern-5/2 leaves with
     ``dK/dlog l_j = K'(r^2) * (-2 d_j / l_j^2)``). A fit evaluates the likelihood a few
-    hundred times on a few dozen points, where torch's autograd and per-op overhead cost
-    about ten times the arithmetic; the prediction stays in torch (differentiable in ``x``).
+    hundred times on a few dozen points, where torch's autograd and per-op overhead outweigh
+    the arithmetic; the prediction stays in torch (differentiable in ``x``).
 
     Args:
         kernel: The kernel (``exp``-parametrised hyperparameters, see ``_log_positive``).
@@ -241,11 +242,12 @@ def fit_kernel(
 class Hyperparameters(torch.nn.Module):
     """A GP's hyperparameters as GPyTorch modules: its kernel and its Gaussian likelihood.
 
-    The GP is evaluated one way only, by :class:`GPCore`'s closed form (Cholesky factor of
-    the kernel matrix; the paper's zero-mean prior), which is what the fits and the
-    acquisition differentiate; the modules hold the parameters, their constraints and
-    their names (the warm-start state). ``tests/engine/test_surrogates.py`` checks the
-    closed form against GPyTorch's own ``ExactGP`` and marginal likelihood on these modules.
+    The GP is evaluated by :class:`GPCore`'s closed form (Cholesky factor of the kernel
+    matrix; the paper's zero-mean prior): in torch for the posterior, which the acquisition
+    differentiates in ``x``, and in numpy for the marginal likelihood and its gradient in the
+    hyperparameters, which the fit needs; the modules hold the parameters, their constraints
+    and their names (the warm-start state). ``tests/engine/test_surrogates.py`` checks both
+    against GPyTorch's own ``ExactGP`` and marginal likelihood on these modules.
     """
 
     def __init__(
