@@ -32,16 +32,38 @@ def run_migrations_offline() -> None:
 def run_migrations_online() -> None:
     """Run the migrations in one transaction on a live connection."""
     engine = get_engine(url)
+    sqlite = engine.dialect.name == "sqlite"
     with engine.connect() as connection:
         context.configure(
             connection=connection,
             target_metadata=target_metadata,
-            render_as_batch=engine.dialect.name == "sqlite",
+            render_as_batch=sqlite,
         )
-        with context.begin_transaction():
-            if engine.dialect.name == "postgresql":
-                connection.execute(text(f"SELECT pg_advisory_xact_lock({_PG_MIGRATION_LOCK})"))
-            context.run_migrations()
+        if sqlite:  # a table rebuild needs foreign keys off, set outside any transaction
+            _sqlite_pragma(connection, "PRAGMA foreign_keys = OFF")
+        try:
+            with context.begin_transaction():
+                if engine.dialect.name == "postgresql":
+                    connection.execute(text(f"SELECT pg_advisory_xact_lock({_PG_MIGRATION_LOCK})"))
+                context.run_migrations()
+                if sqlite:
+                    broken = connection.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+                    if broken:
+                        raise RuntimeError(f"migration left broken foreign keys: {broken[:5]}")
+        finally:
+            if sqlite:
+                _sqlite_pragma(connection, "PRAGMA foreign_keys = ON")
+
+
+def _sqlite_pragma(connection, pragma: str) -> None:
+    """Run a PRAGMA on the DB-API connection in autocommit (no SQLAlchemy transaction)."""
+    if connection.in_transaction():
+        connection.commit()
+    cursor = connection.connection.driver_connection.cursor()
+    try:
+        cursor.execute(pragma)
+    finally:
+        cursor.close()
 
 
 if context.is_offline_mode():

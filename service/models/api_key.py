@@ -21,6 +21,7 @@ class ApiKey(Base):
     """One API key: its scope, its owner (the user whose studies it sees), its digest."""
 
     __tablename__ = "api_keys"
+    __table_args__ = {"sqlite_autoincrement": True}  # ids never given twice (0004)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))

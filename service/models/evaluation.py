@@ -69,6 +69,7 @@ class Evaluation(Base):
     __table_args__ = (
         Index("ix_evaluations_study_status_fidelity", "study_id", "status", "fidelity"),
         Index("ix_evaluations_status_lease", "status", "lease_expires_at"),
+        {"sqlite_autoincrement": True},  # ids never given twice (migration 0004)
     )
 
     def __repr__(self) -> str:

@@ -39,4 +39,7 @@ class SurrogateSnapshot(Base):
 
     study: Mapped[Study] = relationship(back_populates="snapshots")
 
-    __table_args__ = (UniqueConstraint("study_id", "iteration"),)
+    __table_args__ = (
+        UniqueConstraint("study_id", "iteration"),
+        {"sqlite_autoincrement": True},  # ids never given twice (migration 0004)
+    )

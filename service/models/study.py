@@ -38,6 +38,7 @@ class Study(Base):
     """
 
     __tablename__ = "studies"
+    __table_args__ = {"sqlite_autoincrement": True}  # ids never given twice (0004)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
