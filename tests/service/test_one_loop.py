@@ -69,3 +69,29 @@ def test_service_and_run_local_make_the_same_proposals(sessions, strategy):
     want = [(h["x"], h["source"], h["y"]) for h in local["history"]]
     assert len(got) == len(want) == 13 + ITERATIONS
     assert got == want  # exact: the same floats, not approximately
+
+
+FARM = Path(__file__).resolve().parents[2] / "cases" / "horns_rev.yaml"
+FARM_BUDGET = 80
+
+
+def test_the_80_turbine_farm_takes_the_same_steps(sessions):
+    """The whole Horns Rev farm (80 yaws, the wake sweep that ``auto`` picks), its first
+    80 evaluations: the same points and powers, bit for bit, through the scheduler."""
+    data = load_spec(FARM).model_dump()
+    data["fidelities"][0]["initial_points"] = 0
+    data["optimizer"]["max_evaluations"] = {"gch": FARM_BUDGET}
+    spec = load_spec(data)
+    local = run_local(spec)
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    drive(sessions, study_id)
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
+        assert session.get(Study, study_id).best_efficiency == local["best_efficiency"]
+    assert len(got) == FARM_BUDGET and len(rows[0].x) == 80
+    assert got == [(h["x"], h["source"], h["y"]) for h in local["history"]]
+    assert local["gain_percent"] > 10  # the sweep is well under way: a real trajectory
