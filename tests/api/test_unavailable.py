@@ -1,14 +1,13 @@
 """The database unreachable for a few seconds: 503 with Retry-After, then recovery.
 
-The server reaches PostgreSQL through a TCP relay of the test's own, which is cut (every
-connection closed, new ones refused) and restored, as a database restart or a network cut
+The server reaches PostgreSQL through a TCP relay of the test's own (``tcp_relay``), which is
+cut (every connection closed, new ones refused) and restored, as a database restart or a network cut
 would do. While it is cut, requests answer 503 (not 500) and change nothing; the client
 retries by itself and gets its answer once the database is back.
 """
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 import uuid
@@ -24,73 +23,13 @@ from service.supervisor import Cluster, free_port
 pytestmark = pytest.mark.integration
 
 
-class Relay:
-    """Forwards 127.0.0.1:port to PostgreSQL's 5432 until cut; restore() listens again."""
-
-    def __init__(self, target: tuple[str, int]) -> None:
-        self.target = target
-        self.port = free_port("127.0.0.1")
-        self._sockets: list[socket.socket] = []
-        self._lock = threading.Lock()
-        self.restore()
-
-    def restore(self) -> None:
-        listener = socket.socket()
-        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        listener.bind(("127.0.0.1", self.port))
-        listener.listen(64)
-        self._listener = listener
-        threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
-
-    def cut(self) -> None:
-        try:  # wakes the thread blocked in accept() (close() alone would not, on Linux)
-            self._listener.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass
-        self._listener.close()
-        with self._lock:
-            for sock in self._sockets:
-                try:
-                    sock.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
-                sock.close()
-            self._sockets.clear()
-
-    def _accept(self, listener: socket.socket) -> None:
-        while True:
-            try:
-                client, _ = listener.accept()
-            except OSError:
-                return  # cut
-            upstream = socket.create_connection(self.target)
-            with self._lock:
-                self._sockets += [client, upstream]
-            for a, b in ((client, upstream), (upstream, client)):
-                threading.Thread(target=self._pipe, args=(a, b), daemon=True).start()
-
-    @staticmethod
-    def _pipe(source: socket.socket, sink: socket.socket) -> None:
-        try:
-            while data := source.recv(65536):
-                sink.sendall(data)
-        except OSError:
-            pass
-        finally:
-            for sock in (source, sink):
-                try:
-                    sock.close()
-                except OSError:
-                    pass
-
-
 @pytest.fixture
-def server_behind_relay(tmp_path, postgres_url, redis_url, new_key) -> Iterator[dict]:
+def server_behind_relay(tmp_path, postgres_url, redis_url, new_key, tcp_relay) -> Iterator[dict]:
     schema = f"u_{uuid.uuid4().hex[:10]}"
     admin = create_engine(postgres_url, isolation_level="AUTOCOMMIT")
     with admin.connect() as connection:
         connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    relay = Relay(("127.0.0.1", 5432))
+    relay = tcp_relay(("127.0.0.1", 5432))
     direct = f"{postgres_url}?options=-csearch_path%3D{schema}"
     relayed = direct.replace("127.0.0.1:5432", f"127.0.0.1:{relay.port}")
     env = {

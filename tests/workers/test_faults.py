@@ -4,7 +4,9 @@ The scheduler worker (with beat) and the FLORIS worker are started as a deployme
 them (``python -m workers --queue Q``, what ``mfbo worker`` becomes), from a working
 directory that has no ``var/`` folder, and killed with SIGKILL in the middle of the study.
 Their replacements, and the reconcile pass, take over: expired leases go back to the queue,
-lost messages are sent again, a study left with nothing in flight is advanced.
+lost messages are sent again, a study left with nothing in flight is advanced. The same
+holds when Redis is restarted empty, and when the workers lose the database for a few
+seconds (their tasks retry with back-off).
 """
 
 from __future__ import annotations
@@ -212,3 +214,26 @@ def _pings(url: str) -> bool:
         return bool(client.ping())
     except redis.exceptions.ConnectionError:
         return False
+
+
+def test_workers_lose_the_database_for_seconds_and_retry(
+    request, kit, pg_schema_url, redis_url, local_run, tmp_path, tcp_relay
+):
+    """The workers reach PostgreSQL through a TCP relay that is cut for 6 s after a BO step
+    (every connection closed, new ones refused): their tasks fail with connection errors
+    and retry with back-off; the study completes with run-local's evaluations, once each."""
+    relay = tcp_relay(("127.0.0.1", 5432))
+    stack = Stack(request, kit, pg_schema_url, redis_url, tmp_path)
+    stack.env["MFBO_DATABASE_URL"] = pg_schema_url.replace(
+        "127.0.0.1:5432", f"127.0.0.1:{relay.port}"
+    )
+    workers = [stack.start("scheduler", beat=True), stack.start("floris")]
+    study_id, design = start_study(stack, kit, local_run)
+    _wait(lambda: stack.succeeded(study_id) >= design + 1, 240, "a BO step", workers)
+    relay.cut()
+    time.sleep(6)
+    relay.restore()
+    assert stack.succeeded(study_id) < sum(local_run["evaluations"].values())
+    finishes_as_run_local(stack, kit, local_run, study_id, workers)
+    logs = "".join(w.log.read_text(errors="replace") for w in workers)
+    assert "Retry in" in logs and "OperationalError" in logs, "the cut was not felt"
