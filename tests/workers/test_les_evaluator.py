@@ -225,3 +225,41 @@ def test_the_launch_task_runs_queued_evaluations_as_one_batch(kit, les_env, monk
     finally:
         get_settings.cache_clear()
         default_app.cache_clear()
+
+
+def test_the_template_may_launch_with_srun(kit, les_env, monkeypatch, tmp_path):
+    """A Slurm site sets ``MFBO_LES_COMMAND='srun --ntasks={ranks} ...'``. Here ``srun`` is a
+    stand-in on PATH (no Slurm in CI) that records its arguments and starts the ranks with
+    ``mpirun``: the launcher runs whatever launcher the template names, with the ranks."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    srun = bin_dir / "srun"
+    srun.write_text(
+        '#!/bin/sh\necho "$@" > srun-args\nn="${1#--ntasks=}"; shift\nexec mpirun -n "$n" "$@"\n'
+    )
+    srun.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.setenv("OMPI_ALLOW_RUN_AS_ROOT", "1")
+    monkeypatch.setenv("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+    monkeypatch.setenv(
+        "MFBO_LES_COMMAND",
+        f"srun --ntasks={{ranks}} {{python}} {STAND_IN} run {{case}} {{yaws}} --out {{out}}",
+    )
+    get_settings.cache_clear()
+    spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", ranks=2)
+    handle = les.launch(spec, fidelity, [[5.0, 0.0]], les_env / "runs" / "slurm")
+    assert handle["command"].startswith("srun --ntasks=2 ")
+    assert wait_for(handle["run_dir"]).farm_power > 0
+    assert (Path(handle["run_dir"]) / "srun-args").read_text().startswith("--ntasks=2 ")
+
+
+def test_a_run_past_its_time_limit_is_stopped(kit, les_env):
+    spec, fidelity = spec_with_case(kit, "stand_in_slow_case.yaml", time_limit_s=3600)
+    handle = les.launch(spec, fidelity, [[5.0, 0.0]], les_env / "runs" / "slow")
+    assert handle["time_limit_s"] == 3600
+    assert les.stop_if_overdue(handle, now=handle["started"] + 3599) is False
+    assert les.is_alive(handle) is True
+    assert les.stop_if_overdue(handle, now=handle["started"] + 3601) is True
+    assert les.is_alive(handle) is False
+    with pytest.raises(les.LESRunFailed, match="exceeded its time limit of 3600 s"):
+        les.harvest(handle["run_dir"])
