@@ -15,12 +15,16 @@ Serial-Refine's gain, and wall time.
     an equal GCH budget (``--budget``): final GCH gain, and GCH evaluations until the best GCH
     gain reaches 99 % of the single-fidelity gain (the best of the SF runs: the ``gp``
     strategy, what ``auto`` gives 10 yaws, and the wake sweep).
+``two``
+    The paper's two turbines: each ``--low`` -> GCH against single-fidelity GCH at an equal
+    GCH budget (``--budget``, 20 by default), the cases' own settings.
 ``layouts``
     Farms built here (4 to 80 turbines: grids, staggered rows, other spacings, wind
     directions and TI): gain and evaluations against Serial-Refine's, one table.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py farm [--mf] [--json OUT]
     OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py mf [--budget 300] [--json OUT]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py two [--budget 20] [--json OUT]
     OMP_NUM_THREADS=1 .venv/bin/python bench/farm_scale.py layouts [--only NAME ...] [--json OUT]
 """
 
@@ -245,8 +249,52 @@ def mf(args) -> dict[str, Any]:
         spec = _with(load_spec(data), {"gch": budget}, strategy=args.strategy)
         runs[f"{low}->gch"] = ours(spec)
     sf_gain = max(runs["sf gp"]["gain_percent"], runs["sf wake_sweep"]["gain_percent"])
+    table, worst = _mf_table(runs, sf_gain, f"row, GCH budget {budget}")
+    return {"row": table, "sf_gain_percent": sf_gain, "budget": budget, "worst_mf_ratio": worst}
+
+
+def two(args) -> dict[str, Any]:
+    """Two turbines 7D apart (the paper's case): single-fidelity GCH (``two_turbines.yaml``)
+    against each ``--low`` -> GCH (``two_turbines_mf.yaml``, its Latin-hypercube points and
+    settings), both at an equal GCH budget (``--budget``, initial points included), the
+    engine's ``auto`` strategy (NARGP + MFUCB for one yaw), sequential as in the paper."""
+    from service.spec import load_spec
+
+    budget = args.budget
+    runs: dict[str, dict[str, Any]] = {}
+    data = load_spec(ROOT / "cases" / "two_turbines.yaml").model_dump()
+    data["optimizer"]["max_evaluations"] = {"gch": budget}
+    runs["sf gp"] = ours(load_spec(data))
+    for low in args.low:
+        data = load_spec(ROOT / "cases" / "two_turbines_mf.yaml").model_dump()
+        data["fidelities"][0].update({"name": low, "wake_model": low})
+        data["optimizer"]["max_evaluations"] = {low: 10 * budget, "gch": budget}
+        runs[f"{low}->gch"] = ours(load_spec(data))
+    sr = serial_refine(load_spec(ROOT / "cases" / "two_turbines.yaml"))
+    sf_gain = runs["sf gp"]["gain_percent"]
+    ratio = sf_gain / sr["gain_percent"]
+    print(
+        f"two turbines: Serial-Refine {sr['gain_percent']:.5f} % in {sr['evaluations']} "
+        f"evaluations; SF GCH {sf_gain:.5f} % in {runs['sf gp']['hf_evaluations']} "
+        f"({ratio:.5f} of SR's gain)"
+    )
+    table, worst = _mf_table(runs, sf_gain, f"two turbines, GCH budget {budget}")
+    return {
+        "two": table,
+        "sf_gain_percent": sf_gain,
+        "serial_refine_gain_percent": sr["gain_percent"],
+        "serial_refine_evaluations": sr["evaluations"],
+        "budget": budget,
+        "worst_mf_ratio": worst,
+    }
+
+
+def _mf_table(
+    runs: dict[str, dict[str, Any]], sf_gain: float, title: str
+) -> tuple[dict[str, Any], float]:
+    """Print and return the MF-against-SF table; and the worst MF / SF gain ratio."""
     target = 0.99 * sf_gain
-    print(f"row, GCH budget {budget}: SF gain {sf_gain:.3f} % (best SF run), target 99 %")
+    print(f"{title}: SF gain {sf_gain:.3f} % (best SF run), target 99 %")
     print(
         f"{'run':<16} {'GCH gain %':>10} {'/ SF':>6} {'GCH ev':>6} {'LF ev':>6} "
         f"{'GCH ev to 99%':>13} {'wall s':>7}  stop"
@@ -274,7 +322,7 @@ def mf(args) -> dict[str, Any]:
         )
     worst = min(v["ratio_to_sf"] for k, v in table.items() if "->" in k)
     print(f"worst MF / SF gain: {worst:.4f} ({'met' if worst >= 0.99 else 'NOT met'} >= 0.99)")
-    return {"row": table, "sf_gain_percent": sf_gain, "budget": budget, "worst_mf_ratio": worst}
+    return table, worst
 
 
 # --------------------------------------------------------------------------- layouts
@@ -353,7 +401,7 @@ def layouts(args) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="experiment", required=True)
-    for name, fn in (("farm", farm), ("mf", mf), ("layouts", layouts)):
+    for name, fn in (("farm", farm), ("mf", mf), ("two", two), ("layouts", layouts)):
         p = sub.add_parser(name)
         p.set_defaults(fn=fn)
         p.add_argument(
@@ -365,9 +413,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         add_json_arg(p)
     sub.choices["farm"].add_argument("--mf", action="store_true", help="add horns_rev_mf")
     sub.choices["mf"].add_argument("--budget", type=int, default=300, help="GCH evaluations")
-    sub.choices["mf"].add_argument(
-        "--low", nargs="+", default=["gauss", "jensen", "cc", "turbopark"], help="low fidelities"
-    )
+    sub.choices["two"].add_argument("--budget", type=int, default=20, help="GCH evaluations")
+    for name in ("mf", "two"):
+        sub.choices[name].add_argument(
+            "--low",
+            nargs="+",
+            default=["gauss", "jensen", "cc", "turbopark"],
+            help="low fidelities",
+        )
     sub.choices["layouts"].add_argument("--only", nargs="+", default=None, help="layout names")
     args = parser.parse_args(argv)
     limit_threads(1)
