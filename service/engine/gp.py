@@ -263,6 +263,15 @@ class Hyperparameters(torch.nn.Module):
 class GPCore:
     """One exact GP on scaled inputs ``z`` (``n x q``) and standardised targets ``t`` (``n``).
 
+    The kernel matrix of the data is ``K + (s2 + e) I + diag(v)``: ``s2`` the fixed jitter or
+    the learned (homoscedastic) noise above its floor, ``e`` the jitter retried only when
+    rounding makes the matrix indefinite, and ``v`` an optional known noise variance per point
+    (``known_var``, standardised units: an LES run's standard error). ``v`` is data, not a
+    hyperparameter: it enters the likelihood and the posterior as GPyTorch's
+    ``FixedNoiseGaussianLikelihood`` (with ``learn_additional_noise`` when the noise is
+    learned), and leaves the form of the gradient unchanged. Without ``known_var`` nothing is
+    added, so deterministic data give exactly the numbers they gave before it existed.
+
     Args:
         covar_module: The kernel (with its output scales).
         noise_floor: Lower bound of the noise variance (standardised units).
@@ -389,13 +398,19 @@ class GPCore:
             raise NotImplementedError("GPCore: every kernel hyperparameter must be learned")
         return self._slots[id(param)]
 
-    def _set_data(self, z: torch.Tensor, t: torch.Tensor) -> None:
+    def _set_data(
+        self, z: torch.Tensor, t: torch.Tensor, known_var: torch.Tensor | None = None
+    ) -> None:
         self.z, self.t = z.to(DTYPE), t.to(DTYPE)
+        self.known_var = _known_variance(known_var, self.t.shape[0])
         self._sqdiff: np.ndarray | None = None  # computed on the first likelihood evaluation
 
     def _kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
         k = self._k(z, z)
-        return k + self._noise().reshape(()) * torch.eye(z.shape[0], dtype=DTYPE)
+        k = k + self._noise().reshape(()) * torch.eye(z.shape[0], dtype=DTYPE)
+        if self.known_var is not None:
+            k = k + torch.diag(self.known_var)
+        return k
 
     def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
         # retry with growing jitter if rounding makes K numerically indefinite
@@ -425,9 +440,12 @@ class GPCore:
         noise = self._fixed_noise
         if self._noise_slot is not None:
             noise = self.noise_floor + math.exp(vec[self._noise_slot][0])
+        known = self.known_var.numpy() if self.known_var is not None else None
         for extra in (0.0, 1e-8, 1e-6, 1e-4):  # as in _cholesky
             a = k.copy()
             a.flat[:: n + 1] += noise + extra
+            if known is not None:  # a constant of the fit: dL/dK above covers it
+                a.flat[:: n + 1] += known
             chol, info = lapack.dpotrf(a, lower=1, clean=1, overwrite_a=1)
             if info == 0:
                 break
@@ -476,6 +494,7 @@ class GPCore:
         z: torch.Tensor,
         t: torch.Tensor,
         *,
+        known_var: torch.Tensor | None = None,
         rng: np.random.Generator,
         restarts: int = 3,
         warm_start: Mapping[str, Sequence[float]] | None = None,
@@ -493,6 +512,7 @@ class GPCore:
         Args:
             z: ``n x q`` scaled inputs.
             t: ``n`` standardised targets.
+            known_var: ``n`` known noise variances (standardised units, >= 0), or None.
             rng: Generator for the random starts.
             restarts: Number of random starts.
             warm_start: Hyperparameters from a previous fit (``state()``).
@@ -503,11 +523,11 @@ class GPCore:
         Returns:
             The best negative log marginal likelihood.
         """
-        self._set_data(z, t)
+        self._set_data(z, t, known_var)
         starts: list[np.ndarray] = []
         if warm_start is not None and self.load_state(warm_start):
             if not optimize:
-                self.condition(self.z, self.t)
+                self.condition(self.z, self.t, self.known_var)
                 return self.loss()
             starts.append(self._vector())
         else:
@@ -518,7 +538,7 @@ class GPCore:
         with single_threaded_blas():
             best_vec, best_loss = self._multistart(starts, bounds, maxiter, ftol)
         self._set_vector(best_vec)
-        self.condition(self.z, self.t)
+        self.condition(self.z, self.t, self.known_var)
         return best_loss
 
     def _screened_starts(
@@ -556,9 +576,12 @@ class GPCore:
                 best_vec, best_loss = res.x, float(res.fun)
         return best_vec, best_loss
 
-    def condition(self, z: torch.Tensor, t: torch.Tensor) -> None:
-        """Use data ``(z, t)`` with the current hyperparameters (no refit): cache the factor."""
-        self._set_data(z, t)
+    def condition(
+        self, z: torch.Tensor, t: torch.Tensor, known_var: torch.Tensor | None = None
+    ) -> None:
+        """Use data ``(z, t)`` (and their known noise variances ``known_var``, ``n`` or None)
+        with the current hyperparameters (no refit): cache the factor."""
+        self._set_data(z, t, known_var)
         with torch.no_grad():
             self._chol = self._cholesky(self._kernel_matrix(self.z))
             self._alpha = torch.cholesky_solve(self.t[:, None], self._chol)[:, 0]
@@ -567,7 +590,9 @@ class GPCore:
         """Latent posterior mean and variance at ``zq`` (``m x q``), differentiable in ``zq``.
 
         For a fixed-jitter (deterministic) model the jitter is taken off the variance, so an
-        observed point has (numerically) zero variance.
+        observed point has (numerically) zero variance. A known noise variance is not taken
+        off: it is real uncertainty, so a point observed with noise keeps a variance between
+        zero and its noise variance (the latent function's, not a new observation's).
 
         Returns:
             ``(mean, var)``, each of shape ``m``, in standardised units.
@@ -585,6 +610,19 @@ class GPCore:
             # amplify into a spurious preference for re-evaluating known low-fidelity points.
             var = var - self.noise_floor
         return mean, var.clamp_min(VAR_FLOOR)
+
+
+def _known_variance(known_var: torch.Tensor | None, n: int) -> torch.Tensor | None:
+    """``known_var`` as an ``n`` float64 tensor, checked (finite, >= 0); None stays None."""
+    if known_var is None:
+        return None
+    v = torch.as_tensor(known_var, dtype=DTYPE).reshape(-1)
+    if v.shape[0] != n or not bool(torch.isfinite(v).all()) or bool((v < 0).any()):
+        raise ValueError(
+            f"GPCore: known_var must be {n} finite variances >= 0 (one per point), got "
+            f"{v.shape[0]} values, min {float(v.min()) if v.numel() else 'n/a'}"
+        )
+    return v
 
 
 class BoxScaler:
@@ -648,6 +686,24 @@ class Standardizer:
         return torch.as_tensor((np.asarray(y, dtype=float) - self.mean) / self.std, dtype=DTYPE)
 
 
+def known_variance(noise: Any, n: int, y_std: float, where: str) -> torch.Tensor | None:
+    """Known noise standard deviations ``noise`` (``n``, ``y`` units; None: none known) as
+    the standardised variances ``(noise / y_std)^2`` that :class:`GPCore` adds to its kernel
+    matrix's diagonal. All zeros (no point has a known noise) gives None, so that nothing is
+    added and deterministic data keep their numbers exactly."""
+    if noise is None:
+        return None
+    sd = np.asarray(noise, dtype=float).reshape(-1)
+    if sd.shape[0] != n or not np.isfinite(sd).all() or (sd < 0).any():
+        raise ValueError(
+            f"{where}: expected {n} finite noise standard deviations >= 0 (one per point, "
+            f"y units), got {sd.shape[0]} values {sd.tolist()[:5]}"
+        )
+    if not sd.any():
+        return None
+    return torch.as_tensor((sd / y_std) ** 2, dtype=DTYPE)
+
+
 def noise_floor(noise: float | None, y_std: float) -> tuple[float, bool]:
     """Noise-variance floor (standardised units) and whether to learn the noise.
 
@@ -666,12 +722,13 @@ class GP:
     Args:
         kernel: ``"matern52"`` or ``"rbf"``.
         noise: None (deterministic; fixed jitter) or the noise standard deviation in ``y`` units
-            (floor of a learned noise).
+            (floor of a learned noise). Noise known per point goes to ``fit`` instead.
         bounds: ``(lower, upper)`` of the input box; None takes the data's bounding box.
         restarts: Random restarts of the hyperparameter fit (besides the default/warm starts).
         seed: Seed of the random restarts.
 
-    ``fit`` takes ``(X, y)`` arrays or one-element lists ``([X], [y])`` like NARGP.
+    ``fit`` takes ``(X, y)`` arrays or one-element lists ``([X], [y])`` like NARGP, and
+    optionally each point's known noise standard deviation (``known_noise``, the same form).
     """
 
     n_levels = 1
@@ -695,18 +752,23 @@ class GP:
         self._std: Standardizer | None = None
 
     @staticmethod
-    def _single(xs: Any, ys: Any) -> tuple[Any, Any]:
+    def _single(xs: Any, ys: Any, known_noise: Any = None) -> tuple[Any, Any, Any]:
         if isinstance(xs, list | tuple):
             if len(xs) != 1 or not isinstance(ys, list | tuple) or len(ys) != 1:
                 raise ValueError("GP.fit: expected arrays (X, y) or one-element lists ([X], [y])")
-            return xs[0], ys[0]
-        return xs, ys
+            if isinstance(known_noise, list | tuple):
+                if len(known_noise) != 1:
+                    raise ValueError("GP.fit: known_noise must be one array like y, or [array]")
+                known_noise = known_noise[0]
+            return xs[0], ys[0], known_noise
+        return xs, ys, known_noise
 
     def fit(
         self,
         xs: Any,
         ys: Any,
         *,
+        known_noise: Any = None,
         warm_start: Mapping[str, Any] | None = None,
         restarts: int | None = None,
         rng: np.random.Generator | None = None,
@@ -714,10 +776,12 @@ class GP:
     ) -> GP:
         """Fit to ``X`` (``n x d``, any box) and ``y`` (``n``); returns self.
 
-        ``warm_start`` (a ``state_dict()``) starts the hyperparameter fit; with
-        ``optimize=False`` its hyperparameters are used as they are.
+        ``known_noise`` (``n``, ``y`` units, 0 where none is known; None: no point has one)
+        is each observation's known noise standard deviation. ``warm_start`` (a
+        ``state_dict()``) starts the hyperparameter fit; with ``optimize=False`` its
+        hyperparameters are used as they are.
         """
-        x, y = self._single(xs, ys)
+        x, y, known_noise = self._single(xs, ys, known_noise)
         x = as_inputs(x, None, "GP.fit X")
         y = as_targets(y, x.shape[0], "GP.fit y")
         self._scaler = (
@@ -729,6 +793,7 @@ class GP:
         self._core.fit(
             self._scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)),
             self._std.forward(y),
+            known_var=known_variance(known_noise, x.shape[0], self._std.std, "GP.fit known_noise"),
             rng=rng if rng is not None else np.random.default_rng(self.seed),
             restarts=self.restarts if restarts is None else restarts,
             warm_start=(warm_start or {}).get("levels", [None])[0] if warm_start else None,
@@ -736,13 +801,18 @@ class GP:
         )
         return self
 
-    def condition(self, xs: Any, ys: Any) -> GP:
-        """Replace the data, keeping hyperparameters and scalings (for fantasies)."""
+    def condition(self, xs: Any, ys: Any, known_noise: Any = None) -> GP:
+        """Replace the data (and their known noise, as in ``fit``), keeping hyperparameters
+        and scalings (for fantasies)."""
         core, scaler, std = self._fitted()
-        x, y = self._single(xs, ys)
+        x, y, known_noise = self._single(xs, ys, known_noise)
         x = as_inputs(x, scaler.lower.numel(), "GP.condition X")
         y = as_targets(y, x.shape[0], "GP.condition y")
-        core.condition(scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)), std.forward(y))
+        core.condition(
+            scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)),
+            std.forward(y),
+            known_variance(known_noise, x.shape[0], std.std, "GP.condition known_noise"),
+        )
         return self
 
     def _fitted(self) -> tuple[GPCore, BoxScaler, Standardizer]:

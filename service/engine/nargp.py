@@ -34,6 +34,7 @@ from .gp import (
     as_inputs,
     as_targets,
     base_kernel,
+    known_variance,
     noise_floor,
     scaled,
 )
@@ -63,7 +64,8 @@ class NARGP:
         seed: Seed of the hyperparameter restarts.
         kernel: ``"rbf"`` (as in Perdikaris et al.) or ``"matern52"``, for every component.
         noise: None (deterministic data, fixed jitter), a noise standard deviation in ``y``
-            units used for every level, or one such entry per level.
+            units used for every level, or one such entry per level (the floor of a learned
+            noise). Noise known per point goes to ``fit`` instead.
         bounds: ``(lower, upper)`` of the input box; None takes the data's bounding box.
         restarts: Random restarts of each level's hyperparameter fit.
         quadrature: Gauss-Hermite nodes used to integrate over the lower level's output.
@@ -162,6 +164,17 @@ class NARGP:
             y_out.append(as_targets(y, arr.shape[0], f"{where} y_{m}"))
         return x_out, y_out
 
+    @staticmethod
+    def _known_noise_of(known_noise: Any, n_levels: int, where: str) -> list[Any]:
+        if known_noise is None:
+            return [None] * n_levels
+        if not isinstance(known_noise, list | tuple) or len(known_noise) != n_levels:
+            raise ValueError(
+                f"{where}: known_noise must be None or one entry (an array or None) per level "
+                f"({n_levels})"
+            )
+        return list(known_noise)
+
     def _inputs(self, m: int, u: torch.Tensor) -> torch.Tensor:
         """Training inputs of level ``m``: ``u`` plus level ``m-1``'s posterior mean."""
         if m == 0:
@@ -175,6 +188,7 @@ class NARGP:
         xs: Sequence[np.ndarray],
         ys: Sequence[np.ndarray],
         *,
+        known_noise: Sequence[np.ndarray | None] | None = None,
         warm_start: Mapping[str, Any] | None = None,
         restarts: int | None = None,
         rng: np.random.Generator | None = None,
@@ -185,6 +199,9 @@ class NARGP:
         Args:
             xs: ``[X_1, ..., X_M]``, ``X_m`` of shape ``(n_m, d)`` in any box, lowest fidelity first.
             ys: ``[y_1, ..., y_M]``, ``y_m`` of shape ``(n_m,)``.
+            known_noise: None, or per level None or the ``(n_m,)`` known noise standard
+                deviations of its points (``y`` units, 0 where none is known): added, as
+                variances, to that level's kernel-matrix diagonal.
             warm_start: A previous ``state_dict()``: its hyperparameters start the fit.
             restarts: Random restarts per level (default: the constructor's).
             rng: Generator for the restarts (default: seeded by ``seed``).
@@ -195,6 +212,7 @@ class NARGP:
         """
         xs, ys = self._check_data(xs, ys, "NARGP.fit")
         n_levels = len(xs)
+        known = self._known_noise_of(known_noise, n_levels, "NARGP.fit")
         self._scaler = (
             BoxScaler(*self.bounds) if self.bounds is not None else BoxScaler.from_data(xs)
         )
@@ -216,14 +234,26 @@ class NARGP:
             z = self._inputs(m, self._scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)))
             warm = warm_levels[m] if m < len(warm_levels) else None
             core.fit(
-                z, std.forward(y), rng=rng, restarts=restarts, warm_start=warm, optimize=optimize
+                z,
+                std.forward(y),
+                known_var=known_variance(known[m], x.shape[0], std.std, f"NARGP.fit noise_{m}"),
+                rng=rng,
+                restarts=restarts,
+                warm_start=warm,
+                optimize=optimize,
             )
             self._cores.append(core)
             self._stds.append(std)
         return self
 
-    def condition(self, xs: Sequence[np.ndarray], ys: Sequence[np.ndarray]) -> NARGP:
-        """Replace the data of every level, keeping hyperparameters and scalings (no refit).
+    def condition(
+        self,
+        xs: Sequence[np.ndarray],
+        ys: Sequence[np.ndarray],
+        known_noise: Sequence[np.ndarray | None] | None = None,
+    ) -> NARGP:
+        """Replace the data of every level (and their known noise, as in ``fit``), keeping
+        hyperparameters and scalings (no refit).
 
         Used to add fantasy observations of pending evaluations.
         """
@@ -231,9 +261,15 @@ class NARGP:
         xs, ys = self._check_data(xs, ys, "NARGP.condition")
         if len(xs) != self.n_levels:
             raise ValueError(f"NARGP.condition: expected {self.n_levels} levels, got {len(xs)}")
+        known = self._known_noise_of(known_noise, self.n_levels, "NARGP.condition")
         for m, (x, y) in enumerate(zip(xs, ys, strict=True)):
             z = self._inputs(m, scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)))
-            self._cores[m].condition(z, self._stds[m].forward(y))
+            std = self._stds[m]
+            self._cores[m].condition(
+                z,
+                std.forward(y),
+                known_variance(known[m], x.shape[0], std.std, f"NARGP.condition noise_{m}"),
+            )
         return self
 
     def _fitted(self) -> BoxScaler:

@@ -30,6 +30,11 @@ class Observation:
         source: ``"initial"``, ``"baseline"`` or ``"acquisition"``: why it was evaluated.
         turbine_powers: Each turbine's power [W] (every turbine of ``Problem.layout``), when
             the evaluator reports them; the wake sweep needs them, the GP ignores them.
+        noise: The known standard deviation of this observation's error [W] (an LES run's
+            standard error), or None when it is unknown or the evaluator is deterministic.
+            The GP adds its square to this point's diagonal of the kernel matrix, on top of
+            the fidelity's jitter or learned noise (``FidelityConfig.noise``); the wake sweep
+            ignores it.
     """
 
     x: tuple[float, ...]
@@ -37,6 +42,7 @@ class Observation:
     y: float
     source: str = "acquisition"
     turbine_powers: tuple[float, ...] | None = None
+    noise: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _check(self.x, self.fidelity, self.source, "Observation"))
@@ -52,6 +58,14 @@ class Observation:
                     f"numbers [W], got {self.turbine_powers!r}"
                 )
             object.__setattr__(self, "turbine_powers", powers)
+        if self.noise is not None:
+            noise = float(self.noise)
+            if not math.isfinite(noise) or noise < 0:
+                raise ValueError(
+                    "Observation.noise: expected None or a finite standard deviation >= 0 [W], "
+                    f"got {self.noise!r}"
+                )
+            object.__setattr__(self, "noise", noise)
 
 
 @dataclass(frozen=True, kw_only=True)

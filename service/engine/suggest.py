@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,38 @@ __all__ = ["Candidate", "Engine", "Observation", "StopDecision"]
 
 STATE_VERSION = 1
 _DUPLICATE_TOL = 1e-3  # two points closer than this (unit-cube distance) count as the same
+
+
+@dataclass
+class _Data:
+    """The surrogate's training data per fidelity level: ``xs[m]`` (``n_m x d`` [deg]),
+    ``ys[m]`` (``n_m`` [W]) and ``noise[m]``, the points' known noise standard deviations
+    (``n_m`` [W], 0 where none is known), or None where no point of the level has one (the
+    surrogate then adds nothing: FLORIS data keep their numbers exactly)."""
+
+    xs: list[np.ndarray]
+    ys: list[np.ndarray]
+    noise: list[np.ndarray | None]
+
+    def copy(self) -> _Data:
+        return _Data(
+            [x.copy() for x in self.xs],
+            [y.copy() for y in self.ys],
+            [s.copy() if s is not None else None for s in self.noise],
+        )
+
+    def add(self, level: int, x: np.ndarray, y: np.ndarray) -> None:
+        """Append points observed without noise (fantasies: they are the model's own mean)."""
+        self.xs[level] = np.concatenate([self.xs[level], x], axis=0)
+        self.ys[level] = np.concatenate([self.ys[level], y])
+        if self.noise[level] is not None:
+            self.noise[level] = np.concatenate([self.noise[level], np.zeros(y.shape[0])])
+
+    def model_args(self, single: bool) -> tuple[Any, Any, Any]:
+        """``(X, y, known_noise)`` as ``GP`` (``single``) or ``NARGP`` takes them."""
+        if single:
+            return self.xs[0], self.ys[0], self.noise[0]
+        return self.xs, self.ys, self.noise
 
 
 class Engine:
@@ -113,19 +146,19 @@ class Engine:
     def _rng(self, n_obs: int, n_pending: int, purpose: int) -> np.random.Generator:
         return np.random.default_rng([self.problem.seed, n_obs, n_pending, purpose])
 
-    def _datasets(
-        self, observations: Sequence[Observation]
-    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _datasets(self, observations: Sequence[Observation]) -> _Data:
         d, levels = self.problem.dim, self.problem.n_fidelities
-        xs = [
-            np.array([o.x for o in observations if o.fidelity == m]).reshape(-1, d)
-            for m in range(levels)
-        ]
-        ys = [
-            np.array([o.y for o in observations if o.fidelity == m], dtype=float)
-            for m in range(levels)
-        ]
-        return xs, ys
+        by_level = [[o for o in observations if o.fidelity == m] for m in range(levels)]
+        return _Data(
+            xs=[np.array([o.x for o in obs]).reshape(-1, d) for obs in by_level],
+            ys=[np.array([o.y for o in obs], dtype=float) for obs in by_level],
+            noise=[
+                np.array([o.noise or 0.0 for o in obs], dtype=float)
+                if any(o.noise is not None for o in obs)
+                else None
+                for obs in by_level
+            ],
+        )
 
     # -- surrogate ---------------------------------------------------------------------------
     def _new_model(self) -> GP | NARGP:
@@ -148,8 +181,8 @@ class Engine:
 
     def _fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
         self._check(observations, "observations")
-        xs, ys = self._datasets(observations)
-        if any(x.shape[0] == 0 for x in xs):
+        data = self._datasets(observations)
+        if any(x.shape[0] == 0 for x in data.xs):
             return None
         n = len(observations)
         key = _data_key(observations)
@@ -158,9 +191,11 @@ class Engine:
         same = key == self._data_key and self._model_state is not None
         full = self._model_state is None or _crosses_power(n, self.refit_growth)
         model = self._new_model()
+        x, y, known_noise = data.model_args(isinstance(model, GP))
         model.fit(
-            xs if self.problem.n_fidelities > 1 else xs[0],
-            ys if self.problem.n_fidelities > 1 else ys[0],
+            x,
+            y,
+            known_noise=known_noise,
             warm_start=self._model_state,
             restarts=self.restarts if full else 0,
             rng=self._rng(n, 0, 0),
@@ -172,11 +207,8 @@ class Engine:
         return model
 
     @staticmethod
-    def _condition(model: GP | NARGP, xs: list[np.ndarray], ys: list[np.ndarray]) -> None:
-        if isinstance(model, GP):
-            model.condition(xs[0], ys[0])
-        else:
-            model.condition(xs, ys)
+    def _condition(model: GP | NARGP, data: _Data) -> None:
+        model.condition(*data.model_args(isinstance(model, GP)))
 
     # -- proposals -----------------------------------------------------------------------------
     def suggest(
@@ -233,15 +265,15 @@ class Engine:
         model = self._fit(observations)
         if model is None:
             return []
-        xs, ys = self._datasets(observations)
-        real = ([x.copy() for x in xs], [y.copy() for y in ys])
+        data = self._datasets(observations)
+        real = data.copy()
         fantasised = bool(pending or failed)
         if fantasised:
             for cand in pending:
-                self._add_fantasy(model, xs, ys, cand)
+                self._add_fantasy(model, data, cand)
             for cand in failed:  # a pessimistic fantasy: the search leaves the region
-                self._add_fantasy(model, xs, ys, cand, worst=True)
-            self._condition(model, xs, ys)
+                self._add_fantasy(model, data, cand, worst=True)
+            self._condition(model, data)
 
         finish = stopping.finishing(self.problem, observations)
         out: list[Candidate] = []
@@ -259,31 +291,25 @@ class Engine:
                 break
             out.append(cand)
             if i + 1 < k:
-                self._add_fantasy(model, xs, ys, cand)
-                self._condition(model, xs, ys)
+                self._add_fantasy(model, data, cand)
+                self._condition(model, data)
                 fantasised = True
         if fantasised:
-            self._condition(model, *real)  # leave the model on the real data for predict()
+            self._condition(model, real)  # leave the model on the real data for predict()
         return out
 
     @staticmethod
-    def _add_fantasy(
-        model: GP | NARGP,
-        xs: list[np.ndarray],
-        ys: list[np.ndarray],
-        cand: Candidate,
-        worst: bool = False,
-    ) -> None:
+    def _add_fantasy(model: GP | NARGP, data: _Data, cand: Candidate, worst: bool = False) -> None:
         """Add ``cand`` to the data with its posterior mean (kriging believer), or with
         ``worst`` the lowest value its fidelity has seen (a constant liar for a point that
-        failed: its neighbourhood looks bad, so that proposals do not crowd around it)."""
+        failed: its neighbourhood looks bad, so that proposals do not crowd around it).
+        A fantasy has no known noise: it is the model's own value, not a measurement."""
         x = np.asarray(cand.x, dtype=float)[None, :]
         level = cand.fidelity if isinstance(model, NARGP) else None
         mean, _ = model.predict(x, level=level)
-        if worst and ys[cand.fidelity].size:
-            mean = np.minimum(mean, ys[cand.fidelity].min())
-        xs[cand.fidelity] = np.concatenate([xs[cand.fidelity], x], axis=0)
-        ys[cand.fidelity] = np.concatenate([ys[cand.fidelity], mean])
+        if worst and data.ys[cand.fidelity].size:
+            mean = np.minimum(mean, data.ys[cand.fidelity].min())
+        data.add(cand.fidelity, x, mean)
 
     def _propose(
         self,
@@ -469,8 +495,11 @@ def _crosses_power(n: int, base: float) -> bool:
 
 
 def _data_key(observations: Sequence[Observation]) -> str:
-    """A digest of the observations (order included) that a fit depends on."""
+    """A digest of the observations (order included) that a fit depends on; a known noise
+    enters only where there is one, so that the digests of data without it are unchanged
+    (stored states stay valid)."""
     digest = hashlib.sha256()
     for o in observations:
-        digest.update(repr((o.fidelity, o.x, o.y)).encode())
+        fields = (o.fidelity, o.x, o.y) if o.noise is None else (o.fidelity, o.x, o.y, o.noise)
+        digest.update(repr(fields).encode())
     return digest.hexdigest()

@@ -20,6 +20,10 @@ higher one, and a faithful one saves most of its sweep.
 Everything is replayed from the observations on each call (no hidden state): a point that is
 needed and already observed at that fidelity is reused; the missing ones are proposed; once a
 step's points are all in, the choices are made and the next step's points follow.
+
+The sweep compares raw powers: it ignores ``Observation.noise`` (an LES run's standard error)
+and takes each observed power as it is, with no surrogate to smooth it; with noisy data a
+choice between two yaws whose powers differ by less than their errors is a coin toss.
 """
 
 from __future__ import annotations
