@@ -15,9 +15,10 @@ one read back from the database are the same numbers.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
@@ -36,6 +37,7 @@ __all__ = [
     "efficiency",
     "farm_power",
     "initial_design",
+    "observation_noise",
     "plan",
     "portable_state",
     "summarize",
@@ -43,6 +45,36 @@ __all__ = [
 
 SUCCEEDED, FAILED = "succeeded", "failed"
 PENDING_STATUSES = frozenset({"queued", "running"})
+
+
+#: the keys of an evaluation's ``extra`` that give its noise [W], in order of preference
+NOISE_KEYS = ("gain_se", "farm_power_se")
+
+
+def observation_noise(extra: Mapping[str, Any] | None) -> float | None:
+    """The known noise of an evaluation, the standard deviation [W] the engine gives its
+    observation, from the evaluator's ``extra``: ``gain_se``, else ``farm_power_se``, else
+    None (FLORIS: deterministic).
+
+    Why the paired standard error ``gain_se`` and not ``farm_power_se``: the optimiser only
+    compares farm powers between yaw sets, and every LES run computes all its yaw sets, and
+    its zero-yaw reference, on the same cached precursor inflow. The part of a run's error that
+    comes from that inflow realisation is common to every yaw set on it and cancels in those
+    comparisons; what remains is the error of the difference from the reference, which the
+    LES measures as ``gain_se`` (batch means of the paired difference). ``farm_power_se``
+    counts the common part too and would make the GP smooth away gains that the paired runs
+    resolve. A result that has no reference (an older ``result.json``, or the reference
+    itself) falls back on ``farm_power_se``; a missing or non-finite value means no known
+    noise. Both come back in W (``service/evaluators/les.py``).
+    """
+    if not extra:
+        return None
+    for key in NOISE_KEYS:
+        value = extra.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            if math.isfinite(value) and value >= 0:
+                return float(value)
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +91,8 @@ class Record:
             turbine's yaw by the powers of the turbines in its wake).
         key: the evaluation's id (service) or its index (``run_local``): how it is cited.
         error: why it failed, if it did.
+        noise: the known standard deviation of ``farm_power`` [W] (:func:`observation_noise`
+            of the evaluator's ``extra``), or None: the engine's ``Observation.noise``.
     """
 
     level: int
@@ -69,12 +103,15 @@ class Record:
     turbine_powers: tuple[float, ...] | None = None
     key: int | None = None
     error: str | None = None
+    noise: float | None = None
 
     @classmethod
     def of_row(cls, row: Any) -> Record:
         """The record of a row of the evaluations table (an ORM object or a plain row with
         ``id, status, fidelity_index, x, farm_power, source, error``, and ``turbine_powers``
-        where the reader needs them: summaries do not, the engine does)."""
+        and the noise where the reader needs them: summaries do not, the engine does). The
+        noise is read from the row's ``extra`` (an ORM object) or from its columns named
+        after :data:`NOISE_KEYS` (a plain row that selected just those members of it)."""
         return cls(
             level=row.fidelity_index,
             x=tuple(row.x),
@@ -86,6 +123,9 @@ class Record:
             ),
             key=row.id,
             error=row.error,
+            noise=observation_noise(
+                row.extra if hasattr(row, "extra") else getattr(row, "_mapping", None)
+            ),
         )
 
     @property
@@ -298,6 +338,7 @@ def plan(
             y=r.farm_power,
             source=r.source,
             turbine_powers=r.turbine_powers,
+            noise=r.noise,
         )
         for r in records
         if r.succeeded

@@ -93,6 +93,7 @@ def _evaluate_group(
             "error": error,
             "y": farm_power(result.turbine_powers) if result is not None else None,
             "turbine_powers": list(result.turbine_powers) if result is not None else None,
+            "noise": loop.observation_noise(result.extra) if result is not None else None,
             "wall_time": result.wall_time if result is not None else None,
             "cost": fidelity.cost,
         }
@@ -109,6 +110,7 @@ def _record(r: Mapping[str, Any]) -> Record:
         turbine_powers=tuple(powers) if powers is not None else None,
         key=r["index"],
         error=r.get("error"),
+        noise=r.get("noise"),
     )
 
 

@@ -12,6 +12,7 @@ import torch
 from service.engine import Engine, FidelityConfig, Observation, Problem
 from service.engine.gp import GP
 from service.engine.nargp import NARGP
+from service.engine.records import StopDecision
 from service.engine.suggest import _data_key
 
 pytestmark = pytest.mark.unit
@@ -220,3 +221,40 @@ def test_observation_noise_must_be_a_standard_deviation():
     with pytest.raises(ValueError, match="Observation.noise"):
         Observation(x=(0.0,), fidelity=0, y=1.0, noise=float("nan"))
     assert Observation(x=(0.0,), fidelity=0, y=1.0, noise=3).noise == 3.0
+
+
+# -- the loop ----------------------------------------------------------------------------
+def test_observation_noise_prefers_the_paired_standard_error():
+    from service.loop import observation_noise
+
+    assert observation_noise({"gain_se": 1.5, "farm_power_se": 9.0}) == 1.5
+    assert observation_noise({"gain_se": None, "farm_power_se": 9.0}) == 9.0  # < 2 blocks
+    assert observation_noise({"farm_power_se": 9}) == 9.0
+    assert observation_noise({"gain_se": 0.0, "farm_power_se": 9.0}) == 0.0  # the reference
+    assert observation_noise({"wake_model": "gch", "batch_size": 4}) is None  # FLORIS
+    assert observation_noise(None) is None
+    assert observation_noise({"gain_se": float("nan")}) is None
+
+
+def test_the_loop_gives_each_record_its_noise(monkeypatch):
+    from pathlib import Path
+
+    from service import loop
+    from service.spec import load_spec
+
+    root = Path(__file__).resolve().parents[2]
+    spec = load_spec(root / "cases" / "two_turbines_mf.yaml")
+    records = [
+        loop.Record(level=0, x=(5.0,), source="initial", farm_power=4e6, key=1),
+        loop.Record(level=1, x=(0.0,), source="baseline", farm_power=3.5e6, key=2, noise=0.0),
+        loop.Record(level=1, x=(9.0,), source="initial", farm_power=3.6e6, key=3, noise=2e4),
+    ]
+    seen = {}
+
+    def should_stop(self, observations, pending=(), failed=()):
+        seen["observations"] = list(observations)
+        return StopDecision(stop=True, converged=True, reason="test")
+
+    monkeypatch.setattr(Engine, "should_stop", should_stop)
+    assert loop.plan(spec, records).action == loop.Action.STOP
+    assert [o.noise for o in seen["observations"]] == [None, 0.0, 2e4]

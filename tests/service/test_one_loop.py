@@ -6,6 +6,8 @@ handling drifted apart by up to 16.8 deg), driven in-process on both backends.
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +15,10 @@ import pytest
 
 from service import evaluations as ev
 from service import scheduler
-from service.evaluators import get_evaluator
+from service.evaluators import Runs, get_evaluator, register_evaluator
 from service.models import Evaluation, Study
 from service.runner import run_local
+from service.scheduler.planning import load_records
 from service.spec import load_spec, parsed_spec
 
 pytestmark = pytest.mark.integration
@@ -95,3 +98,71 @@ def test_the_80_turbine_farm_takes_the_same_steps(sessions):
     assert len(got) == FARM_BUDGET and len(rows[0].x) == 80
     assert got == [(h["x"], h["source"], h["y"]) for h in local["history"]]
     assert local["gain_percent"] > 10  # the sweep is well under way: a real trajectory
+
+
+@register_evaluator("test_paired_se", runs=Runs.BATCH, queue="floris")
+class FlorisWithPairedSE:
+    """FLORIS, reporting a standard error per yaw set in ``extra`` as the LES does: a paired
+    ``gain_se`` that grows with the yaw (0 at zero yaw, the reference), and an unpaired
+    ``farm_power_se`` that the loop must not use while ``gain_se`` is there."""
+
+    name = "test_paired_se"
+
+    def evaluate(self, spec, fidelity, yaw_sets):
+        results = get_evaluator("floris").evaluate(spec, fidelity, yaw_sets)
+        return [
+            replace(
+                r,
+                extra={
+                    **r.extra,
+                    "gain_se": 3e4 * math.sin(math.radians(float(np.abs(yaw).max()))) / 3,
+                    "farm_power_se": 1e5,
+                },
+            )
+            for r, yaw in zip(results, np.atleast_2d(yaw_sets), strict=True)
+        ]
+
+    def check_fidelity(self, spec, fidelity):
+        return get_evaluator("floris").check_fidelity(spec, fidelity)
+
+
+def test_known_noise_takes_the_same_steps(sessions):
+    """Gauss -> a GCH that reports a paired standard error: the scheduler reads each one back
+    from its row's ``extra`` and proposes run-local's points, bit for bit; and the noise
+    reached the engine on both paths (without it the study goes elsewhere)."""
+    data = load_spec(Path(__file__).resolve().parents[2] / "cases" / "two_turbines_mf.yaml")
+    data = data.model_dump()
+    data["fidelities"][1]["evaluator"] = "test_paired_se"
+    data["optimizer"]["max_evaluations"] = {"gauss": 10, "gch": 7}
+    spec = load_spec(data)
+    local = run_local(spec)
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    while True:
+        for fidelity in spec.fidelities:
+            with sessions.begin() as session:
+                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
+                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+            if ids:
+                evaluator = get_evaluator(fidelity.evaluator)
+                results = evaluator.evaluate(spec, fidelity, yaws)
+                with sessions.begin() as session:
+                    for eid, result in zip(ids, results, strict=True):
+                        ev.record_evaluator_result(session, eid, "w", result)
+        with sessions.begin() as session:
+            if not scheduler.advance(session, study_id):
+                break
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
+        records = load_records(session, study_id)
+    want = [(h["x"], h["source"], h["y"]) for h in local["history"]]
+    assert got == want  # exact: the same floats, not approximately
+    assert [r.noise for r in records] == [h["noise"] for h in local["history"]]
+    les = [h for h in local["history"] if h["level"] == 1]
+    assert all(h["noise"] is not None for h in les) and any(h["noise"] > 0 for h in les)
+    data["fidelities"][1]["evaluator"] = "floris"
+    plain = run_local(load_spec(data))
+    assert [h["x"] for h in plain["history"]] != [h["x"] for h in local["history"]]
