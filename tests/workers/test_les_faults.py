@@ -119,6 +119,10 @@ def test_diverging_les_runs_fail_alone_and_none_starts_twice(
             assert row.attempts == 1 and max(abs(v) for v in row.yaw) <= 15.0
     # no run started twice: one start per attempt, each in a folder of its own
     started = stand_in_registry.read_text().split()
+    print(
+        f"LES evaluations {len(rows)}, failed {len(failed)}, attempts "
+        f"{sum(r.attempts for r in rows)}, runs started {len(started)}"
+    )
     assert len(started) == len(set(started)) == sum(r.attempts for r in rows)
     assert "re-sent evaluations" in worker.tail(500_000)  # reconcile did send duplicates
 
