@@ -9,6 +9,11 @@ records the y-z plane at x = 0 every `record_every` steps for the turbine run's 
 (spin-up + averaging), and the 3-D field at the start of the recording. The record is stored
 under `inflow.precursor.cache_dir/<key>.pt`, where the key hashes everything that changes it;
 every run whose key matches loads it instead of recomputing.
+
+On several ranks the precursor runs once, decomposed like any run: each rank records its
+slab of the planes, rank 0 gathers and writes the whole record, and every rank reads it. The
+record does not depend on the number of ranks (beyond round-off), so one cache serves every
+rank count. The cache directory must be one that every rank sees.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -33,6 +39,7 @@ from les_solver.config import (
     config_key,
 )
 from les_solver.grid import Grid
+from les_solver.parallel import as_communicator
 
 
 @dataclass
@@ -54,15 +61,19 @@ class PrecursorRecord:
     lx: float
 
     def initial_field(self, grid: Grid) -> tuple[Tensor, Tensor, Tensor]:
-        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz).
+        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz) (this
+        rank's slab of it).
 
         The precursor's 3-D field when the grids match, otherwise its first plane repeated
         along x (the projection and the spin-up make it consistent).
         """
-        field = self.field.to(device=grid.device, dtype=grid.dtype)
-        if tuple(field.shape[1:]) == grid.shape and abs(self.lx - grid.lx) < 1e-9 * grid.lx:
+        if (
+            tuple(self.field.shape[1:]) == grid.global_shape
+            and abs(self.lx - grid.lx) < 1e-9 * grid.lx
+        ):
+            field = grid.local_z(self.field).to(device=grid.device, dtype=grid.dtype)
             return field[0:1], field[1:2], field[2:3]
-        plane = self.planes[0].to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
+        plane = grid.local_z(self.planes[0]).to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
         shape = (1, *grid.shape)
         return tuple(plane[i : i + 1].expand(shape) for i in range(3))  # type: ignore[return-value]
 
@@ -127,12 +138,21 @@ def run_precursor(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
-) -> PrecursorRecord:
-    """Run the precursor of `config` (spin-up, then record planes) and return the record."""
+    comm: Any = None,
+) -> PrecursorRecord | None:
+    """Run the precursor of `config` (spin-up, then record planes) and return the record.
+
+    With several ranks (`comm`) every rank calls it; rank 0 returns the whole record, the
+    others None.
+
+    The planes are recorded into a buffer on the run's device and copied to the host once,
+    at the end, so recording does not synchronise the device with the host at every step.
+    """
     from les_solver.simulation import Simulation
 
     case = precursor_case(config)
-    sim = Simulation(case, device=device, dtype=dtype)
+    comm = as_communicator(comm)
+    sim = Simulation(case, device=device, dtype=dtype, comm=comm)
     settings = case.inflow.precursor
     duration = config.time.spinup + config.time.average
     started = time.monotonic()
@@ -140,7 +160,7 @@ def run_precursor(
 
     def report(s: Simulation) -> None:
         now = time.monotonic()
-        if progress and now - last_report[0] >= config.output.progress_every:
+        if progress and comm.rank == 0 and now - last_report[0] >= config.output.progress_every:
             last_report[0] = now
             print(
                 f"precursor: t = {s.t:.1f} s, {s.steps / (now - started):.2f} steps/s, "
@@ -152,13 +172,13 @@ def run_precursor(
     sim.run(settings.spinup, callback=report)
     t_start = sim.t
     state = sim.state
-    field = torch.stack((state.u[0], state.v[0], state.w[0])).cpu()
+    field = torch.stack((state.u[0], state.v[0], state.w[0]))
     # one buffer for all planes, doubled when full: a small tensor kept per step would
     # fragment the heap among the step's temporaries (les_solver/diagnostics/averaging.py)
     step = case.time.dt or sim.dt
     capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
     times = torch.zeros(capacity, dtype=torch.float64)
-    planes = torch.empty((capacity, *field[:, 0].shape), dtype=field.dtype)
+    planes = torch.empty((capacity, *field[:, 0].shape), dtype=field.dtype, device=field.device)
     planes[0] = field[:, 0]
     count = 1
     while sim.t - t_start < duration - 1e-9:
@@ -173,11 +193,16 @@ def run_precursor(
             for i, f in enumerate((state.u, state.v, state.w)):
                 planes[count, i].copy_(f[0, 0])
             count += 1
+    sim.check()
+    whole_planes = comm.gather_z(planes[:count])
+    whole_field = comm.gather_z(field)
+    if whole_planes is None or whole_field is None:
+        return None
     return PrecursorRecord(
         key=precursor_key(config, dtype=dtype),
         times=times[:count].clone(),
-        planes=planes[:count].clone(),
-        field=field,
+        planes=whole_planes.to("cpu", copy=True).contiguous(),  # not a view of the buffer
+        field=whole_field.cpu().contiguous(),
         lx=case.domain.lx,
     )
 
@@ -204,11 +229,19 @@ def ensure_precursor(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
+    comm: Any = None,
 ) -> PrecursorRecord:
-    """The cached precursor of `config` in `dtype`, computed and cached first if there is none."""
+    """The cached precursor of `config` in `dtype`, computed and cached first if there is none.
+
+    With several ranks (`comm`) every rank calls it: rank 0 decides whether the cache holds
+    it, all ranks compute it together if not, rank 0 writes it and every rank reads it.
+    """
+    comm = as_communicator(comm)
     path = precursor_path(config, dtype=dtype)
-    if path.is_file():
+    if comm.bcast(path.is_file() if comm.rank == 0 else None):
         return load_precursor(path)
-    record = run_precursor(config, device=device, dtype=dtype, progress=progress)
-    save_precursor(record, path)
-    return record
+    record = run_precursor(config, device=device, dtype=dtype, progress=progress, comm=comm)
+    if record is not None:
+        save_precursor(record, path)
+    comm.barrier()
+    return record if record is not None else load_precursor(path)

@@ -5,6 +5,11 @@ for u, v (centres) and w (faces). Each Runge-Kutta stage builds the momentum flu
 physical space (advection in divergence form + SGS/viscous stresses + wall stress), transforms
 them together with the body forces, takes their divergence spectrally in x, y and by staggered
 differences in z, advances, dealiases and projects. See `les_solver/README.md`.
+
+On several ranks each one advances its z-slab (`les_solver.parallel`): the vertical stencils
+take one-plane halos from the neighbours, the pressure solve transposes to whole columns,
+the discs' u_d and the stability check reduce over the ranks, and the wall model's sample
+cell reaches the bottom rank wherever it lies.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import les_solver
 from les_solver.config import CaseConfig
 from les_solver.grid import Grid
 from les_solver.operators import HorizontalSpectral, c2f, ddz_c2f, ddz_f2c, f2c
+from les_solver.parallel import split_cells
 from les_solver.physics.base import FlowState, ForcingTerm
 from les_solver.physics.forcing import MeanPressureGradient
 from les_solver.physics.inflow import (
@@ -42,9 +48,17 @@ class SimulationError(RuntimeError):
 
 
 def grid_from_config(
-    config: CaseConfig, *, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float64
+    config: CaseConfig,
+    *,
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float64,
+    comm: Any = None,
 ) -> Grid:
-    """The grid of a case."""
+    """The grid of a case: this rank's z-slab of it when `comm` has several ranks.
+
+    Raises:
+        ValueError: when the ranks of `comm` cannot share the grid (too few z cells per rank).
+    """
     d, g = config.domain, config.grid
     return Grid(
         nx=g.nx,
@@ -55,6 +69,7 @@ def grid_from_config(
         lz=d.lz,
         device=torch.device(device),
         dtype=dtype,
+        comm=comm,
     )
 
 
@@ -70,13 +85,19 @@ class Simulation:
         forcings: extra body forces, evaluated in order at every stage.
         device: torch device.
         dtype: float64 (validation) or float32 (speed).
-        comm: MPI communicator (one rank only for now; the decomposition is the next issue).
+        comm: the ranks that share the run, one z-slab each (an mpi4py communicator); None:
+            one rank. Forcings with a grid (the turbines) must be built on this rank's grid,
+            `grid_from_config(config, comm=comm)`.
         batch: number of independent flows B advanced together (e.g. yaw sets).
         inflow_target: target of the fringe; by default from `config.inflow` (for "precursor"
             the cached precursor planes, see `les_solver.precursor`).
         initial: initial physical velocities (u, v, w) broadcastable to (B, nx, ny, nz);
             by default uniform `inflow.speed` (uniform inflow), the precursor's field
             (precursor inflow) or a perturbed log law (periodic ABL).
+        check_every: with a fixed time step, the velocity's CFL number and finiteness are
+            checked at step 0 and every `check_every` steps after (and by `check()`), from a
+            running maximum kept on the device: a check reads a value back to the host, and
+            that must not happen at every step on a GPU. A CFL-adaptive step checks every step.
     """
 
     def __init__(
@@ -90,18 +111,28 @@ class Simulation:
         batch: int = 1,
         inflow_target: InflowTarget | None = None,
         initial: tuple[Tensor, Tensor, Tensor] | None = None,
+        check_every: int = 10,
     ) -> None:
-        if comm is not None and comm.Get_size() > 1:
-            raise NotImplementedError(
-                f"Simulation runs on one rank for now; got a communicator of {comm.Get_size()} "
-                "ranks (domain decomposition is the MPI issue)"
-            )
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
+        if check_every < 1:
+            raise ValueError(f"check_every must be >= 1 step, got {check_every}")
         self.config = config
-        self.comm = comm
         self.batch = batch
-        self.grid = grid = grid_from_config(config, device=device, dtype=dtype)
+        self.check_every = check_every
+        self.grid = grid = grid_from_config(config, device=device, dtype=dtype, comm=comm)
+        self.comm = grid.comm
+        for forcing in forcings:
+            forcing_grid = getattr(forcing, "grid", None)
+            if forcing_grid is not None and (
+                forcing_grid.shape != grid.shape or forcing_grid.k_start != grid.k_start
+            ):
+                raise ValueError(
+                    f"{type(forcing).__name__} was built on a grid of shape "
+                    f"{forcing_grid.shape} from z cell {forcing_grid.k_start}, this rank's slab "
+                    f"is {grid.shape} from z cell {grid.k_start}: build it on "
+                    "grid_from_config(config, comm=comm)"
+                )
         self.spectral = HorizontalSpectral(grid)
         self.projection = PressureProjection(grid, self.spectral)
         self.scheme = SCHEMES[config.time.scheme]
@@ -126,6 +157,10 @@ class Simulation:
         self.steps = 0
         self.dt = config.time.dt if config.time.dt is not None else float("nan")
         self.cfl = 0.0
+        self._peak_rate: Tensor | None = None  # max of |u|/dx + |v|/dy + |w|/dz since a check
+        self._checked_step = 0
+        # the rank whose slab holds the wall model's sample cell (0 unless slabs are thin)
+        self._sample_on_bottom = self.wall.sample_index < split_cells(grid.nz, self.comm.size)[0][1]
         self._uh, self._vh, self._wh = self._initial_state(initial)
         self._physical: tuple[Tensor, Tensor, Tensor] | None = None
 
@@ -136,7 +171,9 @@ class Simulation:
             return UniformTarget(self.grid, inflow.speed)
         from les_solver.precursor import ensure_precursor
 
-        record = ensure_precursor(self.config, device=self.grid.device, dtype=self.grid.dtype)
+        record = ensure_precursor(
+            self.config, device=self.grid.device, dtype=self.grid.dtype, comm=self.comm
+        )
         self.precursor_key = record.key
         members = InflowMembers(self.grid, inflow.members)
         if self.batch % members.count:
@@ -164,10 +201,12 @@ class Simulation:
             initial = self._default_initial()
         shape = (self.batch, *g.shape)
         u, v, w = (
-            torch.as_tensor(f, dtype=g.dtype, device=g.device).expand(shape) for f in initial
+            g.local_z(torch.as_tensor(f, dtype=g.dtype, device=g.device)).expand(shape)
+            for f in initial
         )
         w = w.clone()
-        w[..., 0] = 0.0
+        if g.is_bottom:
+            w[..., 0] = 0.0
         sp = self.spectral
         return self.projection.project(sp.forward(u), sp.forward(v), sp.forward(w))
 
@@ -214,7 +253,9 @@ class Simulation:
         three body forces) are written into one z-outer buffer and transformed together;
         fluxes and stresses are accumulated in place to keep the passes over memory few.
         """
-        sp, dz = self.spectral, self.grid.dz
+        sp, dz, comm = self.spectral, self.grid.dz, self.comm
+        edges = self._edges(u, v, w)
+        u_below, v_below, w_above = edges
         fx, fy, fz = self._forcing(u, v, w, t)
         # forces uniform in x and y (the pressure gradient alone, as in a precursor) only
         # touch the mean mode: add them there instead of transforming them
@@ -224,11 +265,11 @@ class Simulation:
         torch.mul(u, u, out=f_uu)
         torch.mul(u, v, out=f_uv)
         torch.mul(v, v, out=f_vv)
-        torch.mul(c2f(u), w, out=f_uw)
-        torch.mul(c2f(v), w, out=f_vw)
-        w_centre = f2c(w)
+        torch.mul(c2f(u, u_below), w, out=f_uw)
+        torch.mul(c2f(v, v_below), w, out=f_vw)
+        w_centre = f2c(w, w_above)
         torch.mul(w_centre, w_centre, out=f_ww)
-        viscosity = self._eddy_viscosity(hat, u, v, w)
+        viscosity = self._eddy_viscosity(hat, u, v, w, edges)
         if viscosity is not None:
             nu_c, nu_f, (s11, s22, s12, s33, s13, s23) = viscosity
             f_uu.addcmul_(nu_c, s11, value=-2.0)
@@ -238,16 +279,20 @@ class Simulation:
             f_uw.addcmul_(nu_f, s13, value=-2.0)
             f_vw.addcmul_(nu_f, s23, value=-2.0)
         # the wall face carries the wall model's stress (w = 0 there: no advective flux)
-        f_uw[..., 0], f_vw[..., 0] = self.wall(
-            u[..., self.wall.sample_index], v[..., self.wall.sample_index]
-        )
+        wall_stress = self._wall_stress(u, v)
+        if wall_stress is not None:
+            f_uw[..., 0], f_vw[..., 0] = wall_stress
         if not uniform:
             for target, force in zip(physical[6:].unbind(0), (fx, fy, fz), strict=True):
                 target.copy_(force)
         hats = sp.forward(physical).unbind(0)
         uu, uv, vv, uw, vw, ww = hats[:6]
+        uw_top, vw_top = comm.above(uw, vw)
+        (ww_below,) = comm.below(ww)
+        dz_uw, dz_vw = ddz_f2c(uw, dz, uw_top), ddz_f2c(vw, dz, vw_top)
+        dz_ww = ddz_c2f(ww, dz, ww_below)
         if uniform:
-            n_u, n_v, n_w = ddz_f2c(uw, dz).neg_(), ddz_f2c(vw, dz).neg_(), ddz_c2f(ww, dz).neg_()
+            n_u, n_v, n_w = dz_uw.neg_(), dz_vw.neg_(), dz_ww.neg_()
             modes = self.grid.nx * self.grid.ny  # the unnormalised transform of a constant
             for n, force in zip((n_u, n_v, n_w), (fx, fy, fz), strict=True):
                 n[..., 0, 0, :] += modes * force[..., 0, 0, :]
@@ -256,17 +301,42 @@ class Simulation:
             n_w.addcmul_(sp.ikx, uw, value=-1).addcmul_(sp.iky, vw, value=-1)
         else:
             n_u, n_v, n_w = hats[6:]
-            n_u.sub_(ddz_f2c(uw, dz)).addcmul_(sp.ikx, uu, value=-1)
+            n_u.sub_(dz_uw).addcmul_(sp.ikx, uu, value=-1)
             n_u.addcmul_(sp.iky, uv, value=-1)
-            n_v.sub_(ddz_f2c(vw, dz)).addcmul_(sp.ikx, uv, value=-1)
+            n_v.sub_(dz_vw).addcmul_(sp.ikx, uv, value=-1)
             n_v.addcmul_(sp.iky, vv, value=-1)
-            n_w.sub_(ddz_c2f(ww, dz)).addcmul_(sp.ikx, uw, value=-1)
+            n_w.sub_(dz_ww).addcmul_(sp.ikx, uw, value=-1)
             n_w.addcmul_(sp.iky, vw, value=-1)
-        n_w[..., 0] = 0.0  # w stays zero at the wall
+        if self.grid.is_bottom:
+            n_w[..., 0] = 0.0  # w stays zero at the wall
         return n_u, n_v, n_w
 
+    def _edges(
+        self, u: Tensor, v: Tensor, w: Tensor
+    ) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        """The halo planes of the velocity: u, v below the slab's first face, w above its
+        last centre (None at the wall and the top)."""
+        u_below, v_below = self.comm.below(u, v)
+        (w_above,) = self.comm.above(w)
+        return u_below, v_below, w_above
+
+    def _wall_stress(self, u: Tensor, v: Tensor) -> tuple[Tensor, Tensor] | None:
+        """The wall model's stress at the wall face on the bottom rank (None on the others),
+        from the sample cell, which a thin bottom slab gets from the rank that holds it."""
+        k, g = self.wall.sample_index, self.grid
+        if self._sample_on_bottom:
+            return self.wall(u[..., k], v[..., k]) if g.is_bottom else None
+        u_s = self.comm.levels(u, [k], g.k_start)[0]
+        v_s = self.comm.levels(v, [k], g.k_start)[0]
+        return self.wall(u_s, v_s) if g.is_bottom else None
+
     def _eddy_viscosity(
-        self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
+        self,
+        hat: tuple[Tensor, Tensor, Tensor],
+        u: Tensor,
+        v: Tensor,
+        w: Tensor,
+        edges: tuple[Tensor | None, Tensor | None, Tensor | None],
     ) -> tuple[Tensor, Tensor, tuple[Tensor, ...]] | None:
         """Total viscosity nu + nu_t [m^2/s] at centres and faces and the strain rates.
 
@@ -277,7 +347,7 @@ class Simulation:
         """
         if self.sgs is None and self.nu == 0:
             return None
-        strain = self._strain(hat, u, v, w)
+        strain = self._strain(hat, u, v, w, edges)
         s11, s22, s12, s33, s13, s23 = strain
         if self.sgs is None:
             nu = torch.full((1, 1, 1, 1), self.nu, dtype=u.dtype, device=u.device)
@@ -286,17 +356,25 @@ class Simulation:
         # the wall face has no resolved gradient, it takes the first face's value
         shear = s13 * s13
         shear.addcmul_(s23, s23)
-        shear[..., 0] = shear[..., 1]
+        if self.grid.is_bottom:
+            shear[..., 0] = shear[..., 1]
+        (shear_above,) = self.comm.above(shear)
         magnitude = s11 * s11
         magnitude.addcmul_(s22, s22).addcmul_(s33, s33).mul_(2.0)
-        magnitude.addcmul_(s12, s12, value=4.0).add_(f2c(shear), alpha=4.0).sqrt_()
+        magnitude.addcmul_(s12, s12, value=4.0).add_(f2c(shear, shear_above), alpha=4.0).sqrt_()
         nu_c = self.sgs(magnitude)
         if self.nu:
             nu_c.add_(self.nu)
-        return nu_c, c2f(nu_c), strain
+        (nu_below,) = self.comm.below(nu_c)
+        return nu_c, c2f(nu_c, nu_below), strain
 
     def _strain(
-        self, hat: tuple[Tensor, Tensor, Tensor], u: Tensor, v: Tensor, w: Tensor
+        self,
+        hat: tuple[Tensor, Tensor, Tensor],
+        u: Tensor,
+        v: Tensor,
+        w: Tensor,
+        edges: tuple[Tensor | None, Tensor | None, Tensor | None],
     ) -> tuple[Tensor, ...]:
         """Strain-rate components [1/s]: S11, S22, S12, S33 at the centres, S13, S23 at faces."""
         sp, dz = self.spectral, self.grid.dz
@@ -308,9 +386,10 @@ class Simulation:
             )
         )
         s11, s22, s12, dwdx, dwdy = grads.unbind(0)
-        s33 = ddz_f2c(w, dz)
-        s13 = 0.5 * (ddz_c2f(u, dz) + dwdx)
-        s23 = 0.5 * (ddz_c2f(v, dz) + dwdy)
+        u_below, v_below, w_above = edges
+        s33 = ddz_f2c(w, dz, w_above)
+        s13 = 0.5 * (ddz_c2f(u, dz, u_below) + dwdx)
+        s23 = 0.5 * (ddz_c2f(v, dz, v_below) + dwdy)
         return s11, s22, s12, s33, s13, s23
 
     def sgs_shear_stress(self) -> tuple[Tensor, Tensor]:
@@ -320,15 +399,16 @@ class Simulation:
         zeros where the case is inviscid (then only the wall face is non-zero).
         """
         u, v, w = self._velocity()
-        viscosity = self._eddy_viscosity((self._uh, self._vh, self._wh), u, v, w)
+        edges = self._edges(u, v, w)
+        viscosity = self._eddy_viscosity((self._uh, self._vh, self._wh), u, v, w, edges)
         if viscosity is None:
             t13, t23 = torch.zeros_like(u), torch.zeros_like(v)
         else:
             nu_f, strain = viscosity[1], viscosity[2]
             t13, t23 = -2.0 * nu_f * strain[4], -2.0 * nu_f * strain[5]
-        t13[..., 0], t23[..., 0] = self.wall(
-            u[..., self.wall.sample_index], v[..., self.wall.sample_index]
-        )
+        wall_stress = self._wall_stress(u, v)
+        if wall_stress is not None:
+            t13[..., 0], t23[..., 0] = wall_stress
         return t13, t23
 
     def _forcing(self, u: Tensor, v: Tensor, w: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -344,26 +424,48 @@ class Simulation:
     def _time_step(self, u: Tensor, v: Tensor, w: Tensor) -> float:
         g = self.grid
         rate = (u.abs() / g.dx + v.abs() / g.dy + w.abs() / g.dz).amax()
-        rate = float(rate)
+        time = self.config.time
+        if time.dt is None:  # the step follows the velocity: read it now (a host sync)
+            peak = float(self.comm.max(rate))
+            if peak == 0.0:
+                raise SimulationError("time.cfl needs a non-zero velocity; give time.dt instead")
+            dt = time.cfl / peak if math.isfinite(peak) else float("nan")
+            self._check_rate(peak, dt)
+            return dt
+        # NaN propagates through the running maximum, so the deferred check still sees it
+        self._peak_rate = rate if self._peak_rate is None else torch.maximum(self._peak_rate, rate)
+        if self.steps % self.check_every == 0:
+            self.check()
+        return time.dt
+
+    def check(self) -> None:
+        """Raise `SimulationError` if the velocity of any step since the last check was
+        non-finite or above `time.max_cfl` (one value read back from the device, and a
+        maximum over the ranks)."""
+        if self._peak_rate is None:
+            return
+        peak = float(self.comm.max(self._peak_rate))
+        self._peak_rate = None
+        self._check_rate(peak, self.config.time.dt)
+        self._checked_step = self.steps
+
+    def _check_rate(self, rate: float, dt: float) -> None:
+        since = (
+            f" (the largest since step {self._checked_step})"
+            if self.steps > self._checked_step + 1
+            else ""
+        )
         if not math.isfinite(rate):
             raise SimulationError(
-                f"non-finite velocity at t = {self.t:.3f} s, step {self.steps}: the run diverged "
-                "(reduce time.dt or time.cfl, or refine the grid)"
+                f"non-finite velocity at t = {self.t:.3f} s, step {self.steps}{since}: the run "
+                "diverged (reduce time.dt or time.cfl, or refine the grid)"
             )
-        time = self.config.time
-        if time.dt is not None:
-            dt = time.dt
-        else:
-            if rate == 0.0:
-                raise SimulationError("time.cfl needs a non-zero velocity; give time.dt instead")
-            dt = time.cfl / rate
         self.cfl = rate * dt
-        if self.cfl > time.max_cfl:
+        if self.cfl > self.config.time.max_cfl:
             raise SimulationError(
-                f"CFL number {self.cfl:.3f} exceeds time.max_cfl = {time.max_cfl} at t = "
-                f"{self.t:.3f} s, step {self.steps} (dt = {dt} s); reduce time.dt"
+                f"CFL number {self.cfl:.3f} exceeds time.max_cfl = {self.config.time.max_cfl} "
+                f"at t = {self.t:.3f} s, step {self.steps}{since} (dt = {dt} s); reduce time.dt"
             )
-        return dt
 
     def step(self) -> None:
         """Advance one time step (all stages of the scheme)."""
@@ -402,12 +504,22 @@ class Simulation:
         while self.t < t_end - 1e-9 * (self.dt if math.isfinite(self.dt) else 1.0):
             self.step()
             if callback is not None and callback(self):
-                return
+                break
+        self.check()
 
     # ----------------------------------------------------------------- checkpoints
     def checkpoint(self, path: str | Path) -> Path:
-        """Write the state needed for a bitwise-identical continuation to `path` (torch file)."""
+        """Write the state needed for a bitwise-identical continuation to `path` (torch file).
+
+        The file holds the whole field whatever the number of ranks (rank 0 gathers the slabs
+        and writes it), so a run can go on with another number of ranks. Every rank calls it.
+        """
         path = Path(path)
+        uh, vh, wh = (self.comm.gather_z(f) for f in (self._uh, self._vh, self._wh))
+        if self.comm.rank != 0:
+            self.comm.barrier()
+            return path
+        assert uh is not None and vh is not None and wh is not None
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = {
             "version": les_solver.__version__,
@@ -417,9 +529,9 @@ class Simulation:
             "t": self.t,
             "steps": self.steps,
             "dt": self.dt,
-            "uh": self._uh.cpu(),
-            "vh": self._vh.cpu(),
-            "wh": self._wh.cpu(),
+            "uh": uh.cpu(),
+            "vh": vh.cpu(),
+            "wh": wh.cpu(),
             # forcings with state of their own (e.g. the turbines' u_d filter) save it too
             "forcings": [
                 f.state_dict() if hasattr(f, "state_dict") else None
@@ -429,6 +541,7 @@ class Simulation:
         tmp = path.with_suffix(path.suffix + ".tmp")
         torch.save(payload, tmp)
         tmp.replace(path)
+        self.comm.barrier()
         return path
 
     @classmethod
@@ -446,6 +559,7 @@ class Simulation:
 
         The config comes from the checkpoint; `forcings` must be the same kinds, in the same
         order, as the checkpointed run's: those with `load_state_dict` get their saved state.
+        Any number of ranks (`comm`) may continue it: each reads its slab of the whole field.
         """
         payload = torch.load(Path(path), map_location="cpu", weights_only=True)
         config = CaseConfig.from_dict(payload["config"])
@@ -462,7 +576,8 @@ class Simulation:
         )
         complex_dtype = sim.spectral.complex_dtype
         sim._uh, sim._vh, sim._wh = (
-            payload[k].to(device=sim.grid.device, dtype=complex_dtype) for k in ("uh", "vh", "wh")
+            sim.grid.local_z(payload[k]).to(device=sim.grid.device, dtype=complex_dtype)
+            for k in ("uh", "vh", "wh")
         )
         sim._physical = None
         sim.t, sim.steps, sim.dt = payload["t"], payload["steps"], payload["dt"]
@@ -483,22 +598,24 @@ def log_law_initial(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """A log-law mean profile with seeded random perturbations in the lower half.
 
-    Returns physical (u, v, w), each (batch, nx, ny, nz); white-noise perturbations of rms
+    Returns physical (u, v, w), each (batch, nx, ny, nz_local) on this rank's slab (the noise
+    is drawn for the whole grid, so every number of ranks starts from the same flow);
+    white-noise perturbations of rms
     `amplitude` times u*, tapered to zero at z = delta/2. Dealiasing and the projection remove
     more than half of that noise and the SGS model damps the grid scales at once, so the
     default is large: with 1 u* the resolved turbulence of a coarse ABL dies out and the flow
     relaminarises; with 6 u* it survives and develops (bench/les_abl_validation.py).
     """
     generator = torch.Generator(device="cpu").manual_seed(seed)
-    zc = grid.zc.cpu().to(torch.float64)
+    zc = ((torch.arange(grid.nz, dtype=grid.dtype) + 0.5) * grid.dz).to(torch.float64)
     profile = (
         physics.ustar / physics.kappa * torch.log(torch.clamp(zc, max=physics.delta) / physics.z0)
     )
     taper = torch.clamp(1.0 - zc / (0.5 * physics.delta), min=0.0)
-    shape = (batch, *grid.shape)
+    shape = (batch, *grid.global_shape)
     noise = [torch.randn(shape, generator=generator, dtype=torch.float64) for _ in range(3)]
     scale = amplitude * physics.ustar * taper.view(1, 1, 1, -1)
     u = profile.view(1, 1, 1, -1) + scale * noise[0]
     v = scale * noise[1]
     w = scale * noise[2]
-    return tuple(f.to(device=grid.device, dtype=grid.dtype) for f in (u, v, w))  # type: ignore[return-value]
+    return tuple(grid.local_z(f).to(device=grid.device, dtype=grid.dtype) for f in (u, v, w))  # type: ignore[return-value]

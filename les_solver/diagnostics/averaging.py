@@ -105,15 +105,17 @@ class TurbineRecorder:
 class HubSliceAverage:
     """Running mean of u, v, w (and of u^2) on the plane z = ``height``.
 
-    The sums are float64, allocated at the first sample and accumulated in place.
+    The sums are float64, allocated at the first sample and accumulated in place. On z-slabs
+    (`les_solver.parallel`) the few levels the plane needs come from the ranks that hold
+    them, and every rank keeps the same sums.
 
     Args:
-        grid: the flow's grid.
-        height: height of the plane [m], inside (zc[0], zc[-1]).
+        grid: the flow's grid (this rank's slab of it).
+        height: height of the plane [m], between the first and the last cell centre.
     """
 
     def __init__(self, grid: Grid, height: float) -> None:
-        zc = grid.zc.to("cpu", torch.float64)
+        zc = ((torch.arange(grid.nz, dtype=grid.dtype) + 0.5) * grid.dz).to(torch.float64)
         if not float(zc[0]) <= height <= float(zc[-1]):
             raise ValueError(
                 f"hub-slice height {height} m is outside the cell centres "
@@ -126,21 +128,25 @@ class HubSliceAverage:
         )
         self._k0, self._k1 = k - 1, k
         self._weight = (height - float(zc[k - 1])) / grid.dz
+        w0, w1 = 1.0 - self._weight, self._weight
+        self._centre_levels = ((k - 1, w0), (k, w1))
+        # w at z = k dz: the centre k is the mean of the faces k and k + 1
+        self._face_levels: tuple[tuple[int, float], ...] = (
+            (k - 1, 0.5 * w0),
+            (k, 0.5 * (w0 + w1)),
+        )
+        if k + 1 < grid.nz:
+            self._face_levels += ((k + 1, 0.5 * w1),)
         self.count = 0
         # rows: sum u, sum v, sum w, sum u^2; each (B, nx, ny)
         self._sums: Tensor | None = None
 
     def _plane(self, field: Tensor, at_faces: bool, out: Tensor) -> Tensor:
         """Accumulate the interpolated plane of ``field`` into ``out`` (float64); returns it."""
-        w0, w1 = 1.0 - self._weight, self._weight
-        if at_faces:  # w at z = k dz: the centre k is the mean of the faces k and k + 1
-            levels = ((self._k0, 0.5 * w0), (self._k0 + 1, 0.5 * (w0 + w1)))
-            if self._k1 + 1 < field.shape[-1]:
-                levels += ((self._k1 + 1, 0.5 * w1),)
-        else:
-            levels = ((self._k0, w0), (self._k1, w1))
-        for k, weight in levels:
-            out.add_(field[..., k], alpha=weight)
+        levels = self._face_levels if at_faces else self._centre_levels
+        planes = self.grid.comm.levels(field, [k for k, _ in levels], self.grid.k_start)
+        for plane, (_, weight) in zip(planes, levels, strict=True):
+            out.add_(plane, alpha=weight)
         return out
 
     def add(self, u: Tensor, v: Tensor, w: Tensor) -> None:

@@ -8,6 +8,7 @@ smooth profile keeps the forcing band-limited for the spectral derivatives).
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -109,8 +110,12 @@ class PlaneSequence:
 
     Args:
         times: (T,) recording times [s], increasing, relative to the start of the recording.
-        planes: (T, 3, ny, nz) velocities u, v (centres) and w (faces) [m/s].
+        planes: (T, 3, ny, nz) velocities u, v (centres) and w (faces) [m/s] of the whole
+            height; a rank keeps its slab's part.
         grid: the turbine-domain grid (its ny, nz must match the planes).
+
+    The times live on the host as plain floats, so that looking up a time reads nothing back
+    from the device.
         members: the inflow members; the target is then (repeats * M, 1, ny, nz), member m of
             repeat k at batch index k M + m (default: one member, the planes as recorded).
         repeats: how many times the members repeat along the batch (the yaw sets).
@@ -130,22 +135,22 @@ class PlaneSequence:
                 f"precursor planes have (ny, nz) = {tuple(planes.shape[-2:])}, the turbine grid "
                 f"needs ({grid.ny}, {grid.nz}); rerun the precursor for this grid"
             )
-        self.times = times.to(dtype=torch.float64, device="cpu")
-        self.planes = planes.to(dtype=grid.dtype, device=grid.device)
-        self.period = float(self.times[-1] - self.times[0]) if len(self.times) > 1 else 0.0
+        self.times = [float(t) for t in times.to(dtype=torch.float64, device="cpu")]
+        self.planes = grid.local_z(planes).to(dtype=grid.dtype, device=grid.device)
+        self.period = self.times[-1] - self.times[0] if len(self.times) > 1 else 0.0
         self.members = None if members is None or members.identity else members
         self.repeats = repeats
 
     def __call__(self, t: float) -> tuple[Tensor, Tensor, Tensor]:
         times = self.times
-        if self.period > 0 and t > float(times[-1]):
-            t = float(times[0]) + (t - float(times[0])) % self.period
-        i = int(torch.searchsorted(times, torch.tensor(t, dtype=torch.float64), right=True)) - 1
+        if self.period > 0 and t > times[-1]:
+            t = times[0] + (t - times[0]) % self.period
+        i = bisect.bisect_right(times, t) - 1
         i = min(max(i, 0), len(times) - 2) if len(times) > 1 else 0
         if len(times) == 1:
             plane = self.planes[0]
         else:
-            weight = (t - float(times[i])) / float(times[i + 1] - times[i])
+            weight = (t - times[i]) / (times[i + 1] - times[i])
             weight = min(max(weight, 0.0), 1.0)
             plane = (1.0 - weight) * self.planes[i] + weight * self.planes[i + 1]
         if self.members is None:

@@ -56,7 +56,7 @@ class Smagorinsky:
         if physics.bottom == "log_law":
             cs = mason_thomson_cs(grid, physics)
         else:
-            cs = torch.full((grid.nz,), physics.cs, dtype=grid.dtype, device=grid.device)
+            cs = torch.full((grid.nz_local,), physics.cs, dtype=grid.dtype, device=grid.device)
         self.length_squared = ((cs * delta) ** 2).view(1, 1, 1, -1)  # (1, 1, 1, nz) [m^2]
 
     def __call__(self, strain_magnitude: Tensor) -> Tensor:

@@ -55,7 +55,13 @@ momentum theory gives ``a = C_T' cos^2(yaw) / (4 + C_T' cos^2(yaw))`` (Heck, Joh
 disc actually measures, the applied thrust coefficient is ``C_T' M^2``.
 
 Batching: the forcing holds yaw angles ``(B, N)`` for B yaw sets and N turbines and evaluates
-all of them with tensor operations (gather from the boxes, scatter-add the forces).
+all of them with tensor operations (gather from the boxes, add the forces box by box).
+
+Spreading is deterministic: each turbine's box adds into the field in turn, and within a box
+every cell is distinct, so no two additions race (``index_put_(accumulate=True)`` would, on
+CUDA, and break bitwise restarts). On z-slabs (`les_solver.parallel`) each rank keeps the
+part of every box inside its slab; the kernel is normalised over the whole box (the same
+numbers on every rank) and the disc-averaged velocities are summed over the ranks.
 """
 
 from __future__ import annotations
@@ -280,7 +286,12 @@ class ActuatorDiscs:
     # -- geometry ---------------------------------------------------------------------------
 
     def _build_boxes(self) -> None:
-        """Index boxes (N, bx), (N, by), (N, bz) around each hub, periodic in x and y."""
+        """Index boxes (N, bx), (N, by), (N, bz) around each hub, periodic in x and y.
+
+        z indices are this slab's (clamped; `_z_local` marks the cells in the slab), and
+        `_z_ranges` holds, per turbine, the box's z range inside the slab as
+        (box start, box stop, first local cell), or None where the box misses the slab.
+        """
         g = self.grid
         reach = float(self.diameters.max()) / 2.0 + TRUNCATION_SIGMAS * self.sigma
         idx_opts = {"device": g.device, "dtype": torch.long}
@@ -295,9 +306,15 @@ class ActuatorDiscs:
         iy, _ = axis(self.centres[:, 1], g.dy, g.ny, 0.0)
         iz, _ = axis(self.centres[:, 2], g.dz, g.nz, 0.5)
         self._z_valid = (iz >= 0) & (iz < g.nz)
+        local = iz - g.k_start
+        self._z_local = (local >= 0) & (local < g.nz_local)
         self._ix = torch.remainder(ix, g.nx)[:, :, None, None]
         self._iy = torch.remainder(iy, g.ny)[:, None, :, None]
-        self._iz = iz.clamp(0, g.nz - 1)[:, None, None, :]
+        self._iz = local.clamp(0, g.nz_local - 1)[:, None, None, :]
+        self._z_ranges: list[tuple[int, int, int] | None] = []
+        for row in local.tolist():  # consecutive cells: the slab's part is one range
+            inside = [j for j, k in enumerate(row) if 0 <= k < g.nz_local]
+            self._z_ranges.append((inside[0], inside[-1] + 1, row[inside[0]]) if inside else None)
 
         def wrap(d: Tensor, length: float) -> Tensor:
             return torch.remainder(d + length / 2.0, length) - length / 2.0
@@ -305,7 +322,8 @@ class ActuatorDiscs:
         # offsets from the hub [m]: (N, bx, 1, 1), (N, 1, by, 1), (N, 1, 1, bz)
         self._dx = wrap(g.x[self._ix] - self.centres[:, 0, None, None, None], g.lx)
         self._dy = wrap(g.y[self._iy] - self.centres[:, 1, None, None, None], g.ly)
-        self._dz = g.zc[self._iz] - self.centres[:, 2, None, None, None]
+        height = (iz.clamp(0, g.nz - 1).to(g.dtype) + 0.5) * g.dz  # as grid.zc, whole grid
+        self._dz = height[:, None, None, :] - self.centres[:, 2, None, None, None]
 
     def set_yaw(self, yaw_deg: Tensor | Sequence[float] | Sequence[Sequence[float]]) -> None:
         """Set the yaw angles [deg], (B, N) or (N,), rebuild the kernels and reset the filter."""
@@ -353,15 +371,29 @@ class ActuatorDiscs:
         normal = torch.exp(-0.5 * (s / self.sigma) ** 2)
         kernel = normal * radial * self._z_valid[None, :, None, None, :]
         total = kernel.sum(dim=(2, 3, 4), keepdim=True) * self.grid.cell_volume
-        return kernel / total
+        return kernel / total * self._z_local[None, :, None, None, :]
 
     def kernel_fields(self) -> Tensor:
-        """The kernels scattered onto the whole grid [1/m^3], (B, N, nx, ny, nz) (diagnostics)."""
+        """The kernels on this rank's grid [1/m^3], (B, N, nx, ny, nz) (diagnostics)."""
         g = self.grid
         out = torch.zeros((self.batch, self.n_turbines, *g.shape), device=g.device, dtype=g.dtype)
-        b = torch.arange(self.batch, device=g.device)[:, None, None, None, None]
-        n = torch.arange(self.n_turbines, device=g.device)[None, :, None, None, None]
-        out.index_put_((b, n, self._ix, self._iy, self._iz), self.kernel, accumulate=True)
+        for n in range(self.n_turbines):
+            self._spread(out[:, n], self.kernel, only=n)
+        return out
+
+    def _spread(self, out: Tensor, values: Tensor, only: int | None = None) -> Tensor:
+        """Add box values (B, N, bx, by, bz) into a field (B, nx, ny, nz), box after box.
+
+        Within one box the (x, y) cells are distinct (a box is at most the domain wide) and the
+        z range is a slice, so each addition is a plain gather-add-store without races.
+        """
+        for n, z_range in enumerate(self._z_ranges):
+            if z_range is None or (only is not None and n != only):
+                continue
+            first, last, cell = z_range
+            ix, iy = self._ix[n, :, :, 0], self._iy[n, :, :, 0]
+            cells = slice(cell, cell + last - first)
+            out[:, ix, iy, cells] += values[:, n, :, :, first:last]
         return out
 
     # -- forcing ----------------------------------------------------------------------------
@@ -379,7 +411,8 @@ class ActuatorDiscs:
         ub = u[:, self._ix, self._iy, self._iz]  # (B, N, bx, by, bz)
         vb = v[:, self._ix, self._iy, self._iz]
         un = ub * self.normal_x[:, :, None, None, None] + vb * self.normal_y[:, :, None, None, None]
-        return (self.kernel * un).sum(dim=(2, 3, 4)) * self.grid.cell_volume
+        local = (self.kernel * un).sum(dim=(2, 3, 4)) * self.grid.cell_volume
+        return self.grid.comm.sum(local)
 
     def _filter(self, measured: Tensor, t: float) -> Tensor:
         if self._filtered is None or self.time_constant == 0.0:
@@ -404,12 +437,10 @@ class ActuatorDiscs:
         self.power = force * u_d
         g = self.grid
         magnitude = (force / self.rho)[:, :, None, None, None] * self.kernel
-        b = torch.arange(self.batch, device=g.device)[:, None, None, None, None]
-        index = (b, self._ix[None], self._iy[None], self._iz[None])
         fx = torch.zeros((self.batch, *g.shape), device=g.device, dtype=g.dtype)
         fy = torch.zeros_like(fx)
-        fx.index_put_(index, -magnitude * self.normal_x[:, :, None, None, None], accumulate=True)
-        fy.index_put_(index, -magnitude * self.normal_y[:, :, None, None, None], accumulate=True)
+        self._spread(fx, -magnitude * self.normal_x[:, :, None, None, None])
+        self._spread(fy, -magnitude * self.normal_y[:, :, None, None, None])
         fz = torch.zeros((1, 1, 1, 1), device=g.device, dtype=g.dtype)
         return fx, fy, fz
 

@@ -114,16 +114,6 @@ def test_forcing_terms_are_applied():
 
 
 @pytest.mark.unit
-def test_multi_rank_communicator_is_refused():
-    class TwoRanks:
-        def Get_size(self):
-            return 2
-
-    with pytest.raises(NotImplementedError, match="2 ranks"):
-        Simulation(make_case(), comm=TwoRanks())
-
-
-@pytest.mark.unit
 def test_les_solver_never_imports_service_or_workers():
     code = (
         "import sys, pkgutil, importlib, les_solver\n"
