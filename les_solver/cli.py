@@ -24,8 +24,10 @@ and every set runs on each of the case's ``inflow.members``.
 
 Exit codes: 0 success, 2 bad case or arguments, 3 simulation error (non-finite values, CFL).
 
-Under ``mpirun -n N`` with N > 1 the domain is not yet decomposed: rank 0 runs the case and
-the other ranks exit at once (0), so that the service's launcher works unchanged.
+Under ``mpirun -n N`` (or ``srun``) with N > 1 the ranks share the grid as z-slabs
+(`les_solver.parallel`; mpi4py is imported only then): every rank runs the case, rank 0 alone
+logs and writes the outputs, and the results are those of one rank to round-off. A grid with
+fewer than two z cells per rank is refused at start-up (exit code 2).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import os
 import resource
 import sys
 import time
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -85,8 +88,12 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
+_QUIET = [False]  # ranks other than 0 do not log
+
+
 def _log(message: str) -> None:
-    print(f"les_solver: {message}", file=sys.stderr, flush=True)
+    if not _QUIET[0]:
+        print(f"les_solver: {message}", file=sys.stderr, flush=True)
 
 
 def _duration(seconds: float) -> str:
@@ -182,6 +189,7 @@ def run_case(
     device: str = "cpu",
     dtype: torch.dtype = torch.float64,
     case_name: str = "",
+    comm: Any = None,
 ) -> dict[str, Any]:
     """Run a case for all yaw sets at once, paired with a zero-yaw reference; write ``out``.
 
@@ -197,16 +205,23 @@ def run_case(
         device: torch device ("cpu" or "cuda").
         dtype: float64 or float32.
         case_name: shown in result.json.
+        comm: the MPI communicator of the ranks that share the run (every rank calls
+            `run_case`; rank 0 writes the files); None: one rank.
 
     Returns:
         The dictionary written to ``out/result.json`` (format: `les_solver/io/README.md`).
     """
+    from les_solver.parallel import as_communicator
     from les_solver.physics.turbines import ActuatorDiscs
     from les_solver.simulation import Simulation, grid_from_config
 
+    comm = as_communicator(comm)
+    writes = comm.rank == 0
+    grid = grid_from_config(config, device=device, dtype=dtype, comm=comm)  # refuses thin slabs
     out.mkdir(parents=True, exist_ok=True)
-    for name in (RESULT_FILE, PROGRESS_FILE):
-        (out / name).unlink(missing_ok=True)
+    if writes:
+        for name in (RESULT_FILE, PROGRESS_FILE):
+            (out / name).unlink(missing_ok=True)
     wall_start, cpu_start = time.perf_counter(), time.process_time()
     requested = len(yaw_sets)
     batch_sets, reference = with_reference(yaw_sets)
@@ -215,7 +230,6 @@ def run_case(
     n_sets = len(batch_sets)
     batch = n_sets * n_members
     member_yaw = [angles for angles in batch_sets for _ in range(n_members)]  # b = k M + m
-    grid = grid_from_config(config, device=device, dtype=dtype)
     discs = (
         ActuatorDiscs(config.turbines, grid, yaw_deg=member_yaw, rho=config.physics.rho)
         if config.turbines
@@ -224,13 +238,15 @@ def run_case(
     if config.inflow.kind == "precursor":  # compute a missing precursor on this device/dtype
         from les_solver.precursor import ensure_precursor
 
-        ensure_precursor(config, device=device, dtype=dtype)
-    sim = Simulation(config, [discs] if discs else [], device=device, dtype=dtype, batch=batch)
+        ensure_precursor(config, device=device, dtype=dtype, comm=comm)
+    sim = Simulation(
+        config, [discs] if discs else [], device=device, dtype=dtype, batch=batch, comm=comm
+    )
     timing = config.time
     spinup, average = timing.spinup, timing.average
     t_end = spinup + average
     hub = float(np.mean([t.hub_height for t in config.turbines])) if config.turbines else 90.0
-    hub = min(max(hub, float(grid.zc[0])), float(grid.zc[-1]))
+    hub = min(max(hub, 0.5 * grid.dz), grid.lz - 0.5 * grid.dz)  # the first and last centres
     every = config.output.sample_every
     expected_steps = int(t_end / timing.dt) + 2 if timing.dt else 1024
     recorder = TurbineRecorder(t_start=spinup, capacity=expected_steps // every + 1)
@@ -254,7 +270,10 @@ def run_case(
             case_name=case_name,
             stopped=stopped[0],
             wall=time.perf_counter() - wall_start,
-            cpu=time.process_time() - cpu_start,
+            cpu=float(
+                comm.sum(torch.tensor([time.process_time() - cpu_start], dtype=torch.float64))[0]
+            ),
+            ranks=comm.size,
         )
 
     def callback(s: Simulation) -> bool:
@@ -270,7 +289,8 @@ def run_case(
             return False
         next_check[0] += timing.block
         snapshot = summary()
-        write_json_atomic(out / PROGRESS_FILE, snapshot)
+        if writes:
+            write_json_atomic(out / PROGRESS_FILE, snapshot)
         worst = snapshot["averaging"]["worst_gain_se_relative"]
         if (
             timing.target_se is not None
@@ -299,15 +319,18 @@ def run_case(
         state = sim.state
         slice_average.add(state.u, state.v, state.w)
 
+    u_mean, v_mean, w_mean = slice_average.mean()
+    if not np.isfinite(u_mean).all():
+        raise RunError("the mean hub-height velocity is not finite")
+    result = summary()
+    if not writes:
+        return result
     if discs is not None:
         times, power, thrust, u_d = recorder.series()
         write_power_timeseries(out / TIMESERIES_FILE, times, power, thrust, u_d, members=n_members)
     else:
         empty = np.zeros((0, batch, 0))
         write_power_timeseries(out / TIMESERIES_FILE, [], empty, empty, empty)
-    u_mean, v_mean, w_mean = slice_average.mean()
-    if not np.isfinite(u_mean).all():
-        raise RunError("the mean hub-height velocity is not finite")
     write_hub_slice(
         out / SLICE_FILE,
         x=grid.x.cpu().double().numpy(),
@@ -319,7 +342,6 @@ def run_case(
         yaw_deg=np.asarray(member_yaw, dtype=np.float64).reshape(batch, len(config.turbines)),
         u_std=slice_average.u_std(),
     )
-    result = summary()
     write_json_atomic(out / RESULT_FILE, result)
     return result
 
@@ -340,6 +362,7 @@ def _summarise(
     stopped: str,
     wall: float,
     cpu: float,
+    ranks: int,
 ) -> dict[str, Any]:
     """The content of result.json (and of progress.json while the run goes on)."""
     n_sets, n_turbines = len(batch_sets), len(config.turbines)
@@ -437,6 +460,7 @@ def _summarise(
         "averaging": averaging,
         "wall_time": wall,
         "core_seconds": cpu,
+        "ranks": ranks,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "core_seconds_per_yaw_set": cpu / requested,
         "threads": torch.get_num_threads(),
@@ -476,6 +500,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         device=args.device,
         dtype=DTYPES[args.dtype],
         case_name=Path(args.case).name,
+        comm=args.comm,
     )
     powers = ", ".join(f"{t['power'] / 1e6:.4g}" for t in result["turbines"])
     _log(
@@ -498,7 +523,7 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     path = precursor_path(config, dtype=DTYPES[args.dtype])
     cached = path.is_file()
-    record = ensure_precursor(config, device=args.device, dtype=DTYPES[args.dtype])
+    record = ensure_precursor(config, device=args.device, dtype=DTYPES[args.dtype], comm=args.comm)
     _log(
         f"precursor {'found in the cache' if cached else 'computed'} in "
         f"{time.perf_counter() - start:.1f} s: {path} ({len(record.times)} inflow planes)"
@@ -557,16 +582,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse exits 2 on bad arguments, 0 on --help
         return int(exc.code or 0)
     rank, size = _world()
-    if size > 1 and rank > 0:
-        _log(f"rank {rank} of {size}: the domain is not decomposed yet; rank 0 runs the case")
-        return EXIT_OK
+    args.comm = None
+    if size > 1:
+        from mpi4py import MPI
+
+        args.comm = MPI.COMM_WORLD
+        _QUIET[0] = rank > 0
+    from les_solver.parallel import DecompositionError
     from les_solver.simulation import SimulationError
 
+    # these errors arise on every rank at once (the checks use reduced values), so every
+    # rank returns; any other error on one rank would leave the others waiting: abort them
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as exc:
+    except (ConfigError, UsageError, DecompositionError) as exc:
         _log(f"error: {exc}")
         return EXIT_BAD_CASE
     except (SimulationError, RunError) as exc:
         _log(f"simulation error: {exc}")
         return EXIT_SIMULATION
+    except Exception:
+        if args.comm is None:
+            raise
+        traceback.print_exc()
+        args.comm.Abort(1)
+        raise
