@@ -149,6 +149,11 @@ class Grid:
 
     def local_z(self, field: Tensor) -> Tensor:
         """This slab's part of a global field (..., nz); a field uniform in z passes as is."""
+        if field.shape[-1] not in (1, self.nz):
+            raise ValueError(
+                f"expected a field of the whole grid (last axis nz = {self.nz}) or uniform in z "
+                f"(1), got last axis {field.shape[-1]}"
+            )
         if field.shape[-1] == 1 or self.nz_local == self.nz:
             return field
         return field[..., self.k_start : self.k_stop]

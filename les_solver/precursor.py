@@ -61,8 +61,8 @@ class PrecursorRecord:
     lx: float
 
     def initial_field(self, grid: Grid) -> tuple[Tensor, Tensor, Tensor]:
-        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz) (this
-        rank's slab of it).
+        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz) (the whole
+        height: `Simulation` keeps its slab).
 
         The precursor's 3-D field when the grids match, otherwise its first plane repeated
         along x (the projection and the spin-up make it consistent).
@@ -71,10 +71,10 @@ class PrecursorRecord:
             tuple(self.field.shape[1:]) == grid.global_shape
             and abs(self.lx - grid.lx) < 1e-9 * grid.lx
         ):
-            field = grid.local_z(self.field).to(device=grid.device, dtype=grid.dtype)
+            field = self.field.to(device=grid.device, dtype=grid.dtype)
             return field[0:1], field[1:2], field[2:3]
-        plane = grid.local_z(self.planes[0]).to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
-        shape = (1, *grid.shape)
+        plane = self.planes[0].to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
+        shape = (1, *grid.global_shape)
         return tuple(plane[i : i + 1].expand(shape) for i in range(3))  # type: ignore[return-value]
 
 

@@ -598,9 +598,9 @@ def log_law_initial(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """A log-law mean profile with seeded random perturbations in the lower half.
 
-    Returns physical (u, v, w), each (batch, nx, ny, nz_local) on this rank's slab (the noise
-    is drawn for the whole grid, so every number of ranks starts from the same flow);
-    white-noise perturbations of rms
+    Returns physical (u, v, w) of the whole grid, each (batch, nx, ny, nz) (so every number of
+    ranks starts from the same flow; `Simulation` keeps its slab); white-noise perturbations
+    of rms
     `amplitude` times u*, tapered to zero at z = delta/2. Dealiasing and the projection remove
     more than half of that noise and the SGS model damps the grid scales at once, so the
     default is large: with 1 u* the resolved turbulence of a coarse ABL dies out and the flow
@@ -618,4 +618,4 @@ def log_law_initial(
     u = profile.view(1, 1, 1, -1) + scale * noise[0]
     v = scale * noise[1]
     w = scale * noise[2]
-    return tuple(grid.local_z(f).to(device=grid.device, dtype=grid.dtype) for f in (u, v, w))  # type: ignore[return-value]
+    return tuple(f.to(device=grid.device, dtype=grid.dtype) for f in (u, v, w))  # type: ignore[return-value]
