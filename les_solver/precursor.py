@@ -78,6 +78,47 @@ class PrecursorRecord:
         return tuple(plane[i : i + 1].expand(shape) for i in range(3))  # type: ignore[return-value]
 
 
+class PlaneRecorder:
+    """The inflow planes x = 0 of a run: (T, 3, ny, nz) in one buffer on the run's device.
+
+    The buffer is allocated once and doubled when full (a small tensor kept per step would
+    fragment the heap among the step's temporaries, see les_solver/diagnostics/averaging.py),
+    and it stays on the device: recording copies device to device and reads nothing back,
+    so it does not synchronise a GPU run with the host. The times are host floats.
+
+    Args:
+        first: the first plane (3, ny, nz), at time 0.
+        capacity: expected number of planes (a hint; the buffer grows past it).
+    """
+
+    def __init__(self, first: Tensor, capacity: int) -> None:
+        capacity = max(capacity, 2)
+        self._times = torch.zeros(capacity, dtype=torch.float64)
+        self._planes = torch.empty((capacity, *first.shape), dtype=first.dtype, device=first.device)
+        self._planes[0] = first
+        self.count = 1
+
+    def record(self, t: float, u: Tensor, v: Tensor, w: Tensor) -> None:
+        """Append the planes x = 0 of the first batch entry of u, v, w at time t [s]."""
+        if self.count == len(self._times):
+            self._times = torch.cat((self._times, torch.zeros_like(self._times)))
+            self._planes = torch.cat((self._planes, torch.empty_like(self._planes)))
+        self._times[self.count] = t
+        for i, f in enumerate((u, v, w)):
+            self._planes[self.count, i].copy_(f[0, 0])
+        self.count += 1
+
+    @property
+    def times(self) -> Tensor:
+        """(T,) recording times [s] (a view of the buffer)."""
+        return self._times[: self.count]
+
+    @property
+    def planes(self) -> Tensor:
+        """(T, 3, ny, nz) planes on the device (a view of the buffer)."""
+        return self._planes[: self.count]
+
+
 def precursor_case(config: CaseConfig) -> CaseConfig:
     """The periodic precursor case that feeds `config`'s inflow."""
     settings = config.inflow.precursor
@@ -173,34 +214,24 @@ def run_precursor(
     t_start = sim.t
     state = sim.state
     field = torch.stack((state.u[0], state.v[0], state.w[0]))
-    # one buffer for all planes, doubled when full: a small tensor kept per step would
-    # fragment the heap among the step's temporaries (les_solver/diagnostics/averaging.py)
     step = case.time.dt or sim.dt
     capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
-    times = torch.zeros(capacity, dtype=torch.float64)
-    planes = torch.empty((capacity, *field[:, 0].shape), dtype=field.dtype, device=field.device)
-    planes[0] = field[:, 0]
-    count = 1
+    recorder = PlaneRecorder(field[:, 0], capacity)
     while sim.t - t_start < duration - 1e-9:
         sim.step()
         report(sim)
         if sim.steps % settings.record_every == 0:
-            if count == len(times):
-                times = torch.cat((times, torch.zeros_like(times)))
-                planes = torch.cat((planes, torch.empty_like(planes)))
             state = sim.state
-            times[count] = sim.t - t_start
-            for i, f in enumerate((state.u, state.v, state.w)):
-                planes[count, i].copy_(f[0, 0])
-            count += 1
+            recorder.record(sim.t - t_start, state.u, state.v, state.w)
+    times, planes = recorder.times, recorder.planes
     sim.check()
-    whole_planes = comm.gather_z(planes[:count])
+    whole_planes = comm.gather_z(planes)
     whole_field = comm.gather_z(field)
     if whole_planes is None or whole_field is None:
         return None
     return PrecursorRecord(
         key=precursor_key(config, dtype=dtype),
-        times=times[:count].clone(),
+        times=times.clone(),
         planes=whole_planes.to("cpu", copy=True).contiguous(),  # not a view of the buffer
         field=whole_field.cpu().contiguous(),
         lx=case.domain.lx,
