@@ -161,17 +161,22 @@ def main() -> int:
             step = statistics.median(samples[(dtype, ranks)])
             step_cpu = statistics.median(cpu[(dtype, ranks)])
             rates[ranks] = cells / step
+            # the share of its cores a run got: below 1 when other work takes them
+            share = step_cpu / (step * ranks)
             figures[f"ranks_{ranks}"] = {
                 "step_wall_s": step,
                 "cell_steps_per_s": rates[ranks],
                 "cell_steps_per_s_per_core": rates[ranks] / ranks,
                 "step_cpu_s_all_ranks": step_cpu,
+                "cell_steps_per_cpu_s": cells / step_cpu,
+                "core_share": share,
                 "samples_step_wall_s": samples[(dtype, ranks)],
             }
             print(
                 f"{dtype} {ranks} rank(s): {step:.3f} s/step wall -> {rates[ranks]:.3g} "
-                f"cell-steps/s, {rates[ranks] / ranks:.3g} per core (CPU {step_cpu:.3f} s/step "
-                "summed over ranks)"
+                f"cell-steps/s, {rates[ranks] / ranks:.3g} per core; CPU {step_cpu:.3f} s/step "
+                f"summed over ranks ({cells / step_cpu:.3g} cell-steps per CPU second), "
+                f"{100 * share:.0f} % of {ranks} core(s)"
             )
         if 1 in rates and len(rates) > 1:
             top = max(rates)
@@ -179,6 +184,15 @@ def main() -> int:
             figures[f"ratio_{top}_to_1"] = ratio
             verdict = "PASS" if ratio >= TARGET_RATIO else "FAIL"
             print(f"{dtype}: {top} ranks / 1 rank = {ratio:.2f} (target {TARGET_RATIO}: {verdict})")
+            # what the ranks would give on free cores if waiting cost nothing: the CPU time
+            # summed over ranks (which counts MPI's busy waiting too) against one rank's
+            cpu_1 = statistics.median(cpu[(dtype, 1)])
+            ideal = top * cpu_1 / statistics.median(cpu[(dtype, top)])
+            figures[f"cpu_bound_ratio_{top}_to_1"] = ideal
+            print(
+                f"{dtype}: CPU-time bound on {top} free cores: {ideal:.2f} x one rank "
+                "(one rank's CPU per step x ranks / the ranks' summed CPU per step)"
+            )
         if dtype == "float64":
             per_core = min(rate / ranks for ranks, rate in rates.items())
             figures["per_core_min"] = per_core

@@ -96,6 +96,12 @@ class SerialCommunicator:
         """The first z plane of each field on the rank above; None at the top."""
         return (None,) * len(fields)
 
+    def exchange(
+        self, below: Sequence[Tensor], above: Sequence[Tensor]
+    ) -> tuple[tuple[Tensor | None, ...], tuple[Tensor | None, ...]]:
+        """`below(*below)` and `above(*above)` in one round of messages."""
+        return self.below(*below), self.above(*above)
+
     def sum(self, tensor: Tensor) -> Tensor:
         """The sum over ranks of a tensor of the same shape on every rank."""
         return tensor
@@ -150,25 +156,46 @@ class MPICommunicator:
         self.comm = comm
         self.rank = comm.Get_rank()
         self.size = comm.Get_size()
+        self._waitall = MPI.Request.Waitall
         self._down = self.rank - 1 if self.rank > 0 else MPI.PROC_NULL
         self._up = self.rank + 1 if self.rank < self.size - 1 else MPI.PROC_NULL
 
     def slab(self, nz: int) -> tuple[int, int]:
         return split_cells(nz, self.size)[self.rank]
 
-    def _shift(self, planes: Tensor, dest: int, source: int) -> Tensor:
-        send = _host(planes)
-        recv = np.empty_like(send)
-        self.comm.Sendrecv(send, dest=dest, recvbuf=recv, source=source)
-        return torch.from_numpy(recv).to(planes.device)
+    def exchange(
+        self, below: Sequence[Tensor], above: Sequence[Tensor]
+    ) -> tuple[tuple[Tensor | None, ...], tuple[Tensor | None, ...]]:
+        # both directions in flight at once: one wait for the neighbours instead of two
+        requests, received = [], []
+        for tag, (fields, plane, dest, source, edge) in enumerate(
+            (
+                (below, -1, self._up, self._down, self.rank == 0),
+                (above, 0, self._down, self._up, self.rank == self.size - 1),
+            )
+        ):
+            if not fields:
+                received.append(((), None, None))
+                continue
+            send = _host(torch.stack([f[..., plane] for f in fields]))
+            recv = np.empty_like(send)
+            requests.append(self.comm.Irecv(recv, source=source, tag=tag))
+            requests.append(self.comm.Isend(send, dest=dest, tag=tag))
+            received.append((fields, recv, edge))
+        self._waitall(requests)
+        out = []
+        for fields, recv, edge in received:
+            if not fields or edge:
+                out.append((None,) * len(fields))
+            else:
+                out.append(tuple(torch.from_numpy(recv).to(fields[0].device).unbind(0)))
+        return out[0], out[1]
 
     def below(self, *fields: Tensor) -> tuple[Tensor | None, ...]:
-        planes = self._shift(torch.stack([f[..., -1] for f in fields]), self._up, self._down)
-        return (None,) * len(fields) if self.rank == 0 else tuple(planes.unbind(0))
+        return self.exchange(fields, ())[0]
 
     def above(self, *fields: Tensor) -> tuple[Tensor | None, ...]:
-        planes = self._shift(torch.stack([f[..., 0] for f in fields]), self._down, self._up)
-        return (None,) * len(fields) if self.rank == self.size - 1 else tuple(planes.unbind(0))
+        return self.exchange((), fields)[1]
 
     def _gathered(self, tensor: Tensor) -> Tensor:
         """(size, ...) every rank's tensor, identical on every rank."""

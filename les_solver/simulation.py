@@ -287,8 +287,7 @@ class Simulation:
                 target.copy_(force)
         hats = sp.forward(physical).unbind(0)
         uu, uv, vv, uw, vw, ww = hats[:6]
-        uw_top, vw_top = comm.above(uw, vw)
-        (ww_below,) = comm.below(ww)
+        (ww_below,), (uw_top, vw_top) = comm.exchange((ww,), (uw, vw))
         dz_uw, dz_vw = ddz_f2c(uw, dz, uw_top), ddz_f2c(vw, dz, vw_top)
         dz_ww = ddz_c2f(ww, dz, ww_below)
         if uniform:
@@ -316,8 +315,7 @@ class Simulation:
     ) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         """The halo planes of the velocity: u, v below the slab's first face, w above its
         last centre (None at the wall and the top)."""
-        u_below, v_below = self.comm.below(u, v)
-        (w_above,) = self.comm.above(w)
+        (u_below, v_below), (w_above,) = self.comm.exchange((u, v), (w,))
         return u_below, v_below, w_above
 
     def _wall_stress(self, u: Tensor, v: Tensor) -> tuple[Tensor, Tensor] | None:
