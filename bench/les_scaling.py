@@ -38,48 +38,87 @@ TARGET_PER_CORE = 3.8e5
 MPIRUN = Path(sys.executable).parent / "mpirun"
 
 
+class MPITimer:
+    """Sums the CPU time spent inside the MPI calls of a `les_solver.parallel` communicator
+    (messages, and the busy waiting for a rank that is late or descheduled)."""
+
+    def __init__(self, communicator) -> None:
+        self.cpu = 0.0
+        inner, waitall = communicator.comm, communicator._waitall
+        timer = self
+
+        class Timed:
+            def __getattr__(self, name):
+                method = getattr(inner, name)
+                return timer.wrap(method) if callable(method) else method
+
+        communicator.comm = Timed()
+        communicator._waitall = self.wrap(waitall)
+
+    def wrap(self, method):
+        def timed(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                self.cpu += time.process_time() - start
+
+        return timed
+
+
 def worker(args: argparse.Namespace) -> None:
     """One launch: build the case on this rank's slab, time the windows, rank 0 prints them."""
     import torch
 
     from les_solver.config import CaseConfig
+    from les_solver.parallel import as_communicator
     from les_solver.physics.inflow import PlaneSequence
     from les_solver.physics.turbines import ActuatorDiscs
     from les_solver.simulation import Simulation, grid_from_config
 
     torch.set_num_threads(1)
-    comm = None
+    comm, timer = None, None
     if int(os.environ.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:
         from mpi4py import MPI
 
         comm = MPI.COMM_WORLD
+        communicator = as_communicator(comm)  # one, shared by the grid, the discs and the run
+        timer = MPITimer(communicator)
     dtype = getattr(torch, args.dtype)
     config = CaseConfig.from_yaml(args.case)
-    grid = grid_from_config(config, dtype=dtype, comm=comm)
+    grid = grid_from_config(config, dtype=dtype, comm=communicator if comm else None)
     generator = torch.Generator().manual_seed(0)
     shape = (50, 3, grid.ny, grid.nz)
     planes = 8.0 + torch.randn(shape, generator=generator, dtype=torch.float64)
     target = PlaneSequence(torch.arange(50, dtype=torch.float64) * config.time.dt, planes, grid)
     discs = ActuatorDiscs(config.turbines, grid, rho=config.physics.rho)
     uniform = torch.full((1, 1, 1, 1), 8.0), torch.zeros(1, 1, 1, 1), torch.zeros(1, 1, 1, 1)
-    sim = Simulation(config, [discs], dtype=dtype, comm=comm, inflow_target=target, initial=uniform)
+    sim = Simulation(
+        config, [discs], dtype=dtype, comm=grid.comm, inflow_target=target, initial=uniform
+    )
     sim.step()  # warm-up: allocations, first forcing evaluation
     barrier = comm.Barrier if comm is not None else (lambda: None)
-    windows, cpu = [], []
+    windows, cpu, compute = [], [], []
     for _ in range(args.windows):
         barrier()
         start, cpu_start = time.perf_counter(), time.process_time()
+        mpi_start = timer.cpu if timer else 0.0
         for _ in range(args.steps):
             sim.step()
         barrier()
         windows.append((time.perf_counter() - start) / args.steps)
         cpu.append((time.process_time() - cpu_start) / args.steps)
+        compute.append(cpu[-1] - ((timer.cpu - mpi_start) / args.steps if timer else 0.0))
     sim.check()
     rank = 0 if comm is None else comm.Get_rank()
-    cpu_all = cpu if comm is None else comm.gather(cpu, root=0)
+    gathered = [(cpu, compute)] if comm is None else comm.gather((cpu, compute), root=0)
     if rank == 0:
-        per_rank = [cpu_all] if comm is None else cpu_all
-        print("RESULT " + json.dumps({"step_wall_s": windows, "step_cpu_s": per_rank}))
+        result = {
+            "step_wall_s": windows,
+            "step_cpu_s": [c for c, _ in gathered],
+            "step_compute_cpu_s": [c for _, c in gathered],
+        }
+        print("RESULT " + json.dumps(result))
 
 
 def launch(case: Path, ranks: int, dtype: str, steps: int, windows: int) -> dict:
@@ -131,6 +170,7 @@ def main() -> int:
     cells = grid["nx"] * grid["ny"] * grid["nz"]
     samples: dict[tuple[str, int], list[float]] = {}
     cpu: dict[tuple[str, int], list[float]] = {}
+    compute: dict[tuple[str, int], list[float]] = {}
     loads = [os.getloadavg()]
     for _ in range(args.rounds):
         for dtype in args.dtypes:
@@ -139,6 +179,8 @@ def main() -> int:
                 samples.setdefault((dtype, ranks), []).extend(timing["step_wall_s"])
                 per_rank = [statistics.median(c) for c in timing["step_cpu_s"]]
                 cpu.setdefault((dtype, ranks), []).append(sum(per_rank))
+                slowest = max(statistics.median(c) for c in timing["step_compute_cpu_s"])
+                compute.setdefault((dtype, ranks), []).append(slowest)
                 loads.append(os.getloadavg())
     results: dict[str, object] = {
         "case": str(args.case.relative_to(ROOT) if args.case.is_relative_to(ROOT) else args.case),
@@ -184,14 +226,15 @@ def main() -> int:
             figures[f"ratio_{top}_to_1"] = ratio
             verdict = "PASS" if ratio >= TARGET_RATIO else "FAIL"
             print(f"{dtype}: {top} ranks / 1 rank = {ratio:.2f} (target {TARGET_RATIO}: {verdict})")
-            # what the ranks would give on free cores if waiting cost nothing: the CPU time
-            # summed over ranks (which counts MPI's busy waiting too) against one rank's
+            # what the ranks would give on free cores if waiting cost nothing: one rank's CPU
+            # per step against the slowest rank's CPU outside MPI calls (MPI's busy waiting
+            # for a late or descheduled rank is inside them)
             cpu_1 = statistics.median(cpu[(dtype, 1)])
-            ideal = top * cpu_1 / statistics.median(cpu[(dtype, top)])
-            figures[f"cpu_bound_ratio_{top}_to_1"] = ideal
+            bound = cpu_1 / statistics.median(compute[(dtype, top)])
+            figures[f"compute_bound_ratio_{top}_to_1"] = bound
             print(
-                f"{dtype}: CPU-time bound on {top} free cores: {ideal:.2f} x one rank "
-                "(one rank's CPU per step x ranks / the ranks' summed CPU per step)"
+                f"{dtype}: bound on {top} free cores: {bound:.2f} x one rank (one rank's CPU per "
+                "step / the slowest rank's CPU outside MPI calls per step)"
             )
         if dtype == "float64":
             per_core = min(rate / ranks for ranks, rate in rates.items())
