@@ -1,5 +1,6 @@
 # One row of Horns Rev (10 NREL 5MW turbines 7D apart, westerly wind; paper section 4.2).
 # Domain 74D x 7D x 500 m at D/10, periodic in y; the fringe (the last 6D) feeds the inflow.
+# On ranks: nz = 40 z cells allow at most 20 z-slab ranks (mpirun -n 20 or fewer).
 domain: {lx: 9324.0, ly: 882.0, lz: 500.0}
 grid: {nx: 740, ny: 70, nz: 40}
 time: {dt: 0.2, spinup: 2400.0, average: 7200.0}
