@@ -3,10 +3,11 @@
 Every rank owns a contiguous range of z cells (its slab) and the whole horizontal plane, so
 the horizontal FFTs stay local. What crosses ranks is small and explicit:
 
-* one-plane halos for the vertical stencils (`below`, `above`): a centre-to-face stencil at
-  the slab's first face needs the last centre plane of the rank below, a face-to-centre
-  stencil at the slab's last centre needs the first face plane of the rank above (w's wall
-  face 0 is on the bottom rank, the top face z = lz is not stored);
+* one-plane halos for the vertical stencils (`below`, `above`, both in one round:
+  `exchange`): a centre-to-face stencil at the slab's first face needs the last centre plane
+  of the rank below, a face-to-centre stencil at the slab's last centre needs the first face
+  plane of the rank above (w's wall face 0 is on the bottom rank, the top face z = lz is not
+  stored);
 * the transpose of the pressure solve (`to_modes`, `from_modes`): an all-to-all from z-slabs
   to slabs of horizontal modes, so that each rank applies the vertical eigenvectors to whole
   columns;
@@ -15,7 +16,7 @@ the horizontal FFTs stay local. What crosses ranks is small and explicit:
 
 `SerialCommunicator` is the one-rank case: every halo is absent (the boundary), every
 reduction is the identity, so one rank runs exactly the serial code. `MPICommunicator` wraps
-an mpi4py communicator; mpi4py is imported only by the caller that has one. Messages go
+an mpi4py communicator; mpi4py is imported only when one is given. Messages go
 through host buffers (a CUDA tensor is copied to the host first); a CUDA-aware MPI could be
 handed the device buffers instead (mpi4py accepts objects with `__cuda_array_interface__`).
 """
@@ -58,17 +59,12 @@ def split_cells(nz: int, size: int) -> list[tuple[int, int]]:
             f"halos and the wall face); run this grid on at most {most} rank(s), or raise "
             f"grid.nz to at least {MIN_CELLS_PER_RANK * size}"
         )
-    base, extra = divmod(nz, size)
-    bounds, start = [], 0
-    for rank in range(size):
-        stop = start + base + (1 if rank < extra else 0)
-        bounds.append((start, stop))
-        start = stop
-    return bounds
+    return _even_ranges(nz, size)
 
 
-def _split_modes(count: int, size: int) -> list[tuple[int, int]]:
-    """Contiguous ranges of `count` horizontal modes for `size` ranks (some may be empty)."""
+def _even_ranges(count: int, size: int) -> list[tuple[int, int]]:
+    """Contiguous ranges [start, stop) of `count` items for `size` ranks, the remainder of
+    count / size one each on the lowest ranks (z cells; horizontal modes, some maybe none)."""
     base, extra = divmod(count, size)
     bounds, start = [], 0
     for rank in range(size):
@@ -226,7 +222,7 @@ class MPICommunicator:
         return self.sum(planes).to(field.device)
 
     def mode_range(self, count: int) -> tuple[int, int]:
-        return _split_modes(count, self.size)[self.rank]
+        return _even_ranges(count, self.size)[self.rank]
 
     def _alltoall(self, blocks: list[Tensor], recv_shapes: list[tuple[int, ...]]) -> list[Tensor]:
         """Send blocks[r] to rank r; receive a block of recv_shapes[r] from each rank r."""
@@ -248,7 +244,7 @@ class MPICommunicator:
     def to_modes(self, columns: Tensor, nz: int) -> Tensor:
         lead, modes = columns.shape[0], columns.shape[-1]
         slabs = split_cells(nz, self.size)
-        mode_bounds = _split_modes(modes, self.size)
+        mode_bounds = _even_ranges(modes, self.size)
         blocks = [columns[..., a:b] for a, b in mode_bounds]
         mine = mode_bounds[self.rank][1] - mode_bounds[self.rank][0]
         shapes = [(lead, b - a, mine) for a, b in slabs]
@@ -259,7 +255,7 @@ class MPICommunicator:
         slabs = split_cells(nz, self.size)
         start, stop = slabs[self.rank]
         blocks = [columns[:, a:b] for a, b in slabs]
-        shapes = [(lead, stop - start, b - a) for a, b in _split_modes(modes, self.size)]
+        shapes = [(lead, stop - start, b - a) for a, b in _even_ranges(modes, self.size)]
         return torch.cat(self._alltoall(blocks, shapes), dim=2)
 
     def gather_z(self, field: Tensor) -> Tensor | None:
