@@ -482,22 +482,42 @@ def _load(path: str, cache: Path | None) -> CaseConfig:
     return _with_cache(CaseConfig.from_yaml(Path(path)), cache)
 
 
-def _check_device(device: str) -> None:
+def _check_device(device: str) -> str:
+    """The device of this rank: `cuda` on a node with several GPUs is the local rank's one."""
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise UsageError(f"--device {device}: no CUDA device is available here")
     if not (device == "cpu" or device.startswith("cuda")):
         raise UsageError(f"--device {device!r}: expected cpu or cuda[:k]")
+    if device == "cuda":
+        return rank_device(device, _local_rank(), torch.cuda.device_count())
+    return device
+
+
+def _local_rank() -> int:
+    """This process's rank on its node, from the launcher's environment (0 without one)."""
+    for name in ("OMPI_COMM_WORLD_LOCAL_RANK", "SLURM_LOCALID", "MPI_LOCALRANKID"):
+        if name in os.environ:
+            return int(os.environ[name])
+    return 0
+
+
+def rank_device(device: str, local_rank: int, gpus: int) -> str:
+    """`cuda` for the rank `local_rank` of a node with `gpus` GPUs: one GPU per rank, round
+    robin (ranks beyond the GPU count share them); an explicit `cuda:k` or `cpu` stays."""
+    if device != "cuda" or gpus <= 1:
+        return device
+    return f"cuda:{local_rank % gpus}"
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     config = _load(args.case, args.cache)
     yaw_sets = parse_yaw_sets(args.yaw, config)
-    _check_device(args.device)
+    device = _check_device(args.device)
     result = run_case(
         config,
         yaw_sets,
         Path(args.out),
-        device=args.device,
+        device=device,
         dtype=DTYPES[args.dtype],
         case_name=Path(args.case).name,
         comm=args.comm,
@@ -519,11 +539,11 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
         )
     from les_solver.precursor import ensure_precursor, precursor_path
 
-    _check_device(args.device)
+    device = _check_device(args.device)
     start = time.perf_counter()
     path = precursor_path(config, dtype=DTYPES[args.dtype])
     cached = path.is_file()
-    record = ensure_precursor(config, device=args.device, dtype=DTYPES[args.dtype], comm=args.comm)
+    record = ensure_precursor(config, device=device, dtype=DTYPES[args.dtype], comm=args.comm)
     _log(
         f"precursor {'found in the cache' if cached else 'computed'} in "
         f"{time.perf_counter() - start:.1f} s: {path} ({len(record.times)} inflow planes)"

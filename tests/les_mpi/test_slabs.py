@@ -67,3 +67,17 @@ def test_grid_from_config_refuses_thin_slabs():
     )
     with pytest.raises(DecompositionError, match="cannot be shared by 4 ranks"):
         grid_from_config(case, comm=FakeRanks(4, 0))
+
+
+def test_cuda_ranks_of_a_node_take_its_gpus_round_robin():
+    from les_solver.cli import rank_device
+
+    assert [rank_device("cuda", r, 4) for r in range(5)] == [
+        "cuda:0",
+        "cuda:1",
+        "cuda:2",
+        "cuda:3",
+        "cuda:0",
+    ]
+    assert rank_device("cuda", 3, 1) == "cuda"
+    assert rank_device("cuda:2", 0, 4) == "cuda:2" and rank_device("cpu", 1, 4) == "cpu"
