@@ -9,6 +9,11 @@ records the y-z plane at x = 0 every `record_every` steps for the turbine run's 
 (spin-up + averaging), and the 3-D field at the start of the recording. The record is stored
 under `inflow.precursor.cache_dir/<key>.pt`, where the key hashes everything that changes it;
 every run whose key matches loads it instead of recomputing.
+
+On several ranks the precursor runs once, decomposed like any run: each rank records its
+slab of the planes, rank 0 gathers and writes the whole record, and every rank reads it. The
+record does not depend on the number of ranks (beyond round-off), so one cache serves every
+rank count. The cache directory must be one that every rank sees.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -33,6 +39,7 @@ from les_solver.config import (
     config_key,
 )
 from les_solver.grid import Grid
+from les_solver.parallel import as_communicator
 
 
 @dataclass
@@ -54,17 +61,62 @@ class PrecursorRecord:
     lx: float
 
     def initial_field(self, grid: Grid) -> tuple[Tensor, Tensor, Tensor]:
-        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz).
+        """Initial velocity for a turbine domain on `grid`, each (1, nx, ny, nz) (the whole
+        height: `Simulation` keeps its slab).
 
         The precursor's 3-D field when the grids match, otherwise its first plane repeated
         along x (the projection and the spin-up make it consistent).
         """
-        field = self.field.to(device=grid.device, dtype=grid.dtype)
-        if tuple(field.shape[1:]) == grid.shape and abs(self.lx - grid.lx) < 1e-9 * grid.lx:
+        if (
+            tuple(self.field.shape[1:]) == grid.global_shape
+            and abs(self.lx - grid.lx) < 1e-9 * grid.lx
+        ):
+            field = self.field.to(device=grid.device, dtype=grid.dtype)
             return field[0:1], field[1:2], field[2:3]
         plane = self.planes[0].to(device=grid.device, dtype=grid.dtype).unsqueeze(1)
-        shape = (1, *grid.shape)
+        shape = (1, *grid.global_shape)
         return tuple(plane[i : i + 1].expand(shape) for i in range(3))  # type: ignore[return-value]
+
+
+class PlaneRecorder:
+    """The inflow planes x = 0 of a run: (T, 3, ny, nz) in one buffer on the run's device.
+
+    The buffer is allocated once and doubled when full (a small tensor kept per step would
+    fragment the heap among the step's temporaries, see les_solver/diagnostics/averaging.py),
+    and it stays on the device: recording copies device to device and reads nothing back,
+    so it does not synchronise a GPU run with the host. The times are host floats.
+
+    Args:
+        first: the first plane (3, ny, nz), at time 0.
+        capacity: expected number of planes (a hint; the buffer grows past it).
+    """
+
+    def __init__(self, first: Tensor, capacity: int) -> None:
+        capacity = max(capacity, 2)
+        self._times = torch.zeros(capacity, dtype=torch.float64)
+        self._planes = torch.empty((capacity, *first.shape), dtype=first.dtype, device=first.device)
+        self._planes[0] = first
+        self.count = 1
+
+    def record(self, t: float, u: Tensor, v: Tensor, w: Tensor) -> None:
+        """Append the planes x = 0 of the first batch entry of u, v, w at time t [s]."""
+        if self.count == len(self._times):
+            self._times = torch.cat((self._times, torch.zeros_like(self._times)))
+            self._planes = torch.cat((self._planes, torch.empty_like(self._planes)))
+        self._times[self.count] = t
+        for i, f in enumerate((u, v, w)):
+            self._planes[self.count, i].copy_(f[0, 0])
+        self.count += 1
+
+    @property
+    def times(self) -> Tensor:
+        """(T,) recording times [s] (a view of the buffer)."""
+        return self._times[: self.count]
+
+    @property
+    def planes(self) -> Tensor:
+        """(T, 3, ny, nz) planes on the device (a view of the buffer)."""
+        return self._planes[: self.count]
 
 
 def precursor_case(config: CaseConfig) -> CaseConfig:
@@ -127,12 +179,21 @@ def run_precursor(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
-) -> PrecursorRecord:
-    """Run the precursor of `config` (spin-up, then record planes) and return the record."""
+    comm: Any = None,
+) -> PrecursorRecord | None:
+    """Run the precursor of `config` (spin-up, then record planes) and return the record.
+
+    With several ranks (`comm`) every rank calls it; rank 0 returns the whole record, the
+    others None.
+
+    The planes are recorded into a buffer on the run's device and copied to the host once,
+    at the end, so recording does not synchronise the device with the host at every step.
+    """
     from les_solver.simulation import Simulation
 
     case = precursor_case(config)
-    sim = Simulation(case, device=device, dtype=dtype)
+    comm = as_communicator(comm)
+    sim = Simulation(case, device=device, dtype=dtype, comm=comm)
     settings = case.inflow.precursor
     duration = config.time.spinup + config.time.average
     started = time.monotonic()
@@ -140,7 +201,7 @@ def run_precursor(
 
     def report(s: Simulation) -> None:
         now = time.monotonic()
-        if progress and now - last_report[0] >= config.output.progress_every:
+        if progress and comm.rank == 0 and now - last_report[0] >= config.output.progress_every:
             last_report[0] = now
             print(
                 f"precursor: t = {s.t:.1f} s, {s.steps / (now - started):.2f} steps/s, "
@@ -152,32 +213,27 @@ def run_precursor(
     sim.run(settings.spinup, callback=report)
     t_start = sim.t
     state = sim.state
-    field = torch.stack((state.u[0], state.v[0], state.w[0])).cpu()
-    # one buffer for all planes, doubled when full: a small tensor kept per step would
-    # fragment the heap among the step's temporaries (les_solver/diagnostics/averaging.py)
+    field = torch.stack((state.u[0], state.v[0], state.w[0]))
     step = case.time.dt or sim.dt
     capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
-    times = torch.zeros(capacity, dtype=torch.float64)
-    planes = torch.empty((capacity, *field[:, 0].shape), dtype=field.dtype)
-    planes[0] = field[:, 0]
-    count = 1
+    recorder = PlaneRecorder(field[:, 0], capacity)
     while sim.t - t_start < duration - 1e-9:
         sim.step()
         report(sim)
         if sim.steps % settings.record_every == 0:
-            if count == len(times):
-                times = torch.cat((times, torch.zeros_like(times)))
-                planes = torch.cat((planes, torch.empty_like(planes)))
             state = sim.state
-            times[count] = sim.t - t_start
-            for i, f in enumerate((state.u, state.v, state.w)):
-                planes[count, i].copy_(f[0, 0])
-            count += 1
+            recorder.record(sim.t - t_start, state.u, state.v, state.w)
+    times, planes = recorder.times, recorder.planes
+    sim.check()
+    whole_planes = comm.gather_z(planes)
+    whole_field = comm.gather_z(field)
+    if whole_planes is None or whole_field is None:
+        return None
     return PrecursorRecord(
         key=precursor_key(config, dtype=dtype),
-        times=times[:count].clone(),
-        planes=planes[:count].clone(),
-        field=field,
+        times=times.clone(),
+        planes=whole_planes.to("cpu", copy=True).contiguous(),  # not a view of the buffer
+        field=whole_field.cpu().contiguous(),
         lx=case.domain.lx,
     )
 
@@ -204,11 +260,19 @@ def ensure_precursor(
     device: torch.device | str = "cpu",
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
+    comm: Any = None,
 ) -> PrecursorRecord:
-    """The cached precursor of `config` in `dtype`, computed and cached first if there is none."""
+    """The cached precursor of `config` in `dtype`, computed and cached first if there is none.
+
+    With several ranks (`comm`) every rank calls it: rank 0 decides whether the cache holds
+    it, all ranks compute it together if not, rank 0 writes it and every rank reads it.
+    """
+    comm = as_communicator(comm)
     path = precursor_path(config, dtype=dtype)
-    if path.is_file():
+    if comm.bcast(path.is_file() if comm.rank == 0 else None):
         return load_precursor(path)
-    record = run_precursor(config, device=device, dtype=dtype, progress=progress)
-    save_precursor(record, path)
-    return record
+    record = run_precursor(config, device=device, dtype=dtype, progress=progress, comm=comm)
+    if record is not None:
+        save_precursor(record, path)
+    comm.barrier()
+    return record if record is not None else load_precursor(path)
