@@ -263,7 +263,7 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         ) from None
     if not powers or not all(math.isfinite(p) for p in powers):
         raise LESRunFailed(f"{path}: turbine powers {powers} are empty or not finite")
-    extra = {k: data[k] for k in ("cells", "steps", "version", "case_hash") if k in data}
+    extra = {k: data[k] for k in ("cells", "steps", "ranks", "version", "case_hash") if k in data}
     extra.update({k: entry[k] for k in _SET_KEYS if k in entry})
     extra.update(
         run_dir=str(path.parent),
