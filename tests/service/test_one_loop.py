@@ -19,7 +19,7 @@ from service.evaluators import Runs, get_evaluator, register_evaluator
 from service.models import Evaluation, Study
 from service.runner import run_local
 from service.scheduler.planning import load_records
-from service.spec import load_spec, parsed_spec
+from service.spec import load_spec
 
 pytestmark = pytest.mark.integration
 
@@ -36,21 +36,36 @@ def nine_dimensional_spec(strategy: str = "gp"):
     return load_spec(data)
 
 
-def drive(sessions, study_id: int) -> None:
-    """Act as the workers: evaluate everything queued with FLORIS, then take a step."""
+def drive(sessions, spec, study_id: int) -> None:
+    """Act as the workers: evaluate everything queued, fidelity by fidelity, with the
+    fidelity's evaluator, then take a step; until the study takes no more."""
     while True:
-        with sessions.begin() as session:
-            spec = parsed_spec(session.get(Study, study_id).spec)
-            rows, _ = ev.claim_batch(session, study_id, "gch", "w")
-            ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
-        if ids:
-            results = get_evaluator("floris").evaluate(spec, spec.fidelities[0], yaws)
+        for fidelity in spec.fidelities:
             with sessions.begin() as session:
-                for eid, result in zip(ids, results, strict=True):
-                    ev.record_result(session, eid, "w", result.turbine_powers)
+                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
+                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+            if ids:
+                results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
+                with sessions.begin() as session:
+                    for eid, result in zip(ids, results, strict=True):
+                        ev.record_evaluator_result(session, eid, "w", result)
         with sessions.begin() as session:
             if not scheduler.advance(session, study_id):
                 return
+
+
+def through_the_service(sessions, spec) -> tuple[int, list[tuple], float]:
+    """Run ``spec`` through the scheduler: the study's id, its evaluations as ``(x, source,
+    farm power)`` in id order, and its best efficiency."""
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    drive(sessions, spec, study_id)
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
+        return study_id, got, session.get(Study, study_id).best_efficiency
 
 
 @pytest.mark.parametrize("strategy", ["gp", "wake_sweep"])
@@ -59,16 +74,8 @@ def test_service_and_run_local_make_the_same_proposals(sessions, strategy):
     stored rows)."""
     spec = nine_dimensional_spec(strategy)
     local = run_local(spec)
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
-    drive(sessions, study_id)
-    with sessions.begin() as session:
-        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
-        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
-        study = session.get(Study, study_id)
-        assert study.best_efficiency == local["best_efficiency"]
+    _, got, best = through_the_service(sessions, spec)
+    assert best == local["best_efficiency"]
     want = [(h["x"], h["source"], h["y"]) for h in local["history"]]
     assert len(got) == len(want) == 13 + ITERATIONS
     assert got == want  # exact: the same floats, not approximately
@@ -86,16 +93,9 @@ def test_the_80_turbine_farm_takes_the_same_steps(sessions):
     data["optimizer"]["max_evaluations"] = {"gch": FARM_BUDGET}
     spec = load_spec(data)
     local = run_local(spec)
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
-    drive(sessions, study_id)
-    with sessions.begin() as session:
-        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
-        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
-        assert session.get(Study, study_id).best_efficiency == local["best_efficiency"]
-    assert len(got) == FARM_BUDGET and len(rows[0].x) == 80
+    _, got, best = through_the_service(sessions, spec)
+    assert best == local["best_efficiency"]
+    assert len(got) == FARM_BUDGET and len(got[0][0]) == 80
     assert got == [(h["x"], h["source"], h["y"]) for h in local["history"]]
     assert local["gain_percent"] > 10  # the sweep is well under way: a real trajectory
 
@@ -136,27 +136,8 @@ def test_known_noise_takes_the_same_steps(sessions):
     data["optimizer"]["max_evaluations"] = {"gauss": 10, "gch": 7}
     spec = load_spec(data)
     local = run_local(spec)
+    study_id, got, _ = through_the_service(sessions, spec)
     with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
-    while True:
-        for fidelity in spec.fidelities:
-            with sessions.begin() as session:
-                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
-                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
-            if ids:
-                evaluator = get_evaluator(fidelity.evaluator)
-                results = evaluator.evaluate(spec, fidelity, yaws)
-                with sessions.begin() as session:
-                    for eid, result in zip(ids, results, strict=True):
-                        ev.record_evaluator_result(session, eid, "w", result)
-        with sessions.begin() as session:
-            if not scheduler.advance(session, study_id):
-                break
-    with sessions.begin() as session:
-        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
-        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
         records = load_records(session, study_id)
     want = [(h["x"], h["source"], h["y"]) for h in local["history"]]
     assert got == want  # exact: the same floats, not approximately
