@@ -69,7 +69,7 @@ def available_fidelities(
 
 
 #: A point meeting lambda counts only if it is within this fraction of the best
-#: highest-fidelity value observed before it (plus twice the fidelity's noise).
+#: highest-fidelity value observed before it (plus twice the noise of their difference).
 NEAR_BEST = 1e-3
 
 
@@ -94,7 +94,7 @@ def stalled_at(problem: Problem, observations: Sequence[Observation]) -> tuple[i
     index and the shortfall (a fraction of the best); None if there is none."""
     out = None
     top = problem.highest
-    best = -math.inf
+    best: Observation | None = None
     points = []
     for o in observations:
         if o.fidelity != top:
@@ -106,16 +106,24 @@ def stalled_at(problem: Problem, observations: Sequence[Observation]) -> tuple[i
                 if (
                     step is not None
                     and step < problem.tolerance_deg
-                    and not _near(problem, o.y, best)
+                    and not _near(problem, o, best)
                 ):
-                    out = (len(points) - 1, 1.0 - o.y / best if best else 0.0)
-        best = max(best, o.y)
+                    assert best is not None  # a point that is not near has a best before it
+                    out = (len(points) - 1, 1.0 - o.y / best.y if best.y else 0.0)
+        if best is None or o.y > best.y:
+            best = o
     return out
 
 
-def _near(problem: Problem, y: float, best: float) -> bool:
+def _near(problem: Problem, o: Observation, best: Observation | None) -> bool:
+    """Whether ``o`` is within ``NEAR_BEST`` of ``best`` plus twice the noise of their
+    difference: the fidelity's noise, or, where the observations know theirs (an LES's
+    paired standard error), the two combined, whichever is larger."""
+    if best is None:
+        return True
     noise = problem.fidelities[problem.highest].noise or 0.0
-    return y >= best - NEAR_BEST * abs(best) - 2.0 * noise
+    known = math.hypot(o.noise or 0.0, best.noise or 0.0)
+    return o.y >= best.y - NEAR_BEST * abs(best.y) - 2.0 * max(noise, known)
 
 
 def _lambda_steps(
@@ -124,18 +132,19 @@ def _lambda_steps(
     """For each highest-fidelity acquisition point after the first: its lambda step and
     whether it is near the best highest-fidelity value observed up to it."""
     top = problem.highest
-    best = -math.inf
+    best: Observation | None = None
     prev: tuple[float, ...] | None = None
     out = []
     for o in observations:
         if o.fidelity != top:
             continue
-        best = max(best, o.y)
+        if best is None or o.y > best.y:
+            best = o
         if o.source != "acquisition":
             continue
         if prev is not None:
             step = lambda_step([prev, o.x])
-            out.append((float(step), _near(problem, o.y, best)))
+            out.append((float(step), _near(problem, o, best)))
         prev = o.x
     return out
 

@@ -47,3 +47,20 @@ def test_two_close_points_at_the_best_are_convergence():
     assert lambda_met_at(p, data) == 1
     decision = Engine(p).should_stop(data)
     assert decision.stop and decision.converged and decision.reason.startswith("converged")
+
+
+def test_a_point_within_its_known_noise_of_the_best_is_near_it():
+    """An LES's paired standard errors: two close points 1 % below a best whose difference
+    from them has a standard error of about 0.7 % are within noise (lambda met); the same
+    values told no noise are a stalled search."""
+    p = problem(max_evaluations=10)
+
+    def noisy(x, y, se, source="acquisition"):
+        return Observation(x=x, fidelity=0, y=y, source=source, noise=se)
+
+    exact = [obs((20.0, 10.0), 1.10, "initial"), obs((0.0, 0.0), 1.0, "baseline")]
+    exact += [obs((-30.0, 5.0), 1.089), obs((-30.2, 5.1), 1.089)]
+    assert lambda_met_at(p, exact) is None and stalled_at(p, exact) is not None
+    told = [noisy((20.0, 10.0), 1.10, 0.005, "initial"), noisy((0.0, 0.0), 1.0, 0.0, "baseline")]
+    told += [noisy((-30.0, 5.0), 1.089, 0.005), noisy((-30.2, 5.1), 1.089, 0.005)]
+    assert lambda_met_at(p, told) == 1 and stalled_at(p, told) is None
