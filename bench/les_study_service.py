@@ -1,0 +1,147 @@
+"""The paper's two-turbine study through the real service: MF GCH -> LES against SF LES.
+
+``mfbo up``'s processes (``service.supervisor.Cluster``: the API, a scheduler worker with
+beat, a FLORIS worker and an LES worker, each its own process) on a state folder of the
+bench's own, two studies submitted over the REST API on the same LES level:
+
+* **MF**: ``cases/two_turbines_les.yaml`` (GCH -> LES, the paper's 6 GCH + 3 LES initial
+  points, beta 1, gamma 8), at most ``--mf-budget`` LES evaluations;
+* **SF**: the same LES fidelity alone (3 initial points + the zero-yaw baseline, UCB with
+  beta 1), at most ``--sf-budget`` LES evaluations.
+
+Every LES run is the real ``les_solver`` started by the LES worker through the default
+command template (``mpirun -n {ranks} ... --dtype float32``), one yaw set per run
+(``options.batch = 1``, the paper's sequential loop). Reported per study: LES runs (attempts),
+LES core-hours (the runs' own ``core_seconds``), wall time, and the LES-measured gain of its
+best point; then MF / SF gain (target >= 0.95) and MF / SF LES runs (target <= 0.5; paper:
+7 against 20).
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py [--json OUT]
+    .venv/bin/python bench/les_study_service.py --case ci_tiny --mf-budget 5 --sf-budget 8
+
+``--case ci_tiny`` is a seconds-cheap smoke run of the harness (its LES is not a physical
+level). The D/8 case costs about 17-29 core-minutes per yaw set on this machine: the SF study
+alone is a night of one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(ROOT))
+
+from _common import add_json_arg, report  # noqa: E402
+
+GAIN_TARGET = 0.95
+RUNS_TARGET = 0.5
+
+
+def study_specs(case: str, mf_budget: int, sf_budget: int, ranks: int) -> dict[str, dict]:
+    """The MF and SF specs on LES case ``case`` (an id of the case registry)."""
+    import yaml
+
+    mf = yaml.safe_load((ROOT / "cases" / "two_turbines_les.yaml").read_text())
+    les = mf["fidelities"][1]
+    les.update({"case": case, "options": {"ranks": ranks, "batch": 1}})
+    mf["optimizer"]["max_evaluations"] = {"les": mf_budget}
+    sf = {**mf, "name": "two-turbines-les-sf", "fidelities": [dict(les)]}
+    sf["optimizer"] = {**mf["optimizer"], "gamma": [], "max_evaluations": {"les": sf_budget}}
+    mf["name"] = "two-turbines-gch-les-mf"
+    return {"mf": mf, "sf": sf}
+
+
+def summarize(study: dict[str, Any], evaluations: list[dict[str, Any]]) -> dict[str, Any]:
+    les = [e for e in evaluations if e["fidelity"] == "les"]
+    return {
+        "status": study["status"],
+        "stop_reason": study.get("stop_reason"),
+        "les_evaluations": len(les),
+        "les_failed": sum(1 for e in les if e["status"] == "failed"),
+        "les_runs": sum(int(e["attempts"]) for e in les),
+        "les_core_hours": sum(e["core_seconds"] or 0.0 for e in les) / 3600.0,
+        "gch_evaluations": sum(1 for e in evaluations if e["fidelity"] == "gch"),
+        "best_yaw_deg": (study.get("best") or {}).get("yaw_deg"),
+        "les_gain_percent": study.get("gain_percent"),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", default="two_turbines_d8", help="LES case id")
+    parser.add_argument("--mf-budget", type=int, default=10, help="LES evaluations, MF")
+    parser.add_argument("--sf-budget", type=int, default=20, help="LES evaluations, SF")
+    parser.add_argument("--ranks", type=int, default=1, help="MPI ranks of each LES run")
+    parser.add_argument("--state", type=Path, default=None, help="state folder (default: new)")
+    parser.add_argument("--timeout-h", type=float, default=48.0)
+    add_json_arg(parser)
+    args = parser.parse_args(argv)
+
+    from service.auth import create_key
+    from service.client import MfboClient
+    from service.db import session_scope
+    from service.supervisor import Cluster, free_port
+
+    state = args.state or Path(tempfile.mkdtemp(prefix="mfbo-les-study-"))
+    state.mkdir(parents=True, exist_ok=True)
+    database_url = f"sqlite:///{state / 'mfbo.sqlite3'}"
+    env = {
+        "MFBO_DATABASE_URL": database_url,
+        "MFBO_BROKER_URL": f"sqla+sqlite:///{state / 'broker.sqlite3'}",
+        "MFBO_BEAT_SCHEDULE_PATH": str(state / "celerybeat-schedule"),
+        "MFBO_LOCAL_KEY_PATH": str(state / "api-key"),
+        "MFBO_LES_RUN_DIR": str(state / "les_runs"),
+        "MFBO_LES_PRECURSOR_DIR": str(ROOT / "var" / "precursors"),  # shared with the benches
+        "MFBO_LES_LEASE_S": "3600",
+        "OMP_NUM_THREADS": "1",
+    }
+    print(f"state folder {state}; LES case {args.case}", flush=True)
+    results: dict[str, Any] = {"case": args.case, "state": str(state)}
+    with Cluster(
+        "127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state,
+        queues=("floris", "les", "scheduler"),
+    ) as cluster:  # fmt: skip
+        with session_scope(database_url) as session:
+            _, key = create_key(session, scope="user", owner="bench")
+        with MfboClient(cluster.url, api_key=key, timeout=60) as client:
+            specs = study_specs(args.case, args.mf_budget, args.sf_budget, args.ranks)
+            ids = {name: client.submit(spec)["id"] for name, spec in specs.items()}
+            started = {name: time.monotonic() for name in ids}
+            for name, study_id in ids.items():
+
+                def progress(study: dict[str, Any], name: str = name) -> None:
+                    done = {f["name"]: f["succeeded"] + f["failed"] for f in study["fidelities"]}
+                    print(f"  {name}: {study['status']}, finished {done}", flush=True)
+
+                study = client.wait(
+                    study_id, poll_s=30.0, timeout_s=3600 * args.timeout_h, progress=progress
+                )
+                row = summarize(study, client.evaluations(study_id))
+                row["wall_h"] = (time.monotonic() - started[name]) / 3600.0
+                results[name] = row
+                print(f"{name}: {row}", flush=True)
+    mf, sf = results["mf"], results["sf"]
+    if mf["les_gain_percent"] is not None and sf["les_gain_percent"]:
+        results["mf_over_sf_gain"] = mf["les_gain_percent"] / sf["les_gain_percent"]
+    results["mf_over_sf_les_runs"] = mf["les_runs"] / max(sf["les_runs"], 1)
+    print(
+        f"MF: LES gain {mf['les_gain_percent']} % with {mf['les_runs']} LES runs, "
+        f"{mf['les_core_hours']:.2f} LES core-hours; SF: {sf['les_gain_percent']} % with "
+        f"{sf['les_runs']} runs, {sf['les_core_hours']:.2f} core-hours"
+    )
+    print(
+        f"MF / SF gain {results.get('mf_over_sf_gain')} (target >= {GAIN_TARGET}); MF / SF LES "
+        f"runs {results['mf_over_sf_les_runs']:.2f} (target <= {RUNS_TARGET})"
+    )
+    report(results, args.json, title="GCH -> LES through the service against SF LES")
+    return results
+
+
+if __name__ == "__main__":
+    main()
