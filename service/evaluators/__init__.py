@@ -126,7 +126,10 @@ class Runs(StrEnum):
     """How the service runs an evaluator's work."""
 
     BATCH = "batch"  # in a worker process: every queued yaw set of a study's fidelity, one call
-    LAUNCH = "launch"  # a detached run per evaluation, launched, then harvested periodically
+    # a detached run per evaluation (or batch of them), launched, then harvested periodically;
+    # such an evaluator also provides launch, harvest, is_alive, stop_if_overdue, batch_size,
+    # permanent_errors and run_failed (see service.evaluators.les.LESEvaluator)
+    LAUNCH = "launch"
     EXTERNAL = "external"  # claimed and posted by an outside evaluator over the REST API
 
 

@@ -133,9 +133,8 @@ def _harvest_one(
     run_dir, index = handle["run_dir"], int(handle.get("index", 0))
     try:
         result = evaluator.harvest(run_dir, index)
-        if result is None and getattr(evaluator, "stop_if_overdue", None) is not None:
-            if evaluator.stop_if_overdue(handle):
-                result = evaluator.harvest(run_dir, index)  # raises: stopped for its limit
+        if result is None and evaluator.stop_if_overdue(handle):
+            result = evaluator.harvest(run_dir, index)  # raises: stopped for its time limit
         if result is None and evaluator.is_alive(handle) is False:
             result = evaluator.harvest(run_dir, index)  # it may have finished since the first look
             if result is None:
