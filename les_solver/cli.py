@@ -424,6 +424,7 @@ def _summarise(
                     "gain_se": gain_se,
                     "gain_relative": float(gains.gain[k]) / p0,
                     "gain_se_relative": None if gain_se is None else gain_se / p0,
+                    "member_gain_relative": [float(g) / p0 for g in gains.member_gain[k]],
                     "is_reference": k == reference,
                     "members": n_members,
                 }

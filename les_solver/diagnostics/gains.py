@@ -80,6 +80,8 @@ class PairedGains:
         farm_power_se: (K,) its standard error.
         gain: (K,) farm power minus the reference's (0 for the reference).
         gain_se: (K,) paired batch-means standard error of `gain` (0 for the reference).
+        member_gain: (K, M) the gain on each inflow member alone (`gain` is their mean): the
+            spread between members is how much one realisation of the inflow moves a gain.
         reference: index of the zero-yaw reference among the K sets.
         blocks: number of complete blocks behind the standard errors.
         samples: samples in the averaging window.
@@ -91,6 +93,7 @@ class PairedGains:
     farm_power_se: np.ndarray
     gain: np.ndarray
     gain_se: np.ndarray
+    member_gain: np.ndarray
     reference: int
     blocks: int
     samples: int
@@ -126,9 +129,8 @@ def paired_gains(
         raise ValueError(f"no samples after the spin-up (t > {t_start} s); increase time.average")
     turbines = power.mean(axis=2)  # (T, K, N): members averaged sample by sample
     farm = turbines.sum(axis=2)  # (T, K)
-    difference = (power.sum(axis=3) - power[:, reference : reference + 1].sum(axis=3)).mean(
-        axis=2
-    )  # (T, K): paired member by member
+    member_difference = power.sum(axis=3) - power[:, reference : reference + 1].sum(axis=3)
+    difference = member_difference.mean(axis=2)  # (T, K): paired member by member
     turbine_se, blocks = batch_means_se(times, turbines, t_start, block)
     farm_se, _ = batch_means_se(times, farm, t_start, block)
     gain_se, _ = batch_means_se(times, difference, t_start, block)
@@ -140,6 +142,7 @@ def paired_gains(
         farm_power_se=farm_se,
         gain=difference[window].mean(axis=0),
         gain_se=gain_se,
+        member_gain=member_difference[window].mean(axis=0),
         reference=reference,
         blocks=blocks,
         samples=int(window.sum()),

@@ -67,3 +67,40 @@ def test_paired_gain_has_the_se_of_the_difference_not_of_the_powers():
     assert gains.worst_relative_gain_se() == pytest.approx(
         gains.gain_se.max() / gains.farm_power[0]
     )
+
+
+def test_member_gains_are_each_members_paired_mean_and_average_to_the_gain():
+    rng = np.random.default_rng(3)
+    times = np.arange(1, 1201, dtype=float)
+    power = 1e6 + 1e5 * rng.standard_normal((1200, 3, 2, 2))  # (T, K sets, M members, N)
+    power[:, 1, 1] += 2e4  # set 1 gains only on member 1
+    gains = paired_gains(times, power, reference=0, t_start=0.0, block=300.0)
+    assert gains.member_gain.shape == (3, 2)
+    farm = power.sum(axis=3)
+    for k in range(3):
+        for m in range(2):
+            assert gains.member_gain[k, m] == pytest.approx((farm[:, k, m] - farm[:, 0, m]).mean())
+    np.testing.assert_allclose(gains.member_gain.mean(axis=1), gains.gain, rtol=1e-12)
+    np.testing.assert_array_equal(gains.member_gain[0], [0.0, 0.0])
+
+
+def test_a_mirrored_member_cancels_the_lateral_meander_of_a_steered_wake():
+    # Two discs in line: the downstream power drops with the wake's lateral offset from its
+    # axis, f(y) = 1 - a exp(-y^2 / (2 s^2)). Steering moves the wake by delta, the ABL's
+    # lateral gusts by y(t) (slow AR(1)). A member and its mirror image see y and -y: at
+    # +delta their mean is f(delta + y) + f(delta - y), where the term linear in y cancels.
+    rng = np.random.default_rng(4)
+    n, s, a, delta = 6000, 0.5, 0.4, 0.5
+    times = np.arange(1, n + 1, dtype=float)
+
+    def downstream(offset):
+        return 1.0 - a * np.exp(-(offset**2) / (2 * s**2))
+
+    def run(meander):  # (T, M) lateral positions -> (T, 2 sets, M, 1) downstream power
+        return np.stack([downstream(meander), downstream(delta + meander)], axis=1)[..., None]
+
+    y = 0.25 * ar1(rng, n, 0.98, (2,)) * math.sqrt(1 - 0.98**2)  # two independent members
+    independent = paired_gains(times, run(y), reference=0, t_start=0.0, block=300.0)
+    mirrored = np.stack([y[:, 0], -y[:, 0]], axis=1)  # one member and its mirror image
+    antithetic = paired_gains(times, run(mirrored), reference=0, t_start=0.0, block=300.0)
+    assert antithetic.gain_se[1] < 0.5 * independent.gain_se[1]  # 0.35 with this seed
