@@ -1,10 +1,15 @@
 """The two-turbine yaw-gain curve on the HF LES level, paired and with error bars (issue 12).
 
-Runs `les_solver/examples/two_turbines_d8.yaml` (float32, one thread) in two batches on the
-same cached precursor, theta_2 = 0:
+Runs `les_solver/examples/two_turbines_d8.yaml` (float32) on its cached precursor, theta_2 = 0,
+in one batch by default:
 
-* batch "symmetry": theta_1 in {0, +15, -15, +25, -25} deg;
-* batch "curve": theta_1 in {+10, -10, +20, -20} deg (plus its own zero-yaw reference).
+* batch "mirrored": theta_1 in {0, +10, +15, +20, +25, -15, -25} deg. The case's members are
+  the recorded inflow and its mirror image, so for this layout (symmetric about y = ly / 2)
+  -theta sees the same ensemble as +theta; the -15 and -25 deg sets are run anyway, and their
+  difference from +15 and +25 is what round-off and the domain's own chaos leave;
+* batches "symmetry" ({0, +-15, +-25}) and "curve" ({+-10, +-20}), the earlier layout.
+
+`--ranks N` runs a batch under `mpirun -n N` (the CLI), one thread per rank.
 
 Each yaw set runs on the case's inflow members and averages until the paired standard error
 of every gain is below the case's `time.target_se` (0.25 % of P0), or to its cap. Reported:
@@ -30,6 +35,8 @@ import argparse
 import dataclasses
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -46,21 +53,42 @@ from les_solver.io import PROGRESS_FILE, RESULT_FILE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
-BATCHES = {"symmetry": [0.0, 15.0, -15.0, 25.0, -25.0], "curve": [10.0, -10.0, 20.0, -20.0]}
+BATCHES = {
+    "mirrored": [0.0, 10.0, 15.0, 20.0, 25.0, -15.0, -25.0],
+    "symmetry": [0.0, 15.0, -15.0, 25.0, -25.0],
+    "curve": [10.0, -10.0, 20.0, -20.0],
+}
 ASYMMETRY_TARGET = 0.003
 SE_TARGET = 0.0025
 COST_TARGET_CORE_MIN = 15.0
 PAPER_PEAK = {"gain_percent": (0.9, 1.5), "theta_deg": (17.7, 19.1)}
 
 
-def run_batch(name: str, out: Path, cache: Path) -> dict:
+def run_batch(name: str, out: Path, cache: Path, ranks: int = 1) -> dict:
     """Run one batch (theta_2 = 0) and return its result.json."""
+    if ranks > 1:
+        return run_batch_mpi(name, out, cache, ranks)
     config = CaseConfig.from_yaml(CASE)
     if cache is not None:
         settings = dataclasses.replace(config.inflow.precursor, cache_dir=str(cache))
         config = config.replace(inflow=dataclasses.replace(config.inflow, precursor=settings))
     yaw_sets = [[theta, 0.0] for theta in BATCHES[name]]
     return run_case(config, yaw_sets, out / name, dtype=torch.float32, case_name=CASE.name)
+
+
+def run_batch_mpi(name: str, out: Path, cache: Path, ranks: int) -> dict:
+    """The same batch through the CLI under ``mpirun -n ranks`` (the solver's z-slabs)."""
+    mpirun = Path(sys.executable).parent / "mpirun"
+    command = [str(mpirun), "--oversubscribe", "-n", str(ranks), sys.executable, "-m"]
+    command += ["les_solver", "run", str(CASE), "--out", str(out / name), "--dtype", "float32"]
+    command += ["--cache", str(cache)]
+    for theta in BATCHES[name]:
+        command += ["--yaw", f"{theta},0"]
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    if os.geteuid() == 0:
+        env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+    subprocess.run(command, env=env, check=True)
+    return json.loads((out / name / RESULT_FILE).read_text())
 
 
 def read_batch(name: str, out: Path, partial: bool) -> dict | None:
@@ -152,7 +180,7 @@ def plot(rows: list[dict], floris: dict[float, float], path: Path, note: str) ->
 
 def summarise(results: dict[str, dict]) -> dict:
     figures: dict = {}
-    sym = results.get("symmetry")
+    sym = results.get("mirrored") or results.get("symmetry")
     if sym is not None:
         p0 = sym["reference"]["farm_power"]
         by_theta = {e["yaw"][0]: e for e in sym["yaw_sets"]}
@@ -165,6 +193,18 @@ def summarise(results: dict[str, dict]) -> dict:
                 math.hypot(*se) / p0 if all(s is not None for s in se) else None
             )
         figures["asymmetry_target"] = ASYMMETRY_TARGET
+    mirrored = results.get("mirrored")
+    if mirrored is not None:
+        # One member alone at +g against the other alone at +g is, by the mirror symmetry,
+        # P(+g) - P(-g) on one inflow realisation: the asymmetry a run without the mirrored
+        # member would show, and so the bias the mirrored member takes out of the gain.
+        members = mirrored.get("inflow_members", [])
+        single = {}
+        for e in mirrored["yaw_sets"]:
+            theta, per_member = e["yaw"][0], e.get("member_gain_relative")
+            if theta > 0 and per_member and len(per_member) == 2 and members[1]["mirror"]:
+                single[f"{theta:g}"] = abs(per_member[0] - per_member[1])
+        figures["single_realisation_asymmetry"] = single
     worst, cost = [], []
     for name, result in results.items():
         worst.append(result["averaging"]["worst_gain_se_relative"])
@@ -175,17 +215,51 @@ def summarise(results: dict[str, dict]) -> dict:
         figures[f"{name}_stopped"] = result["averaging"]["stopped"] if result["finished"] else None
         figures[f"{name}_core_min_per_yaw_set"] = cost[-1]
         figures[f"{name}_peak_rss_mb"] = result.get("peak_rss_mb")
+        figures[f"{name}_ranks"] = result.get("ranks")
     figures["worst_gain_se_relative"] = max((w for w in worst if w is not None), default=None)
     figures["se_target"] = SE_TARGET
     figures["cost_target_core_min"] = COST_TARGET_CORE_MIN
+    figures["peak"] = symmetric_peak(points(results))
     return figures
+
+
+def symmetric_peak(rows: list[dict]) -> dict | None:
+    """The peak of the curve folded about theta = 0 (gains of +-theta averaged where both exist).
+
+    Returns the largest folded gain and its angle, and the vertex of a parabola fitted (by
+    weighted least squares, weights 1 / SE^2) through the folded points at |theta| >= 10.
+    """
+    folded: dict[float, list[tuple[float, float]]] = {}
+    for r in rows:
+        if r["theta"] != 0.0 and r["se"] is not None:
+            folded.setdefault(abs(r["theta"]), []).append((r["gain"], r["se"]))
+    if not folded:
+        return None
+    theta = np.array(sorted(folded))
+    gain = np.array([np.mean([g for g, _ in folded[t]]) for t in theta])
+    se = np.array([math.sqrt(sum(s * s for _, s in folded[t])) / len(folded[t]) for t in theta])
+    best = int(np.argmax(gain))
+    peak = {
+        "theta_deg": float(theta[best]),
+        "gain": float(gain[best]),
+        "gain_se": float(se[best]),
+        "folded": {f"{t:g}": [float(g), float(s)] for t, g, s in zip(theta, gain, se, strict=True)},
+    }
+    if len(theta) >= 3:
+        a, b, c = np.polyfit(theta, gain, 2, w=1.0 / np.maximum(se, 1e-12))
+        if a < 0:
+            vertex = -b / (2 * a)
+            peak["parabola_theta_deg"] = float(vertex)
+            peak["parabola_gain"] = float(c - b * b / (4 * a))
+    return peak
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=ROOT / "var" / "gain_d8")
     parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
-    parser.add_argument("--batches", nargs="+", default=list(BATCHES), choices=list(BATCHES))
+    parser.add_argument("--batches", nargs="+", default=["mirrored"], choices=list(BATCHES))
+    parser.add_argument("--ranks", type=int, default=1, help="MPI ranks per batch (mpirun)")
     parser.add_argument(
         "--inflow",
         type=Path,
@@ -204,7 +278,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name in args.batches:
         result = read_batch(name, args.out, args.partial) if args.reuse else None
         if result is None and not args.reuse:
-            result = run_batch(name, args.out, args.cache)
+            result = run_batch(name, args.out, args.cache, args.ranks)
             result["finished"] = True
         if result is not None:
             results[name] = result
