@@ -124,6 +124,76 @@ def gch_gains(thetas: list[float], speed: float, ti: float) -> list[float]:
     return [float(p / farm[0] - 1.0) for p in farm[1:]]
 
 
+DEFLECTION_X_D = (3.0, 5.0, 6.5)  # downstream of the first disc [D]
+
+
+def deficit_centroid(u: np.ndarray, reference: np.ndarray, y: np.ndarray, axis: float) -> float:
+    """Lateral centroid [m] of the velocity deficit ``reference - u`` within 1.5D of ``axis``."""
+    near = np.abs(y - axis) <= 1.5 * 126.0
+    deficit = np.clip(reference[near] - u[near], 0.0, None)
+    return float((deficit * y[near]).sum() / deficit.sum())
+
+
+def les_deflection(out: Path, case: CaseConfig) -> dict[str, list[float]]:
+    """Mean-wake centre offsets [D] behind the first disc, per theta_1, from hub_slice.npz.
+
+    The time-mean hub-height u of each yaw set (its members averaged; both members are yawed
+    the same way in the simulation's frame), against the profile 2D upstream of the disc.
+    """
+    data = np.load(out / "hub_slice.npz")
+    x, y, u, yaw = data["x"], data["y"], data["u"], data["yaw_deg"]
+    first = case.turbines[0]
+    diameter = first.diameter
+    upstream = int(np.argmin(np.abs(x - (first.x - 2 * diameter))))
+    by_theta: dict[float, list[np.ndarray]] = {}
+    for b in range(len(yaw)):
+        by_theta.setdefault(float(yaw[b, 0]), []).append(u[b])
+    offsets = {}
+    for theta, fields in sorted(by_theta.items()):
+        mean = np.mean(fields, axis=0)
+        row = []
+        for xd in DEFLECTION_X_D:
+            i = int(np.argmin(np.abs(x - (first.x + xd * diameter))))
+            row.append((deficit_centroid(mean[i], mean[upstream], y, first.y) - first.y) / diameter)
+        offsets[f"{theta:g}"] = row
+    return offsets
+
+
+def gch_deflection(thetas: list[float], speed: float, ti: float) -> dict[str, list[float]]:
+    """The same centroids [D] in FLORIS GCH's hub-height plane behind one NREL 5MW turbine."""
+    from floris import FlorisModel
+
+    config = FlorisModel.get_defaults()
+    config["logging"]["console"]["enable"] = False
+    config["farm"]["layout_x"] = [0.0]
+    config["farm"]["layout_y"] = [0.0]
+    config["farm"]["turbine_type"] = ["nrel_5MW"]
+    model = FlorisModel(config)
+    d = 126.0
+    offsets = {}
+    for theta in sorted(thetas):
+        model.set(
+            wind_speeds=[speed],
+            wind_directions=[270.0],
+            turbulence_intensities=[ti],
+            yaw_angles=np.array([[float(theta)]]),
+        )
+        row = []
+        for xd in DEFLECTION_X_D:
+            plane = model.calculate_horizontal_plane(
+                height=90.0,
+                x_resolution=2,
+                y_resolution=241,
+                x_bounds=[xd * d, xd * d + 1.0],
+                y_bounds=[-3.5 * d, 3.5 * d],
+            ).df
+            line = plane[plane.x1 == plane.x1.min()].sort_values("x2")
+            yy, uu = line.x2.to_numpy(), line.u.to_numpy()
+            row.append(deficit_centroid(uu, np.full_like(uu, speed), yy, 0.0) / d)
+        offsets[f"{theta:g}"] = row
+    return offsets
+
+
 def points(results: dict[str, dict]) -> list[dict]:
     """(theta_1, gain, SE) relative to each batch's own P0, sorted by theta_1."""
     rows = []
@@ -226,7 +296,8 @@ def summarise(results: dict[str, dict]) -> dict:
 def symmetric_peak(rows: list[dict]) -> dict | None:
     """The peak of the curve folded about theta = 0 (gains of +-theta averaged where both exist).
 
-    Returns the largest folded gain and its angle, and the vertex of a parabola fitted (by
+    Returns the largest folded gain and its angle (SE: the mean of the pair's, as they are not
+    independent), and the vertex of a parabola fitted (by
     weighted least squares, weights 1 / SE^2) through the folded points at |theta| >= 10.
     """
     folded: dict[float, list[tuple[float, float]]] = {}
@@ -237,7 +308,9 @@ def symmetric_peak(rows: list[dict]) -> dict | None:
         return None
     theta = np.array(sorted(folded))
     gain = np.array([np.mean([g for g, _ in folded[t]]) for t in theta])
-    se = np.array([math.sqrt(sum(s * s for _, s in folded[t])) / len(folded[t]) for t in theta])
+    # +theta and -theta on mirrored members are one ensemble (the same numbers to round-off),
+    # not two independent estimates: their mean keeps the SE of one
+    se = np.array([np.mean([s for _, s in folded[t]]) for t in theta])
     best = int(np.argmax(gain))
     peak = {
         "theta_deg": float(theta[best]),
@@ -286,6 +359,7 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"no batch results under {args.out}")
     rows = points(results)
     inflow = json.loads(args.inflow.read_text())
+    inflow = inflow.get("results", inflow)  # the --json file of bench/_common.report
     speed, ti = inflow["u_hub_mean"], inflow["hub_ti"]
     thetas = [float(t) for t in np.linspace(-30, 30, 61)]
     floris = dict(zip(thetas, gch_gains(thetas, speed, ti), strict=True))
@@ -295,6 +369,12 @@ def main(argv: list[str] | None = None) -> dict:
     figures["floris_gch_at_points"] = {
         r["theta"]: gch_gains([r["theta"]], speed, ti)[0] for r in rows
     }
+    slice_batch = next((n for n in results if (args.out / n / "hub_slice.npz").is_file()), None)
+    if slice_batch is not None:  # the steered wake's lateral offset, LES against GCH
+        les = les_deflection(args.out / slice_batch, CaseConfig.from_yaml(CASE))
+        figures["deflection_x_d"] = list(DEFLECTION_X_D)
+        figures["deflection_les_d"] = les
+        figures["deflection_gch_d"] = gch_deflection([float(t) for t in les], speed, ti)
     state = "finished" if all(r["finished"] for r in results.values()) else "partial (running)"
     plot(
         rows,
