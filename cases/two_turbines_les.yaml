@@ -8,8 +8,9 @@ inflow: {wind_speed: 8.2, wind_direction: 270.0, turbulence_intensity: 0.086}
 controls: {turbines: [0], yaw_bound: 40.0}   # theta_1 optimised, theta_2 = 0
 fidelities:   # lowest first; cost in core-seconds per evaluation
   - {name: gch, evaluator: floris, wake_model: gch, initial_points: 6, cost: 0.0015}
-  # HF level: D/8, float32 (the default launch template passes --dtype float32); cost per yaw set
-  # estimated from 0.14 core-s per member-step: 2 members x (600 + at most 2400 s) / 0.55 s,
-  # plus the in-batch reference when the run holds one yaw set
+  # HF level: D/8, float32 (the default launch template passes --dtype float32), the recorded
+  # inflow and its mirror image as members; cost per evaluation from the measured 0.17 core-s
+  # per member-step (docs/validation.md, item 5): 2 members x (300 + 1200 to 2400 s) / 0.6 s,
+  # doubled by the in-batch reference when a run holds one yaw set: 1700 to 3100 core-s
   - {name: les, evaluator: les, case: two_turbines_d8, initial_points: 3, cost: 3000.0, max_in_flight: 1}
 optimizer: {beta: 1.0, gamma: [8.0], tolerance_deg: 0.5, max_evaluations: {les: 20}}
