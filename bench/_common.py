@@ -21,6 +21,8 @@ import math
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -126,3 +128,27 @@ def report(results: Mapping[str, Any], json_path: Path | str | None, title: str 
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2, default=str) + "\n")
     print(f"wrote {path}")
+
+
+def run_les_cli(
+    case: Path | str, out: Path | str, cache: Path | str, yaw_sets: list[str], ranks: int
+) -> None:
+    """``python -m les_solver run`` in float32 under ``mpirun -n ranks`` (one thread per rank).
+
+    Args:
+        case: the case file.
+        out: the run's output folder.
+        cache: the precursor cache.
+        yaw_sets: one ``DEG,DEG,...`` string per yaw set.
+        ranks: MPI ranks.
+    """
+    mpirun = Path(sys.executable).parent / "mpirun"
+    command = [str(mpirun), "--oversubscribe", "-n", str(ranks), sys.executable, "-m"]
+    command += ["les_solver", "run", str(case), "--out", str(out), "--dtype", "float32"]
+    command += ["--cache", str(cache)]
+    for yaw in yaw_sets:
+        command += ["--yaw", yaw]
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    if os.geteuid() == 0:
+        env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+    subprocess.run(command, env=env, check=True)

@@ -35,8 +35,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -45,7 +43,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import add_json_arg, limit_threads, report  # noqa: E402
+from _common import add_json_arg, limit_threads, report, run_les_cli  # noqa: E402
 
 from les_solver.cli import run_case  # noqa: E402
 from les_solver.config import CaseConfig  # noqa: E402
@@ -78,16 +76,7 @@ def run_batch(name: str, out: Path, cache: Path, ranks: int = 1) -> dict:
 
 def run_batch_mpi(name: str, out: Path, cache: Path, ranks: int) -> dict:
     """The same batch through the CLI under ``mpirun -n ranks`` (the solver's z-slabs)."""
-    mpirun = Path(sys.executable).parent / "mpirun"
-    command = [str(mpirun), "--oversubscribe", "-n", str(ranks), sys.executable, "-m"]
-    command += ["les_solver", "run", str(CASE), "--out", str(out / name), "--dtype", "float32"]
-    command += ["--cache", str(cache)]
-    for theta in BATCHES[name]:
-        command += ["--yaw", f"{theta},0"]
-    env = os.environ | {"OMP_NUM_THREADS": "1"}
-    if os.geteuid() == 0:
-        env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
-    subprocess.run(command, env=env, check=True)
+    run_les_cli(CASE, out / name, cache, [f"{theta},0" for theta in BATCHES[name]], ranks)
     return json.loads((out / name / RESULT_FILE).read_text())
 
 

@@ -20,8 +20,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -29,7 +27,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import add_json_arg, report  # noqa: E402
+from _common import add_json_arg, report, run_les_cli  # noqa: E402
 from les_inflow_validation import WINDOW, measure  # noqa: E402
 
 from les_solver.config import CaseConfig  # noqa: E402
@@ -42,14 +40,7 @@ CASE = ROOT / "les_solver" / "examples" / "horns_rev_row_d8.yaml"
 def run(case: Path, out: Path, cache: Path, ranks: int) -> None:
     """One zero-yaw run of ``case`` through the CLI under mpirun."""
     n = len(CaseConfig.from_yaml(case).turbines)
-    mpirun = Path(sys.executable).parent / "mpirun"
-    command = [str(mpirun), "--oversubscribe", "-n", str(ranks), sys.executable, "-m"]
-    command += ["les_solver", "run", str(case), "--out", str(out), "--dtype", "float32"]
-    command += ["--cache", str(cache), "--yaw", ",".join(["0"] * n)]
-    env = os.environ | {"OMP_NUM_THREADS": "1"}
-    if os.geteuid() == 0:
-        env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
-    subprocess.run(command, env=env, check=True)
+    run_les_cli(case, out, cache, [",".join(["0"] * n)], ranks)
 
 
 def read(out: Path, partial: bool) -> dict | None:

@@ -35,39 +35,19 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import add_json_arg, limit_threads, report  # noqa: E402
+from les_disc_validation import CT_PRIME, SPEED, D, disc_case  # noqa: E402
 
 from les_solver.config import CaseConfig  # noqa: E402
 from les_solver.physics.turbines import ActuatorDiscs  # noqa: E402
 from les_solver.simulation import Simulation, grid_from_config  # noqa: E402
 
-D = 126.0
-SPEED = 8.0
-CT_PRIME = 4.0 / 3.0
 STATIONS_D = (2.0, 3.0, 5.0)
 YAWS = (0.0, 15.0, 25.0)
 
 
-def case_at(points_per_d: float, length_d: float = 9.0, cross_d: float = 5.0) -> CaseConfig:
-    """One disc 1.5D behind the inlet of a uniform-inflow box; the fringe is the last 20 %."""
-    nx = 2 * round(length_d * points_per_d / 2)
-    nyz = 2 * round(cross_d * points_per_d / 2)
-    return CaseConfig.from_dict(
-        {
-            "domain": {"lx": length_d * D, "ly": cross_d * D, "lz": cross_d * D},
-            "grid": {"nx": nx, "ny": nyz, "nz": nyz},
-            "time": {"cfl": 0.4},
-            "physics": {"sgs": "smagorinsky", "bottom": "slip", "pressure_gradient": False},
-            "inflow": {"kind": "uniform", "speed": SPEED, "fringe_start": 0.8},
-            "turbines": [
-                {
-                    "x": 1.5 * D,
-                    "y": cross_d * D / 2,
-                    "hub_height": cross_d * D / 2,
-                    "ct_prime": CT_PRIME,
-                }
-            ],
-        }
-    )
+def case_at(points_per_d: float) -> CaseConfig:
+    """One disc 1.5D behind the inlet of a 9D x 5D x 5D uniform-inflow box (fringe: last 20 %)."""
+    return disc_case(points_per_d, length_d=9.0, cross_d=5.0, x_d=1.5)
 
 
 def centroid(u: np.ndarray, y: np.ndarray, axis: float) -> float:
