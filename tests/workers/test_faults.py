@@ -26,6 +26,7 @@ from sqlalchemy import func, select
 from service import scheduler
 from service.dispatch import send_evaluations
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
+from service.spec import load_spec
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -131,10 +132,34 @@ def environment(database_url: str, broker_url: str, prefix: str) -> dict[str, st
     return env
 
 
-def start_study(stack: Stack, kit, local_run) -> tuple[int, int]:
-    """A study of ``kit.tiny_spec()`` started and sent; its id and its design's size."""
+def long_spec(kit):
+    """The tiny study with about 10 BO steps instead of 3: room to kill two workers, a step
+    apart, and still be mid-study (with 3 steps the second kill raced the study's end)."""
+    data = kit.tiny_spec().model_dump()
+    data["optimizer"]["max_evaluations"] = {"gauss": 12, "gch": 8}
+    return load_spec(data)
+
+
+@pytest.fixture(scope="module")
+def long_run(kit):
+    """run-local's reference of :func:`long_spec`, single-threaded like the workers."""
+    import torch
+
+    from service.runner import run_local
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return run_local(long_spec(kit))
+    finally:
+        torch.set_num_threads(threads)
+
+
+def start_study(stack: Stack, kit, local_run, spec=None) -> tuple[int, int]:
+    """A study of ``spec`` (default ``kit.tiny_spec()``) started and sent; its id and its
+    design's size."""
     with stack.sessions.begin() as session:
-        study = scheduler.create_study(session, kit.tiny_spec())
+        study = scheduler.create_study(session, spec if spec is not None else kit.tiny_spec())
         ids = scheduler.start_study(session, study)
         study_id = study.id
     send_evaluations(
@@ -161,13 +186,14 @@ def finishes_as_run_local(stack: Stack, kit, local_run, study_id: int, workers) 
 
 
 def test_scheduler_and_floris_workers_killed_mid_study(
-    request, kit, pg_schema_url, redis_url, local_run, tmp_path
+    request, kit, pg_schema_url, redis_url, long_run, tmp_path
 ):
     stack = Stack(request, kit, pg_schema_url, redis_url, tmp_path)
     sessions, cwd, start, started = stack.sessions, stack.cwd, stack.start, stack.started
     sched, floris = start("scheduler", beat=True), start("floris")
-    study_id, design = start_study(stack, kit, local_run)
-    total = sum(local_run["evaluations"].values())
+    study_id, design = start_study(stack, kit, long_run, long_spec(kit))
+    total = sum(long_run["evaluations"].values())
+    assert total >= design + 6, "the study is too short for two faults a step apart"
 
     # After the first BO step, kill the scheduler worker; its replacement takes over.
     _wait(lambda: _succeeded(sessions, study_id) >= design + 1, 240, "a BO step", started)
@@ -180,7 +206,7 @@ def test_scheduler_and_floris_workers_killed_mid_study(
     assert _succeeded(sessions, study_id) < total, "the study ended before the faults"
     start("floris")
 
-    finishes_as_run_local(stack, kit, local_run, study_id, started[2:])
+    finishes_as_run_local(stack, kit, long_run, study_id, started[2:])
 
 
 def test_redis_restarted_mid_study_loses_its_messages_not_the_study(
