@@ -6,7 +6,8 @@
 
 ``run`` validates the case, spins the flow up for ``time.spinup`` seconds, then averages for
 ``time.average`` seconds at most (less once every gain's paired SE reaches
-``time.target_se``), reporting progress on stderr, and writes into DIR:
+``time.target_se``, or, with ``time.loss_sigma``, once a set is that many SEs below zero
+yaw), reporting progress on stderr, and writes into DIR:
 
 * ``power_timeseries.csv``: time, power [W], thrust [N] and u_d [m/s] of every turbine, every
   ``output.sample_every`` steps (the values of the step's last Runge-Kutta stage);
@@ -50,7 +51,7 @@ import torch
 import les_solver
 from les_solver.config import CaseConfig, ConfigError, config_key
 from les_solver.diagnostics import HubSliceAverage, TurbineRecorder
-from les_solver.diagnostics.gains import paired_gains
+from les_solver.diagnostics.gains import converged_sets, paired_gains
 from les_solver.io import (
     PROGRESS_FILE,
     RESULT_FILE,
@@ -277,6 +278,7 @@ def run_case(
     progress = Progress(spinup, t_end, config.output.progress_every)
     next_check = [spinup + timing.block]
     stopped = ["cap"]
+    lost: list[int] = []  # requested sets that converged by the loss rule
 
     def summary() -> dict[str, Any]:
         return _summarise(
@@ -292,6 +294,7 @@ def run_case(
             dtype=dtype,
             case_name=case_name,
             stopped=stopped[0],
+            by_loss=lost,
             wall=time.perf_counter() - wall_start,
             cpu=float(
                 comm.sum(torch.tensor([time.process_time() - cpu_start], dtype=torch.float64))[0]
@@ -315,20 +318,30 @@ def run_case(
         snapshot = summary()
         if writes:
             write_json_atomic(out / PROGRESS_FILE, snapshot)
+        if timing.target_se is None or snapshot["averaging"]["blocks"] < timing.min_blocks:
+            return False
+        sets = snapshot["yaw_sets"]
+        done, by_loss = converged_sets(
+            [e["gain_relative"] for e in sets],
+            [np.nan if e["gain_se_relative"] is None else e["gain_se_relative"] for e in sets],
+            target_se=timing.target_se,
+            loss_sigma=timing.loss_sigma,
+        )
+        if not done.all():
+            return False
+        stopped[0] = "target"
+        lost[:] = [int(k) for k in np.flatnonzero(by_loss)]
         worst = snapshot["averaging"]["worst_gain_se_relative"]
-        if (
-            timing.target_se is not None
-            and snapshot["averaging"]["blocks"] >= timing.min_blocks
-            and worst is not None
-            and worst <= timing.target_se
-        ):
-            stopped[0] = "target"
-            _log(
-                f"averaging converged after {s.t - spinup:.0f} s: paired gain SE "
-                f"{100 * worst:.3f} % <= target {100 * timing.target_se:.3f} % of P0"
+        _log(
+            f"averaging converged after {s.t - spinup:.0f} s: paired gain SE "
+            f"{100 * worst:.3f} % of P0 (target {100 * timing.target_se:.3f} %)"
+            + (
+                f"; yaw set(s) {lost} clearly below zero yaw (gain + {timing.loss_sigma:g} SE < 0)"
+                if lost
+                else ""
             )
-            return True
-        return False
+        )
+        return True
 
     _log(
         f"{case_name or 'case'}: {grid.nx} x {grid.ny} x {grid.nz} = {grid.cells} cells, "
@@ -387,6 +400,7 @@ def _summarise(
     dtype: torch.dtype,
     case_name: str,
     stopped: str,
+    by_loss: Sequence[int] = (),
     wall: float,
     cpu: float,
     ranks: int,
@@ -404,6 +418,9 @@ def _summarise(
         "target_se": timing.target_se,
         "cap": timing.average,
         "stopped": stopped,
+        "loss_sigma": timing.loss_sigma,
+        # requested sets that stopped as clearly below zero yaw, not at the SE target
+        "converged_by_loss": list(by_loss),
         "worst_gain_se_relative": None,
     }
     if n_turbines:

@@ -84,6 +84,10 @@ class TimeConfig:
             None averages for `average` seconds. With a target, `average` is the cap.
         min_blocks: blocks needed before the target is checked (an SE from fewer blocks is
             itself too uncertain to stop on).
+        loss_sigma: with a target, a yaw set whose gain is below the zero-yaw reference's by
+            more than this many of its paired standard errors also counts as converged: it is
+            clearly worse than zero yaw, which every study can choose, so a finer estimate of
+            it does not change the search (e.g. 2.0); None: only the target stops.
     """
 
     dt: float | None = None
@@ -95,6 +99,7 @@ class TimeConfig:
     block: float = 300.0
     target_se: float | None = None
     min_blocks: int = 4
+    loss_sigma: float | None = None
 
     def __post_init__(self) -> None:
         if (self.dt is None) == (self.cfl is None):
@@ -106,6 +111,12 @@ class TimeConfig:
         _positive("time.average", self.average, allow_zero=True)
         _positive("time.block", self.block)
         _positive("time.target_se", self.target_se)
+        _positive("time.loss_sigma", self.loss_sigma)
+        if self.loss_sigma is not None and self.target_se is None:
+            _fail(
+                "time.loss_sigma",
+                "needs time.target_se: without a target the run averages for time.average s",
+            )
         if self.min_blocks < 2:
             _fail(
                 "time.min_blocks",

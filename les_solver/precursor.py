@@ -137,6 +137,7 @@ def precursor_case(config: CaseConfig) -> CaseConfig:
             block=time_defaults.block,
             target_se=None,
             min_blocks=time_defaults.min_blocks,
+            loss_sigma=None,
         ),
         physics=dataclasses.replace(config.physics, pressure_gradient=True),
         inflow=InflowConfig(

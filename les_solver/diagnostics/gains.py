@@ -147,3 +147,36 @@ def paired_gains(
         blocks=blocks,
         samples=int(window.sum()),
     )
+
+
+def converged_sets(
+    gain_relative: np.ndarray,
+    gain_se_relative: np.ndarray,
+    *,
+    target_se: float,
+    loss_sigma: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which yaw sets are known well enough to stop averaging, and which by the loss rule.
+
+    A set has converged when its paired SE is at most ``target_se`` (both relative to the
+    reference's farm power), or, with ``loss_sigma``, when its gain is below zero by more
+    than ``loss_sigma`` SEs: it is then clearly worse than zero yaw, which every study can
+    choose, so a finer estimate of how much worse does not change the search. The
+    reference's SE is 0, so it has always converged. An SE that is not known yet (NaN, fewer
+    than two blocks) converges nothing.
+
+    Args:
+        gain_relative, gain_se_relative: (K,) gains and their paired SEs over P0.
+        target_se: the SE target over P0.
+        loss_sigma: the loss rule's number of SEs; None: the target alone.
+
+    Returns:
+        ((K,) converged, (K,) converged by the loss rule and not by the target).
+    """
+    gain = np.asarray(gain_relative, dtype=np.float64)
+    se = np.asarray(gain_se_relative, dtype=np.float64)
+    by_target = se <= target_se  # NaN compares False
+    by_loss = np.zeros_like(by_target)
+    if loss_sigma is not None:
+        by_loss = (gain + loss_sigma * se < 0.0) & ~by_target
+    return by_target | by_loss, by_loss

@@ -208,3 +208,31 @@ def test_averaging_stops_at_the_target_se_or_at_the_cap(tmp_path, target, stoppe
     assert se is not None and se > 0
     assert (se <= target) == (stopped == "target")
     assert (out / "progress.json").is_file()
+
+
+def test_a_set_clearly_below_zero_yaw_stops_the_averaging_before_its_se_target(tmp_path):
+    # 40 deg on the first disc loses about a quarter of its power: far more than two SEs
+    # below zero yaw after two blocks, though its SE stays above an unreachable target
+    common = dict(time__average=200.0, time__block=20.0, time__min_blocks=2)
+    runs = {}
+    for name, sigma in (("loss", 2.0), ("target", None)):
+        case = write_case(tmp_path, time__target_se=1e-15, time__loss_sigma=sigma, **common)
+        out = tmp_path / name
+        assert main(["run", str(case), "--yaw", "40,0", "--yaw", "0,0", "--out", str(out)]) == 0
+        runs[name] = json.loads((out / "result.json").read_text())
+    loss, target = runs["loss"], runs["target"]
+    assert loss["averaging"]["stopped"] == "target"
+    assert loss["averaging"]["converged_by_loss"] == [0]
+    assert loss["simulated_time"] == pytest.approx(60.0)  # 20 s spin-up + the 2 blocks
+    gain, se = loss["yaw_sets"][0]["gain_relative"], loss["yaw_sets"][0]["gain_se_relative"]
+    assert gain + 2.0 * se < 0 and se > 1e-15
+    assert target["averaging"]["stopped"] == "cap"
+    assert target["averaging"]["converged_by_loss"] == []
+    assert target["simulated_time"] == pytest.approx(220.0)
+
+
+def test_loss_sigma_without_a_target_is_refused(tmp_path):
+    case = write_case(tmp_path, time__loss_sigma=2.0)
+    proc = les("run", str(case), "--yaw", "20,0", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "time.loss_sigma" in proc.stderr and "target_se" in proc.stderr

@@ -7,7 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from les_solver.diagnostics.gains import batch_means_se, block_means, paired_gains
+from les_solver.diagnostics.gains import (
+    batch_means_se,
+    block_means,
+    converged_sets,
+    paired_gains,
+)
 
 pytestmark = pytest.mark.unit
 
@@ -104,3 +109,18 @@ def test_a_mirrored_member_cancels_the_lateral_meander_of_a_steered_wake():
     mirrored = np.stack([y[:, 0], -y[:, 0]], axis=1)  # one member and its mirror image
     antithetic = paired_gains(times, run(mirrored), reference=0, t_start=0.0, block=300.0)
     assert antithetic.gain_se[1] < 0.5 * independent.gain_se[1]  # 0.35 with this seed
+
+
+def test_converged_sets_by_the_target_or_clearly_below_zero_yaw():
+    gain = np.array([0.0, 0.004, -0.030, -0.004, 0.010])
+    se = np.array([0.0, 0.002, 0.010, 0.003, np.nan])
+    done, by_loss = converged_sets(gain, se, target_se=0.0025)
+    np.testing.assert_array_equal(done, [True, True, False, False, False])
+    assert not by_loss.any()
+    done, by_loss = converged_sets(gain, se, target_se=0.0025, loss_sigma=2.0)
+    # -3.0 % +- 1.0 %: 3 SEs below zero; -0.4 % +- 0.3 %: only 1.3 SEs; NaN SE: unknown
+    np.testing.assert_array_equal(done, [True, True, True, False, False])
+    np.testing.assert_array_equal(by_loss, [False, False, True, False, False])
+    # a set that meets the target is counted there, not as a loss
+    done, by_loss = converged_sets([-0.05], [0.001], target_se=0.0025, loss_sigma=2.0)
+    assert done.all() and not by_loss.any()
