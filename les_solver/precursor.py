@@ -166,7 +166,10 @@ def precursor_key(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> 
     if settings.shift:  # the fringe that applies the shift changes the flow
         inflow = case.inflow
         extra["fringe"] = [inflow.fringe_start, inflow.fringe_end, inflow.fringe_rate]
-    return config_key(case.domain, case.grid, case.time, case.physics, settings, extra)
+    # time.loss_sigma (a turbine run's averaging control, reset to None for the precursor)
+    # came after the cache: left out, every cached precursor keeps its key
+    timing = {k: v for k, v in dataclasses.asdict(case.time).items() if k != "loss_sigma"}
+    return config_key(case.domain, case.grid, timing, case.physics, settings, extra)
 
 
 def precursor_path(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> Path:

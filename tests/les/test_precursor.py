@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -51,6 +53,9 @@ def test_key_follows_inflow_grid_and_dt_only(tmp_path):
     other_dir = precursor_case(tmp_path / "elsewhere")
     assert precursor.precursor_key(other_dir) == key  # where it is cached is not what it is
     assert precursor.precursor_key(case.replace(turbines=())) == key  # turbines do not matter
+    # nor how a turbine run decides to stop averaging
+    stopping = dataclasses.replace(case.time, target_se=0.01, loss_sigma=2.0)
+    assert precursor.precursor_key(case.replace(time=stopping)) == key
 
 
 @pytest.mark.unit
