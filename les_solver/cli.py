@@ -612,6 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--cache", type=Path, default=None, help="precursor cache directory")
     pre.add_argument("--device", default="cpu", help="torch device: cpu or cuda[:k]")
     pre.add_argument("--dtype", choices=sorted(DTYPES), default="float64")
+    _add_threads(pre)
     pre.set_defaults(func=_cmd_precursor)
     run = commands.add_parser("run", help="run a case and write result.json into --out")
     run.add_argument("case", help="case file (YAML)")
@@ -632,8 +633,30 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="simulate every (yaw set, member) even where the batch holds its mirror image",
     )
+    _add_threads(run)
     run.set_defaults(func=_cmd_run)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _add_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="torch threads of each rank (default: torch's own, i.e. OMP_NUM_THREADS or every "
+        "core); a run uses ranks x threads cores",
+    )
 
 
 def _attach_yaw_values(argv: Sequence[str]) -> list[str]:
@@ -656,6 +679,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(_attach_yaw_values(sys.argv[1:] if argv is None else argv))
     except SystemExit as exc:  # argparse exits 2 on bad arguments, 0 on --help
         return int(exc.code or 0)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     rank, size = _world()
     args.comm = None
     if size > 1:

@@ -18,7 +18,7 @@ from pydantic import AliasChoices, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: Placeholders that the LES command template may (and for some, must) use.
-LES_TEMPLATE_FIELDS = frozenset({"ranks", "python", "case", "yaw", "yaws", "out"})
+LES_TEMPLATE_FIELDS = frozenset({"ranks", "threads", "python", "case", "yaw", "yaws", "out"})
 LES_TEMPLATE_REQUIRED = frozenset({"case", "out"})
 
 _DATABASE_SCHEMES = ("sqlite", "postgresql")
@@ -50,10 +50,15 @@ class Settings(BaseSettings):
             ``options.time_limit_s`` overrides it); the harvest pass kills a run past it and
             its evaluations fail with that reason (then retry as ``max_attempts`` allows).
         les_command: command template of one LES run; placeholders ``{ranks}``,
-            ``{python}``, ``{case}``, ``{yaws}`` (one ``--yaw=DEG,DEG,...`` per yaw set of
+            ``{threads}``, ``{python}``, ``{case}``, ``{yaws}`` (one ``--yaw=DEG,DEG,...`` per yaw set of
             the run's batch) or ``{yaw}`` (one set only: comma separated degrees), ``{out}``.
         les_ranks: MPI ranks of one LES run (``{ranks}``).
         les_max_ranks: most ranks a study's LES fidelity may ask for (``options.ranks``).
+        les_threads: threads of each rank (``{threads}``, and ``OMP_NUM_THREADS`` in the run's
+            environment): one by default, the MPI convention, so that ranks never compete for
+            cores; a run uses ranks x threads cores.
+        les_max_threads: most threads per rank a study's LES fidelity may ask for
+            (``options.threads``).
         les_run_dir: folder under which every LES run gets its own folder.
         les_precursor_dir: the precursor cache shared by every LES run whose case file gives
             a relative ``inflow.precursor.cache_dir`` (resolved from the worker's working
@@ -91,9 +96,12 @@ class Settings(BaseSettings):
     les_time_limit_s: float = Field(default=48 * 3600.0, gt=0, le=90 * 24 * 3600)
     les_command: str = (
         "mpirun -n {ranks} {python} -m les_solver run {case} {yaws} --out {out} --dtype float32"
+        " --threads {threads}"
     )
     les_ranks: int = Field(default=1, ge=1, le=100_000)
     les_max_ranks: int = Field(default=1024, ge=1, le=1_000_000)
+    les_threads: int = Field(default=1, ge=1, le=1024)
+    les_max_threads: int = Field(default=256, ge=1, le=1024)
     les_run_dir: Path = Path("var/les_runs")
     les_precursor_dir: Path = Path("var/precursors")
     les_case_dir: Path = Field(default_factory=lambda: _shipped_les_cases())

@@ -140,12 +140,36 @@ def test_spec_problems_are_reported_per_field(kit, les_env):
     spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", ranks=4)
     assert evaluator.check_fidelity(spec, fidelity) == []
     bad = fidelity.model_copy(
-        update={"case": None, "options": {"ranks": 0, "nodes": 2, "batch": 65}}
+        update={"case": None, "options": {"ranks": 0, "nodes": 2, "batch": 65, "threads": 0}}
     )
     problems = dict(evaluator.check_fidelity(spec, bad))
-    assert set(problems) == {"case", "options.ranks", "options.nodes", "options.batch"}
+    assert set(problems) == {
+        "case",
+        "options.ranks",
+        "options.nodes",
+        "options.batch",
+        "options.threads",
+    }
     assert "integer from 1 to 64" in problems["options.batch"]
     assert "integer from 1 to 1024" in problems["options.ranks"]
+    assert "integer from 1 to 256" in problems["options.threads"]
+
+
+def test_a_run_gets_its_threads_per_rank_in_the_template_and_the_environment(
+    kit, les_env, monkeypatch
+):
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")  # the worker's own: not what a run gets
+    monkeypatch.setenv(
+        "MFBO_LES_COMMAND",
+        "echo $OMP_NUM_THREADS {threads} > threads-seen; "
+        f"{{python}} {STAND_IN} run {{case}} {{yaws}} --out {{out}}",
+    )
+    get_settings.cache_clear()
+    for options, expected in (({}, "1 1"), ({"threads": 3}, "3 3")):
+        spec, fidelity = spec_with_case(kit, "stand_in_case.yaml", **options)
+        handle = les.launch(spec, fidelity, [[5.0, 0.0]], les_env / "runs" / f"t{expected[0]}")
+        assert wait_for(handle["run_dir"]).farm_power > 0
+        assert (Path(handle["run_dir"]) / "threads-seen").read_text().strip() == expected
 
 
 def test_runs_of_a_case_share_one_precursor_cache(tmp_path, monkeypatch):

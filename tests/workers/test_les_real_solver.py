@@ -44,6 +44,13 @@ def test_default_template_runs_the_real_les(kit, real_les):
         assert result.core_seconds > 0
     # a disc yawed by 20 deg takes less power out of the same uniform inflow
     assert yawed.turbine_powers[0] < straight.turbine_powers[0]
+    assert yawed.extra["threads"] == 1  # one thread per rank unless options.threads says
+
+
+def test_options_threads_sets_the_threads_of_each_rank(kit, real_les, monkeypatch):
+    # the worker's own environment would say 1: the option must win, through --threads
+    (result,) = evaluate_ci_tiny(kit, [[10.0, 0.0]], threads=2)
+    assert result.extra["threads"] == 2
 
 
 def test_an_les_fidelity_with_two_ranks_runs_them_and_agrees_with_one(kit, real_les):
