@@ -56,6 +56,7 @@ from les_solver.io import (
     PROGRESS_FILE,
     RESULT_FILE,
     SLICE_FILE,
+    STATUS_FILE,
     TIMESERIES_FILE,
     write_hub_slice,
     write_json_atomic,
@@ -143,12 +144,26 @@ def _with_cache(config: CaseConfig, cache: Path | None) -> CaseConfig:
 
 
 class Progress:
-    """Throttled progress lines on stderr: simulated time, steps/s, ETA."""
+    """Throttled progress lines on stderr (simulated time, steps/s, ETA) and, with
+    `status_path`, the same as JSON in ``status.json`` (atomically; what the service shows).
 
-    def __init__(self, spinup: float, t_end: float, every: float) -> None:
+    `averaging` holds the latest block check's figures (blocks, worst gain SE, target),
+    updated by the run; they go into every status written after it.
+    """
+
+    def __init__(
+        self,
+        spinup: float,
+        t_end: float,
+        every: float,
+        status_path: Path | None = None,
+        target_se: float | None = None,
+    ) -> None:
         self.spinup = spinup
         self.t_end = t_end
         self.every = every
+        self.status_path = status_path
+        self.averaging: dict[str, Any] = {"target_se": target_se}
         self.start = time.perf_counter()
         self.last = self.start
 
@@ -165,6 +180,25 @@ class Progress:
             f"t = {t:.1f} / {self.t_end:.1f} s ({100 * t / self.t_end:.1f} %, {phase}), "
             f"{steps} steps, {rate:.2f} steps/s, ETA {_duration(eta)}"
         )
+        self.write(
+            {
+                "phase": "averaging" if t > self.spinup else "spinup",
+                "t": float(t),
+                "t_end": self.t_end,
+                "fraction": float(t) / self.t_end if self.t_end > 0 else 1.0,
+                "steps": steps,
+                "steps_per_s": _none_if_nan(rate),
+                # to the cap: a run with a target SE may stop at an earlier block
+                "eta_s": _none_if_nan(eta),
+                "eta_is_upper_bound": self.averaging.get("target_se") is not None,
+                **self.averaging,
+            }
+        )
+
+    def write(self, status: dict[str, Any]) -> None:
+        """Write ``status`` (plus the wall time it was written at) to ``status.json``."""
+        if self.status_path is not None:
+            write_json_atomic(self.status_path, {**status, "updated_at": time.time()})
 
 
 class _ListedSeries:
@@ -236,7 +270,7 @@ def run_case(
     grid = grid_from_config(config, device=device, dtype=dtype, comm=comm)  # refuses thin slabs
     out.mkdir(parents=True, exist_ok=True)
     if writes:
-        for name in (RESULT_FILE, PROGRESS_FILE):
+        for name in (RESULT_FILE, PROGRESS_FILE, STATUS_FILE):
             (out / name).unlink(missing_ok=True)
     wall_start, cpu_start = time.perf_counter(), time.process_time()
     requested = len(yaw_sets)
@@ -255,7 +289,11 @@ def run_case(
     if config.inflow.kind == "precursor":  # compute a missing precursor on this device/dtype
         from les_solver.precursor import ensure_precursor
 
-        ensure_precursor(config, device=device, dtype=dtype, comm=comm)
+        def precursor_status(status: dict[str, Any]) -> None:
+            if writes:
+                write_json_atomic(out / STATUS_FILE, {**status, "updated_at": time.time()})
+
+        ensure_precursor(config, device=device, dtype=dtype, comm=comm, status=precursor_status)
     sim = Simulation(
         config,
         [discs] if discs else [],
@@ -275,7 +313,13 @@ def run_case(
     recorder = TurbineRecorder(t_start=spinup, capacity=expected_steps // every + 1)
     listed = _ListedSeries(recorder, plan)  # every requested batch member, reused ones included
     slice_average = HubSliceAverage(grid, hub)
-    progress = Progress(spinup, t_end, config.output.progress_every)
+    progress = Progress(
+        spinup,
+        t_end,
+        config.output.progress_every,
+        status_path=out / STATUS_FILE if writes else None,
+        target_se=timing.target_se,
+    )
     next_check = [spinup + timing.block]
     stopped = ["cap"]
     lost: list[int] = []  # requested sets that converged by the loss rule
@@ -318,6 +362,10 @@ def run_case(
         snapshot = summary()
         if writes:
             write_json_atomic(out / PROGRESS_FILE, snapshot)
+        progress.averaging.update(
+            blocks=snapshot["averaging"]["blocks"],
+            worst_gain_se_relative=snapshot["averaging"]["worst_gain_se_relative"],
+        )
         if timing.target_se is None or snapshot["averaging"]["blocks"] < timing.min_blocks:
             return False
         sets = snapshot["yaw_sets"]

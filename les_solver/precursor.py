@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -184,11 +185,13 @@ def run_precursor(
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
     comm: Any = None,
+    status: Callable[[dict[str, Any]], None] | None = None,
 ) -> PrecursorRecord | None:
     """Run the precursor of `config` (spin-up, then record planes) and return the record.
 
     With several ranks (`comm`) every rank calls it; rank 0 returns the whole record, the
-    others None.
+    others None. `status`, on rank 0, is handed the progress (phase "precursor", simulated
+    time against its end, steps per second, time left) with every progress line.
 
     The planes are recorded into a buffer on the run's device and copied to the host once,
     at the end, so recording does not synchronise the device with the host at every step.
@@ -203,15 +206,34 @@ def run_precursor(
     started = time.monotonic()
     last_report = [started]
 
+    t_end = settings.spinup + duration
+
     def report(s: Simulation) -> None:
         now = time.monotonic()
-        if progress and comm.rank == 0 and now - last_report[0] >= config.output.progress_every:
-            last_report[0] = now
+        if not (progress or status) or comm.rank != 0:
+            return
+        if now - last_report[0] < config.output.progress_every:
+            return
+        last_report[0] = now
+        rate = s.steps / (now - started)
+        if progress:
             print(
-                f"precursor: t = {s.t:.1f} s, {s.steps / (now - started):.2f} steps/s, "
-                f"CFL {s.cfl:.3f}",
+                f"precursor: t = {s.t:.1f} s, {rate:.2f} steps/s, CFL {s.cfl:.3f}",
                 file=sys.stderr,
                 flush=True,
+            )
+        if status is not None:
+            t = float(s.t)
+            status(
+                {
+                    "phase": "precursor",
+                    "t": t,
+                    "t_end": t_end,
+                    "fraction": t / t_end,
+                    "steps": s.steps,
+                    "steps_per_s": rate,
+                    "eta_s": (now - started) * (t_end - t) / t if t > 0 else None,
+                }
             )
 
     sim.run(settings.spinup, callback=report)
@@ -265,17 +287,21 @@ def ensure_precursor(
     dtype: torch.dtype = torch.float64,
     progress: bool = True,
     comm: Any = None,
+    status: Callable[[dict[str, Any]], None] | None = None,
 ) -> PrecursorRecord:
     """The cached precursor of `config` in `dtype`, computed and cached first if there is none.
 
     With several ranks (`comm`) every rank calls it: rank 0 decides whether the cache holds
     it, all ranks compute it together if not, rank 0 writes it and every rank reads it.
+    `status`: see `run_precursor`.
     """
     comm = as_communicator(comm)
     path = precursor_path(config, dtype=dtype)
     if comm.bcast(path.is_file() if comm.rank == 0 else None):
         return load_precursor(path)
-    record = run_precursor(config, device=device, dtype=dtype, progress=progress, comm=comm)
+    record = run_precursor(
+        config, device=device, dtype=dtype, progress=progress, comm=comm, status=status
+    )
     if record is not None:
         save_precursor(record, path)
     comm.barrier()

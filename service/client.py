@@ -271,13 +271,19 @@ class MfboClient:
             return None
         return response.json()
 
-    def heartbeat(self, evaluation_id: int, worker: str, lease_s: float = 600.0) -> dict[str, Any]:
-        """Extend the lease on a running evaluation."""
-        return self._json(
-            "POST",
-            f"/evaluations/{evaluation_id}/heartbeat",
-            json={"worker": worker, "lease_s": lease_s},
-        )
+    def heartbeat(
+        self,
+        evaluation_id: int,
+        worker: str,
+        lease_s: float = 600.0,
+        progress: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Extend the lease on a running evaluation; ``progress`` (JSON, e.g. ``{"fraction":
+        0.4, "eta_s": 900}``) is kept as its progress and shown on the dashboard."""
+        body: dict[str, Any] = {"worker": worker, "lease_s": lease_s}
+        if progress is not None:
+            body["progress"] = progress
+        return self._json("POST", f"/evaluations/{evaluation_id}/heartbeat", json=body)
 
     def result(
         self,

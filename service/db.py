@@ -128,11 +128,14 @@ def _ping_when_idle(engine: Engine) -> None:
             raise DisconnectionError(f"pooled connection is dead: {exc}") from exc
 
 
-@lru_cache(maxsize=64)
 def get_sessionmaker(
     url: str | None = None, *, read_only: bool = False, autocommit: bool = False
 ) -> sessionmaker[Session]:
     """A session factory bound to :func:`get_engine` (``expire_on_commit=False``).
+
+    The default URL is resolved before the factory cache, so that a factory asked for
+    without a URL follows ``Settings.database_url`` (a test that points the settings at
+    another database gets that database, not the first one asked for).
 
     Args:
         url: database URL; default ``Settings.database_url``.
@@ -148,6 +151,11 @@ def get_sessionmaker(
             transaction. On SQLite nothing changes (one ``BEGIN IMMEDIATE`` transaction):
             its round trips stay inside the process and cost next to nothing.
     """
+    return _sessionmaker(url or get_settings().database_url, read_only, autocommit)
+
+
+@lru_cache(maxsize=64)
+def _sessionmaker(url: str, read_only: bool, autocommit: bool) -> sessionmaker[Session]:
     engine = get_engine(url)
     bind = engine
     options: dict[str, Any] = {}
@@ -210,6 +218,6 @@ def upgrade_database(url: str | None = None, revision: str = "head") -> None:
 
 def dispose_engines() -> None:
     """Close every pooled connection (tests, and after ``fork``)."""
-    get_sessionmaker.cache_clear()
+    _sessionmaker.cache_clear()
     while _engines:
         _engines.popitem()[1].dispose()

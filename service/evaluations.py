@@ -356,8 +356,10 @@ def heartbeat(
     worker: str,
     lease_s: float | None = None,
     handle: dict[str, Any] | None = None,
+    progress: dict[str, Any] | None = None,
 ) -> Evaluation:
-    """Renew ``worker``'s lease on a running evaluation (and optionally store its run handle).
+    """Renew ``worker``'s lease on a running evaluation (and optionally store its run handle
+    and what it reports of its progress, ``Evaluation.progress``).
 
     Raises:
         EvaluationNotFound, EvaluationNotRunning, ResultAlreadyRecorded, LeaseNotHeld.
@@ -369,6 +371,8 @@ def heartbeat(
     }
     if handle is not None:
         values["handle"] = handle
+    if progress is not None:
+        values["progress"] = progress
     return _apply(
         session, _held_update(evaluation_id, worker).values(**values), evaluation_id, worker
     )

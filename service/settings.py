@@ -69,7 +69,8 @@ class Settings(BaseSettings):
         beat_schedule_path: where Celery beat keeps its schedule state.
         local_key_path: the embedded default's admin key, written at the first start.
         max_body_bytes: largest request body the API reads [bytes] (413 above).
-        max_extra_bytes: largest ``extra`` a result may carry, as JSON [bytes] (413 above).
+        max_extra_bytes: largest ``extra`` a result (or ``progress`` a heartbeat) may carry, as
+            JSON [bytes] (413 above).
         sql_echo: log every SQL statement.
     """
 

@@ -1,4 +1,5 @@
-"""Files a run writes: `result.json` (atomically, last), `hub_slice.npz`, `power_timeseries.csv`."""
+"""Files a run writes: `result.json` (atomically, last), `progress.json`, `status.json`,
+`hub_slice.npz`, `power_timeseries.csv`."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from les_solver.io.results import (
     PROGRESS_FILE,
     RESULT_FILE,
     SLICE_FILE,
+    STATUS_FILE,
     TIMESERIES_FILE,
     read_result,
     write_hub_slice,
@@ -17,6 +19,7 @@ __all__ = [
     "PROGRESS_FILE",
     "RESULT_FILE",
     "SLICE_FILE",
+    "STATUS_FILE",
     "TIMESERIES_FILE",
     "read_result",
     "write_hub_slice",

@@ -21,6 +21,9 @@ import numpy as np
 RESULT_FILE = "result.json"
 PROGRESS_FILE = "progress.json"
 """result.json's content so far, rewritten after every averaging block (not for harvesting)."""
+STATUS_FILE = "status.json"
+"""The run's phase and time left, rewritten with every progress line (what the service shows
+of a running evaluation)."""
 SLICE_FILE = "hub_slice.npz"
 TIMESERIES_FILE = "power_timeseries.csv"
 

@@ -40,6 +40,7 @@ from service.schemas import (
     HeartbeatRequest,
     ResultRequest,
 )
+from service.settings import Settings
 
 router = APIRouter(tags=["evaluations"])
 
@@ -145,13 +146,33 @@ def claim_evaluation(
     "/evaluations/{evaluation_id}/heartbeat", response_model=EvaluationOut, responses=_ERRORS
 )
 def heartbeat(
-    body: HeartbeatRequest, evaluation: EvaluationDep, session: SessionDep, principal: WorkerDep
+    body: HeartbeatRequest,
+    evaluation: EvaluationDep,
+    session: SessionDep,
+    settings: SettingsDep,
+    principal: WorkerDep,
 ) -> EvaluationOut:
-    """Renew the lease of a running evaluation held by ``worker`` (of this key)."""
+    """Renew the lease of a running evaluation held by ``worker`` (of this key), and keep
+    the progress it reports, if any."""
+    if body.progress is not None:
+        _check_extra_size("progress", body.progress, settings)
     study = evaluation.study
     worker = principal.worker_identity(body.worker)
-    row = evaluations.heartbeat(session, evaluation.id, worker, body.lease_s)
+    row = evaluations.heartbeat(
+        session, evaluation.id, worker, body.lease_s, progress=body.progress
+    )
     return evaluation_out(row, study)
+
+
+def _check_extra_size(name: str, value: dict[str, Any], settings: Settings) -> None:
+    """Refuse a JSON body field over ``Settings.max_extra_bytes`` (413)."""
+    size = len(json_dumps(value))
+    if size > settings.max_extra_bytes:
+        raise PayloadTooLarge(
+            f"{name} is {size} bytes as JSON, over the {settings.max_extra_bytes} limit "
+            "(keep large outputs in files and put their paths here)",
+            [(name, "too large")],
+        )
 
 
 @router.post("/evaluations/{evaluation_id}/result", response_model=EvaluationOut, responses=_ERRORS)
@@ -164,13 +185,7 @@ def post_result(
 ) -> EvaluationOut:
     """Store the result of a running evaluation, once; then the study takes its next step."""
     if body.extra is not None:
-        size = len(json_dumps(body.extra))
-        if size > settings.max_extra_bytes:
-            raise PayloadTooLarge(
-                f"extra is {size} bytes as JSON, over the {settings.max_extra_bytes} limit "
-                "(keep large outputs in files and put their paths here)",
-                [("extra", "too large")],
-            )
+        _check_extra_size("extra", body.extra, settings)
     # Looked up here rather than by a dependency: one hop to the threadpool less.
     evaluation = _find_evaluation(session, evaluation_id, principal)
     study = evaluation.study  # loaded with it; the UPDATE's RETURNING refreshes only columns

@@ -79,6 +79,7 @@ def evaluation_out(evaluation: Evaluation, study: Study | None) -> EvaluationOut
         wall_time=evaluation.wall_time,
         core_seconds=evaluation.core_seconds,
         error=evaluation.error,
+        progress=evaluation.progress,
         created_at=evaluation.created_at,
         finished_at=evaluation.finished_at,
     )

@@ -47,6 +47,25 @@ function showError(error) {
 // -- formatting ---------------------------------------------------------------------------------
 const fmt = (v, digits = 4) => (v === null || v === undefined ? "–" : Number(v).toFixed(digits));
 const coreHours = (s) => (s / 3600).toPrecision(3);
+
+// What a running evaluation reports of its progress (an LES run's status.json, or an external
+// evaluator's heartbeat): phase and percentage, time left, the gain SE against its target.
+function progressText(p) {
+  if (!p) return "";
+  const parts = [];
+  const phase = p.phase ? `${p.phase} ` : "";
+  if (typeof p.fraction === "number") parts.push(`${phase}${(100 * p.fraction).toFixed(0)} %`);
+  else if (p.phase) parts.push(p.phase);
+  if (typeof p.eta_s === "number") {
+    const left = p.eta_s >= 5400 ? `${(p.eta_s / 3600).toFixed(1)} h` : `${Math.round(p.eta_s / 60)} min`;
+    parts.push(`${p.eta_is_upper_bound ? "at most " : ""}${left} left`);
+  }
+  if (typeof p.worst_gain_se_relative === "number") {
+    const target = typeof p.target_se === "number" ? ` (target ${(100 * p.target_se).toFixed(2)} %)` : "";
+    parts.push(`gain SE ${(100 * p.worst_gain_se_relative).toFixed(2)} %${target}`);
+  }
+  return parts.join(", ");
+}
 function el(tag, attrs = {}, text) {
   const node = document.createElement(tag);
   Object.assign(node, attrs);
@@ -444,7 +463,8 @@ class StudyPage {
       .map((e) => {
         const left = e.lease_expires_at ? (Date.parse(e.lease_expires_at) - now) / 1000 : null;
         const lease = left === null ? "" : left > 0 ? `lease ${left.toFixed(0)} s left` : "lease EXPIRED";
-        return el("li", {}, `${e.worker || "?"}: evaluation ${e.id} (${e.fidelity}) ${lease}`);
+        const progress = progressText(e.progress);
+        return el("li", { className: "worker-run" }, `${e.worker || "?"}: evaluation ${e.id} (${e.fidelity}) ${lease}${progress ? ` · ${progress}` : ""}`);
       });
     $("#workers").replaceChildren(...(items.length ? items : [el("li", {}, "none running")]));
   }

@@ -50,6 +50,7 @@ LAUNCH_FILE = "launch.json"
 STDOUT_FILE = "stdout.log"
 STDERR_FILE = "stderr.log"
 CASE_FILE = "case.yaml"
+STATUS_FILE = "status.json"  # the solver's phase and time left, rewritten as it runs
 STOPPED_FILE = "stopped"  # written, with the reason, when a run is stopped for its time limit
 #: options of an LES fidelity: MPI ranks of a run, threads of each rank, how many of a
 #: study's queued evaluations one run takes as yaw sets of its batch (plus its zero-yaw
@@ -255,6 +256,37 @@ def harvest(run_dir: str | Path, index: int = 0) -> EvaluationResult | None:
     )
 
 
+#: what a running evaluation shows of its run's ``status.json`` (les_solver/README.md)
+_STATUS_KEYS = (
+    "phase",
+    "t",
+    "t_end",
+    "fraction",
+    "steps",
+    "steps_per_s",
+    "eta_s",
+    "eta_is_upper_bound",
+    "blocks",
+    "worst_gain_se_relative",
+    "target_se",
+    "updated_at",
+)
+
+
+def run_progress(run_dir: str | Path) -> dict[str, Any] | None:
+    """What a running run reports of its progress (its ``status.json``: phase, simulated
+    time against the end, steps per second, time left, and after each averaging block the
+    largest gain SE against the target), or None when it has written none yet or the file
+    cannot be read. Only the documented keys are kept, so a heartbeat stays small."""
+    try:
+        data = json.loads((Path(run_dir) / STATUS_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    return {k: data[k] for k in _STATUS_KEYS if k in data}
+
+
 #: what an evaluation keeps of its yaw set's entry (les_solver/README.md: the contract)
 _SET_KEYS = ("farm_power_se", "gain", "gain_se", "gain_relative", "gain_se_relative", "members")
 
@@ -393,6 +425,10 @@ class LESEvaluator:
     def is_alive(self, handle: dict[str, Any]) -> bool | None:
         """Whether the run's process lives (None: on another host); see :func:`is_alive`."""
         return is_alive(handle)
+
+    def progress(self, handle: dict[str, Any]) -> dict[str, Any] | None:
+        """The running run's progress; see :func:`run_progress`."""
+        return run_progress(handle["run_dir"])
 
     def stop_if_overdue(self, handle: dict[str, Any]) -> bool:
         """Stop a run past its time limit; see :func:`stop_if_overdue`."""

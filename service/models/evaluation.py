@@ -59,6 +59,9 @@ class Evaluation(Base):
     wall_time: Mapped[float | None] = mapped_column(Float, default=None)
     core_seconds: Mapped[float | None] = mapped_column(Float, default=None)
     extra: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    #: what a running evaluation last reported of its progress (LES: phase, simulated time,
+    #: time left, gain SE against its target), stored with its heartbeats
+    progress: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     error: Mapped[str | None] = mapped_column(Text, default=None)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime, default=None)

@@ -33,10 +33,15 @@ class ClaimRequest(_Body):
 
 
 class HeartbeatRequest(_Body):
-    """Extend the lease on a running evaluation."""
+    """Extend the lease on a running evaluation, optionally with its progress."""
 
     worker: WorkerName
     lease_s: LeaseSeconds = 600.0
+    progress: dict[str, Any] | None = Field(
+        default=None,
+        description="what the evaluation reports of its progress (JSON, kept as the "
+        "evaluation's progress and shown on the dashboard; e.g. fraction, eta_s, phase)",
+    )
 
 
 class ResultRequest(_Body):
@@ -102,5 +107,11 @@ class EvaluationOut(BaseModel):
     wall_time: float | None = Field(default=None, ge=0.0, description="[s]")
     core_seconds: float | None = Field(default=None, ge=0.0, description="[core s]")
     error: str | None = None
+    progress: dict[str, Any] | None = Field(
+        default=None,
+        description="what the evaluation last reported of its progress while it ran (LES: "
+        "phase, t, t_end, fraction, steps_per_s, eta_s, blocks, worst_gain_se_relative, "
+        "target_se)",
+    )
     created_at: datetime
     finished_at: datetime | None = None

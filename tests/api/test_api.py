@@ -235,6 +235,24 @@ def test_a_second_result_is_refused_and_the_first_is_kept(
     assert stored["farm_power"] == 3.0e6 and stored["attempts"] == 1
 
 
+def test_a_heartbeat_keeps_the_progress_it_reports(
+    client: MfboClient, db: Engine, study: dict[str, Any]
+) -> None:
+    claimed = client.claim(study["id"], "gauss", "evaluator-a", lease_s=60)
+    assert claimed["progress"] is None
+    beat = client.heartbeat(
+        claimed["id"], "evaluator-a", progress={"phase": "averaging", "fraction": 0.4}
+    )
+    assert beat["progress"] == {"phase": "averaging", "fraction": 0.4}
+    again = client.heartbeat(claimed["id"], "evaluator-a")  # a beat without any keeps it
+    assert again["progress"] == {"phase": "averaging", "fraction": 0.4}
+    listed = {e["id"]: e for e in client.evaluations(study["id"])}
+    assert listed[claimed["id"]]["progress"]["fraction"] == 0.4
+    with pytest.raises(MfboError) as info:
+        client.heartbeat(claimed["id"], "evaluator-a", progress={"log": "x" * 100_000})
+    assert info.value.status_code == 413 and "progress is" in info.value.message
+
+
 def test_wrong_worker_wrong_length_and_bad_bodies(
     server: dict[str, str], client: MfboClient, db: Engine, study: dict[str, Any]
 ) -> None:

@@ -212,6 +212,52 @@ def test_study_page_grows_while_running_and_pauses_and_resumes(
     assert not refused and not errors, (refused, errors)
 
 
+def test_a_running_evaluation_shows_the_progress_it_reports(
+    page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
+) -> None:
+    """An evaluation's heartbeats carry its progress (what the LES worker reads from a run's
+    status.json, or what an external evaluator sends): the study page shows it by the run."""
+    page, refused, errors = page
+    url, key = stack
+    spec = case("two_turbines.yaml")
+    spec["name"] = "progress-shown"
+    spec["fidelities"] = [{"name": "ext", "evaluator": "external", "initial_points": 2}]
+    spec["optimizer"]["max_evaluations"] = {"ext": 10}
+    with MfboClient(url, api_key=key) as client:
+        study = client.submit(spec)
+        claimed = client.claim(study["id"], "ext", "cluster-a", lease_s=600)
+        client.heartbeat(
+            claimed["id"],
+            "cluster-a",
+            lease_s=600,
+            progress={
+                "phase": "averaging",
+                "fraction": 0.4,
+                "eta_s": 1200.0,
+                "eta_is_upper_bound": True,
+                "worst_gain_se_relative": 0.0031,
+                "target_se": 0.0025,
+            },
+        )
+        page.goto(f"{url}/?poll_ms={POLL_MS}#/study/{study['id']}")
+        item = page.locator("#workers li.worker-run", has_text=f"evaluation {claimed['id']}")
+        item.wait_for(timeout=30_000)
+        text = item.inner_text()
+        assert "averaging 40 %" in text and "at most 20 min left" in text, text
+        assert "gain SE 0.31 % (target 0.25 %)" in text, text
+        # a later heartbeat's progress replaces it on the page
+        client.heartbeat(
+            claimed["id"],
+            "cluster-a",
+            lease_s=600,
+            progress={"phase": "averaging", "fraction": 0.9},
+        )
+        page.locator("#workers li.worker-run", has_text="averaging 90 %").wait_for(timeout=30_000)
+        shot(page, tmp_path, "progress", full_page=False)
+        client.cancel(study["id"])
+    assert not refused and not errors, (refused, errors)
+
+
 def test_docs_and_redoc_render_offline(
     page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
 ) -> None:

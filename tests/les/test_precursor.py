@@ -113,3 +113,20 @@ def test_turbine_run_starts_from_the_precursor_and_relaxes_toward_its_planes(tmp
     assert float(fx[0, ~(sim.grid.x >= case.inflow.fringe_start * case.domain.lx)].abs().max()) == 0
     sim.run(12.0)
     assert fringe_error() < 0.7 * before
+
+
+@pytest.mark.unit
+def test_a_computed_precursor_reports_its_progress_to_status(tmp_path):
+    case = precursor_case(tmp_path)
+    case = case.replace(output=dataclasses.replace(case.output, progress_every=1e-9))
+    reports: list[dict] = []
+    precursor.ensure_precursor(case, progress=False, status=reports.append)
+    assert reports and all(r["phase"] == "precursor" for r in reports)
+    t_end = 20.0 + 12.0  # its spin-up, then the turbine run's spin-up + averaging
+    assert all(r["t_end"] == t_end for r in reports)
+    times = [r["t"] for r in reports]
+    assert times == sorted(times) and times[-1] == pytest.approx(t_end)
+    assert reports[-1]["fraction"] == pytest.approx(1.0) and reports[-1]["eta_s"] == 0.0
+    reports.clear()
+    precursor.ensure_precursor(case, progress=False, status=reports.append)
+    assert reports == []  # found in the cache: nothing computed, nothing to report

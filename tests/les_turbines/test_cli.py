@@ -146,6 +146,19 @@ def test_precursor_is_computed_once_and_reused_by_run(tmp_path, capsys):
     assert all(t["power"] > 0 for t in result["turbines"])
 
 
+def test_status_json_says_where_the_run_is(tiny_run):
+    out, proc = tiny_run
+    assert proc.returncode == 0, proc.stderr
+    status = json.loads((out / "status.json").read_text())
+    result = json.loads((out / "result.json").read_text())
+    assert status["phase"] == "averaging" and status["fraction"] == pytest.approx(1.0)
+    assert status["t"] == pytest.approx(result["simulated_time"])
+    assert status["steps"] == result["steps"] and status["steps_per_s"] > 0
+    assert status["eta_s"] == pytest.approx(0.0, abs=1e-9)
+    assert status["eta_is_upper_bound"] is False  # ci_tiny has no SE target
+    assert status["updated_at"] > 0
+
+
 def test_negative_first_angle_is_a_yaw_not_an_option(tiny_run, tmp_path):
     out, _ = tiny_run
     positive = json.loads((out / "result.json").read_text())
@@ -220,6 +233,11 @@ def test_a_set_clearly_below_zero_yaw_stops_the_averaging_before_its_se_target(t
         out = tmp_path / name
         assert main(["run", str(case), "--yaw", "40,0", "--yaw", "0,0", "--out", str(out)]) == 0
         runs[name] = json.loads((out / "result.json").read_text())
+        status = json.loads((out / "status.json").read_text())  # the last block check's
+        assert status["blocks"] == runs[name]["averaging"]["blocks"]
+        assert status["target_se"] == 1e-15 and status["eta_is_upper_bound"] is True
+        worst = runs[name]["averaging"]["worst_gain_se_relative"]
+        assert status["worst_gain_se_relative"] == pytest.approx(worst)
     loss, target = runs["loss"], runs["target"]
     assert loss["averaging"]["stopped"] == "target"
     assert loss["averaging"]["converged_by_loss"] == [0]

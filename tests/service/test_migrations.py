@@ -35,7 +35,7 @@ def test_upgrade_downgrade_upgrade(db_url):
     with get_engine(db_url).connect() as connection:
         assert (
             MigrationContext.configure(connection).get_current_revision()
-            == "0004_sqlite_autoincrement"
+            == "0005_evaluation_progress"
         )
 
 

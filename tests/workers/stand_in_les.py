@@ -7,7 +7,8 @@ a smooth two-turbine wake-steering shape: the yawed front turbine loses cos^1.88
 the one behind gains as the wake is deflected. ``fail: true`` in the case makes it exit with
 code 3 and no result, like a diverged run; ``fail_above: DEG`` does so when some yaw of the
 batch is larger than DEG in magnitude. With ``STAND_IN_START_LOG`` set, every start appends
-its ``--out`` folder to that file (one line per run started).
+its ``--out`` folder to that file (one line per run started). ``status: {...}`` is written
+as ``status.json`` at the start, as the real solver reports its progress.
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ def main() -> int:
         with open(log, "a") as starts:
             starts.write(f"{args.out}\n")
     case = yaml.safe_load(Path(args.case).read_text())
+    if "status" in case:  # what the real solver writes while it runs
+        (Path(args.out) / "status.json").write_text(json.dumps(case["status"]))
     time.sleep(float(case.get("sleep", 0.0)))
     yaws = [abs(float(v)) for yaw in args.yaw for v in yaw.split(",")]
     if case.get("fail") or max(yaws) > float(case.get("fail_above", math.inf)):

@@ -251,6 +251,49 @@ def test_the_launch_task_runs_queued_evaluations_as_one_batch(kit, les_env, monk
         default_app.cache_clear()
 
 
+def test_the_harvest_pass_keeps_a_running_runs_progress(kit, les_env, monkeypatch):
+    """While a run goes on, every harvest pass stores what its ``status.json`` says as the
+    evaluation's progress (the documented keys only), with the heartbeat."""
+    from service import scheduler
+    from service.db import session_scope, upgrade_database
+    from service.dispatch import default_app
+    from service.models import Evaluation
+
+    database = f"sqlite:///{les_env / 'mfbo.sqlite3'}"
+    monkeypatch.setenv("MFBO_DATABASE_URL", database)
+    monkeypatch.setenv("MFBO_BROKER_URL", f"sqla+sqlite:///{les_env / 'broker.sqlite3'}")
+    get_settings.cache_clear()
+    default_app.cache_clear()
+    try:
+        from workers.evaluate import launch as tasks
+
+        upgrade_database(database)
+        spec, _ = spec_with_case(kit, "stand_in_status_case.yaml")
+        with session_scope(database) as session:
+            study = scheduler.create_study(session, spec)
+            ids = scheduler.start_study(session, study)
+            les_id = next(e.id for e in study.evaluations if e.fidelity == "les" and e.id in ids)
+        handle = tasks.launch(les_id)
+        if handle is None:
+            with session_scope(database) as session:
+                row = session.get(Evaluation, les_id)
+                raise AssertionError(f"not launched: {row.status} {row.error}")
+        deadline = time.monotonic() + 10.0
+        while not (Path(handle["run_dir"]) / "status.json").is_file():
+            assert time.monotonic() < deadline, "the stand-in wrote no status.json"
+            time.sleep(0.05)
+        assert tasks.harvest()[str(les_id)] == "running"
+        with session_scope(database) as session:
+            progress = session.get(Evaluation, les_id).progress
+        assert progress["phase"] == "averaging" and progress["eta_s"] == 1200.0
+        assert progress["worst_gain_se_relative"] == 0.004 and "ignored" not in progress
+        wait_for(handle["run_dir"])
+        assert tasks.harvest()[str(les_id)] == "succeeded"
+    finally:
+        get_settings.cache_clear()
+        default_app.cache_clear()
+
+
 def test_the_template_may_launch_with_srun(kit, les_env, monkeypatch, tmp_path):
     """A Slurm site sets ``MFBO_LES_COMMAND='srun --ntasks={ranks} ...'``. Here ``srun`` is a
     stand-in on PATH (no Slurm in CI) that records its arguments and starts the ranks with

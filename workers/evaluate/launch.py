@@ -146,9 +146,14 @@ def _harvest_one(
         return "failed"
     if result is None:
         if evaluator.is_alive(handle):
+            report = getattr(evaluator, "progress", None)
             with session_scope() as session:
                 evaluations.heartbeat(
-                    session, evaluation_id, worker, lease_s=get_settings().les_lease_s
+                    session,
+                    evaluation_id,
+                    worker,
+                    lease_s=get_settings().les_lease_s,
+                    progress=report(handle) if report else None,
                 )
             return "running"
         return "elsewhere"  # launched on another host: that host's harvest looks after it
