@@ -51,6 +51,47 @@ def _print_summary(study: dict[str, Any], out: TextIO | None = None) -> None:
         )
 
 
+def progress_text(progress: dict[str, Any] | None) -> str:
+    """One line of what a running evaluation reports of its progress (the dashboard's
+    wording): phase and percentage, time left, the gain SE against its target."""
+    if not progress:
+        return ""
+    parts = []
+    phase = progress.get("phase")
+    fraction = progress.get("fraction")
+    if isinstance(fraction, int | float):
+        parts.append(f"{phase + ' ' if phase else ''}{100 * fraction:.0f} %")
+    elif phase:
+        parts.append(str(phase))
+    eta = progress.get("eta_s")
+    if isinstance(eta, int | float):
+        left = f"{eta / 3600:.1f} h" if eta >= 5400 else f"{round(eta / 60)} min"
+        parts.append(f"{'at most ' if progress.get('eta_is_upper_bound') else ''}{left} left")
+    se = progress.get("worst_gain_se_relative")
+    if isinstance(se, int | float):
+        target = progress.get("target_se")
+        aim = f" (target {100 * target:.2f} %)" if isinstance(target, int | float) else ""
+        parts.append(f"gain SE {100 * se:.2f} %{aim}")
+    return ", ".join(parts)
+
+
+def _print_running(client: MfboClient, study: dict[str, Any], out: TextIO | None = None) -> None:
+    """The study's running evaluations, each with its worker and reported progress."""
+    out = out or sys.stdout
+    if not any(f.get("running") for f in study.get("fidelities", [])):
+        return
+    for e in client.evaluations(study["id"]):
+        if e["status"] != "running":
+            continue
+        yaw = ", ".join(f"{v:.2f}" for v in e["x"])
+        report = progress_text(e.get("progress"))
+        print(
+            f"  running: evaluation {e['id']} ({e['fidelity']}, yaw [{yaw}]) on "
+            f"{e.get('worker') or '?'}" + (f": {report}" if report else ""),
+            file=out,
+        )
+
+
 def _wait_with_progress(client: MfboClient, study_id: int, timeout_s: float | None) -> dict:
     """Follow a study with a tqdm bar (finished evaluations) until it reaches a final state."""
     from tqdm import tqdm
@@ -214,7 +255,9 @@ def cmd_submit(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     with MfboClient(args.url) as client:
         if args.id is not None:
-            _print_summary(client.get(args.id))
+            study = client.get(args.id)
+            _print_summary(study)
+            _print_running(client, study)
             return 0
         studies = client.list()
         if not studies:

@@ -13,6 +13,7 @@ import httpx
 import pytest
 from sqlalchemy import Engine, text
 
+from service import cli
 from service.client import MfboClient, MfboError
 
 pytestmark = pytest.mark.integration
@@ -248,6 +249,12 @@ def test_a_heartbeat_keeps_the_progress_it_reports(
     assert again["progress"] == {"phase": "averaging", "fraction": 0.4}
     listed = {e["id"]: e for e in client.evaluations(study["id"])}
     assert listed[claimed["id"]]["progress"]["fraction"] == 0.4
+    # `mfbo status ID` lists it with its progress
+    out = io.StringIO()
+    cli._print_running(client, client.get(study["id"]), out)
+    assert f"evaluation {claimed['id']} (gauss" in out.getvalue()
+    assert "/evaluator-a: " in out.getvalue()  # held as <key name>/<worker>
+    assert out.getvalue().rstrip().endswith(": averaging 40 %"), out.getvalue()
     with pytest.raises(MfboError) as info:
         client.heartbeat(claimed["id"], "evaluator-a", progress={"log": "x" * 100_000})
     assert info.value.status_code == 413 and "progress is" in info.value.message

@@ -174,3 +174,21 @@ def test_keys_create_list_revoke(tmp_path, monkeypatch, capsys: pytest.CaptureFi
         assert "needs --owner" in capsys.readouterr().err
     finally:
         get_settings.cache_clear()
+
+
+def test_progress_text_says_phase_time_left_and_se() -> None:
+    from service.cli import progress_text
+
+    assert progress_text(None) == "" and progress_text({}) == ""
+    full = {
+        "phase": "averaging",
+        "fraction": 0.4,
+        "eta_s": 1200.0,
+        "eta_is_upper_bound": True,
+        "worst_gain_se_relative": 0.0031,
+        "target_se": 0.0025,
+    }
+    assert progress_text(full) == (
+        "averaging 40 %, at most 20 min left, gain SE 0.31 % (target 0.25 %)"
+    )
+    assert progress_text({"phase": "precursor", "eta_s": 7200.0}) == "precursor, 2.0 h left"
