@@ -13,6 +13,11 @@ and the seconds per step, beside the machine's load average (the machine is shar
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_scaling.py [--json var/les_scaling.json]
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_scaling.py \\
         --case les_solver/examples/horns_rev_row.yaml --ranks 2 --dtypes float32 --steps 2
+    .venv/bin/python bench/les_scaling.py --ranks 1 2 --threads 1 2 --dtypes float32
+
+``--threads`` adds hybrid layouts (each rank count with that many torch threads per rank) beside
+the one-thread runs, with their speed-up over 1 rank x 1 thread: what threads add where the
+z cells cap the ranks (nz / 2).
 """
 
 from __future__ import annotations
@@ -76,7 +81,7 @@ def worker(args: argparse.Namespace) -> None:
     from les_solver.physics.turbines import ActuatorDiscs
     from les_solver.simulation import Simulation, grid_from_config
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads[0])
     comm, timer = None, None
     if int(os.environ.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:
         from mpi4py import MPI
@@ -121,8 +126,8 @@ def worker(args: argparse.Namespace) -> None:
         print("RESULT " + json.dumps(result))
 
 
-def launch(case: Path, ranks: int, dtype: str, steps: int, windows: int) -> dict:
-    """Run `worker` on `ranks` ranks and return its timings."""
+def launch(case: Path, ranks: int, dtype: str, steps: int, windows: int, threads: int = 1) -> dict:
+    """Run `worker` on `ranks` ranks of `threads` threads each and return its timings."""
     command = [
         sys.executable,
         __file__,
@@ -135,16 +140,20 @@ def launch(case: Path, ranks: int, dtype: str, steps: int, windows: int) -> dict
         str(steps),
         "--windows",
         str(windows),
+        "--threads",
+        str(threads),
     ]
     if ranks > 1:
         command = [str(MPIRUN), "--oversubscribe", "-n", str(ranks), *command]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     if os.geteuid() == 0:
         env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
     done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     if done.returncode != 0 or not lines:
-        raise RuntimeError(f"{ranks}-rank {dtype} run failed:\n{done.stderr[-3000:]}")
+        raise RuntimeError(
+            f"{ranks}-rank x {threads}-thread {dtype} run failed:\n{done.stderr[-3000:]}"
+        )
     return json.loads(lines[-1].removeprefix("RESULT "))
 
 
@@ -156,6 +165,14 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=3, help="steps per timed window")
     parser.add_argument("--windows", type=int, default=3, help="timed windows per launch")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved launches of each")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="torch threads per rank; every rank count runs with each (e.g. --ranks 1 2 "
+        "--threads 1 2: 1x1, 2x1, 1x2, 2x2)",
+    )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     add_json_arg(parser)
     args = parser.parse_args()
@@ -172,6 +189,8 @@ def main() -> int:
     cpu: dict[tuple[str, int], list[float]] = {}
     compute: dict[tuple[str, int], list[float]] = {}
     loads = [os.getloadavg()]
+    hybrid_threads = sorted(set(args.threads) - {1})
+    hybrid: dict[tuple[str, int, int], list[float]] = {}
     for _ in range(args.rounds):
         for dtype in args.dtypes:
             for ranks in args.ranks:
@@ -182,6 +201,10 @@ def main() -> int:
                 slowest = max(statistics.median(c) for c in timing["step_compute_cpu_s"])
                 compute.setdefault((dtype, ranks), []).append(slowest)
                 loads.append(os.getloadavg())
+                for threads in hybrid_threads:  # the same ranks, several threads each
+                    timing = launch(args.case, ranks, dtype, args.steps, args.windows, threads)
+                    hybrid.setdefault((dtype, ranks, threads), []).extend(timing["step_wall_s"])
+                    loads.append(os.getloadavg())
     results: dict[str, object] = {
         "case": str(args.case.relative_to(ROOT) if args.case.is_relative_to(ROOT) else args.case),
         "grid": f"{grid['nx']} x {grid['ny']} x {grid['nz']}",
@@ -243,6 +266,30 @@ def main() -> int:
             print(
                 f"float64 per core (the lowest over rank counts): {per_core:.3g} cell-steps/s "
                 f"(target {TARGET_PER_CORE:.2g}: {verdict})"
+            )
+        for (kind, ranks, threads), steps in sorted(hybrid.items()):
+            if kind != dtype:
+                continue
+            rate = cells / statistics.median(steps)
+            cores = ranks * threads
+            speedup = rate / rates[1] if 1 in rates else None
+            figures[f"ranks_{ranks}_threads_{threads}"] = {
+                "step_wall_s": statistics.median(steps),
+                "cell_steps_per_s": rate,
+                "cell_steps_per_s_per_core": rate / cores,
+                "speedup_over_1x1": speedup,
+                "efficiency_over_1x1": None if speedup is None else speedup / cores,
+                "samples_step_wall_s": steps,
+            }
+            print(
+                f"{dtype} {ranks} rank(s) x {threads} threads: {cells / rate:.3f} s/step wall -> "
+                f"{rate:.3g} cell-steps/s, {rate / cores:.3g} per core"
+                + ("" if speedup is None else f"; {speedup:.2f} x 1 rank x 1 thread")
+                + (
+                    f" (ranks alone on {cores} cores: {rates[cores] / rates[1]:.2f} x)"
+                    if 1 in rates and cores in rates
+                    else ""
+                )
             )
         results[dtype] = figures
     print(f"load average at end {loads[-1]} (max 1-min {results['load_average_1min_max']})")
