@@ -95,7 +95,8 @@ def worker(args: argparse.Namespace) -> None:
     generator = torch.Generator().manual_seed(0)
     shape = (50, 3, grid.ny, grid.nz)
     planes = 8.0 + torch.randn(shape, generator=generator, dtype=torch.float64)
-    target = PlaneSequence(torch.arange(50, dtype=torch.float64) * config.time.dt, planes, grid)
+    spacing = config.time.dt or 1.0  # a CFL-stepped case: planes 1 s apart
+    target = PlaneSequence(torch.arange(50, dtype=torch.float64) * spacing, planes, grid)
     discs = ActuatorDiscs(config.turbines, grid, rho=config.physics.rho)
     uniform = torch.full((1, 1, 1, 1), 8.0), torch.zeros(1, 1, 1, 1), torch.zeros(1, 1, 1, 1)
     sim = Simulation(
