@@ -4,7 +4,9 @@ Run it next to an LES on your own cluster, for a study fidelity with ``evaluator
 The loop is ask/tell with a lease:
 
 1. ``POST /studies/{id}/claims`` leases the next queued evaluation of the fidelity;
-2. a background thread renews the lease (``/heartbeat``) while the run goes on;
+2. a background thread renews the lease (``/heartbeat``) while the run goes on, sending what
+   the run reports of its progress (les_solver's ``{out}/status.json``: phase, time left,
+   gain SE), which the dashboard and ``mfbo status ID`` show;
 3. ``/result`` posts the per-turbine powers once, or ``/failure`` the error text.
 
 If this process dies, its lease runs out and the next claim (here or elsewhere) takes the
@@ -42,13 +44,15 @@ from typing import Any
 from service.client import MfboClient, MfboError, default_url
 
 
-def compute_with_command(template: str, evaluation: dict[str, Any], case: str | None) -> dict:
-    """Run ``template`` for one evaluation and read the powers from ``{out}/result.json``.
+def compute_with_command(
+    template: str, evaluation: dict[str, Any], case: str | None, out: Path
+) -> dict:
+    """Run ``template`` for one evaluation in folder ``out`` and read the powers from
+    ``{out}/result.json``.
 
     Returns:
         ``{"turbine_powers": [W, ...], "wall_time": s, "core_seconds": core s}``.
     """
-    out = Path(tempfile.mkdtemp(prefix=f"mfbo-eval-{evaluation['id']}-"))
     yaw = ",".join(f"{v:g}" for v in evaluation["yaw_deg"])
     command = template.format(case=case or "", yaw=yaw, out=out)
     started = time.perf_counter()
@@ -87,9 +91,17 @@ def compute_with_floris(
 
 
 class Heartbeat(threading.Thread):
-    """Renews a lease every ``period_s`` until stopped (or until the server refuses)."""
+    """Renews a lease every third of it until stopped (or until the server refuses), with
+    the run's progress from ``status_path`` (a JSON object) when it has written one."""
 
-    def __init__(self, client: MfboClient, evaluation_id: int, worker: str, lease_s: float):
+    def __init__(
+        self,
+        client: MfboClient,
+        evaluation_id: int,
+        worker: str,
+        lease_s: float,
+        status_path: Path | None = None,
+    ):
         super().__init__(daemon=True)
         self.client, self.evaluation_id, self.worker, self.lease_s = (
             client,
@@ -97,13 +109,24 @@ class Heartbeat(threading.Thread):
             worker,
             lease_s,
         )
+        self.status_path = status_path
         self.stopped = threading.Event()
         self.lost: str | None = None
 
+    def progress(self) -> dict[str, Any] | None:
+        """The run's status file, if it has written a readable one."""
+        try:
+            data = json.loads(self.status_path.read_text()) if self.status_path else None
+        except (OSError, ValueError):
+            return None
+        return data if isinstance(data, dict) else None
+
     def run(self) -> None:
-        while not self.stopped.wait(self.lease_s / 3):
+        while not self.stopped.wait(min(self.lease_s / 3, 30.0)):
             try:
-                self.client.heartbeat(self.evaluation_id, self.worker, self.lease_s)
+                self.client.heartbeat(
+                    self.evaluation_id, self.worker, self.lease_s, progress=self.progress()
+                )
             except MfboError as exc:
                 self.lost = exc.message
                 return
@@ -115,12 +138,13 @@ def run_one(client: MfboClient, args: argparse.Namespace, spec: dict[str, Any]) 
     if evaluation is None:
         return False
     print(f"claimed evaluation {evaluation['id']}: yaw {evaluation['yaw_deg']}")
-    beat = Heartbeat(client, evaluation["id"], args.worker, args.lease)
+    out = Path(tempfile.mkdtemp(prefix=f"mfbo-eval-{evaluation['id']}-"))
+    beat = Heartbeat(client, evaluation["id"], args.worker, args.lease, out / "status.json")
     beat.start()
     try:
         fidelity = next(f for f in spec["fidelities"] if f["name"] == args.fidelity)
         if args.command:
-            result = compute_with_command(args.command, evaluation, fidelity.get("case"))
+            result = compute_with_command(args.command, evaluation, fidelity.get("case"), out)
         else:
             result = compute_with_floris(
                 spec, args.fidelity, args.wake_model, evaluation["yaw_deg"]

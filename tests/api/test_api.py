@@ -260,6 +260,34 @@ def test_a_heartbeat_keeps_the_progress_it_reports(
     assert info.value.status_code == 413 and "progress is" in info.value.message
 
 
+def test_the_example_evaluators_heartbeat_sends_its_runs_status(
+    client: MfboClient, study: dict[str, Any], tmp_path: Any
+) -> None:
+    """examples/external_evaluator.py: the heartbeat thread sends the run's status.json."""
+    import importlib.util
+    import time
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "examples" / "external_evaluator.py"
+    module_spec = importlib.util.spec_from_file_location("external_evaluator", path)
+    example = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(example)
+    claimed = client.claim(study["id"], "gauss", "evaluator-c", lease_s=60)
+    status = tmp_path / "status.json"
+    status.write_text(json.dumps({"phase": "spinup", "fraction": 0.1}))
+    beat = example.Heartbeat(client, claimed["id"], "evaluator-c", 0.3, status)
+    beat.start()
+    try:
+        deadline = time.monotonic() + 20.0
+        while client.evaluation(claimed["id"])["progress"] is None:
+            assert time.monotonic() < deadline and beat.lost is None, beat.lost
+            time.sleep(0.05)
+        assert client.evaluation(claimed["id"])["progress"] == {"phase": "spinup", "fraction": 0.1}
+    finally:
+        beat.stopped.set()
+        beat.join(5)
+
+
 def test_wrong_worker_wrong_length_and_bad_bodies(
     server: dict[str, str], client: MfboClient, db: Engine, study: dict[str, Any]
 ) -> None:
