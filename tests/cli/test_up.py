@@ -46,14 +46,23 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
         "MFBO_BEAT_SCHEDULE_PATH": str(tmp_path / "celerybeat-schedule"),
         "MFBO_LOCAL_KEY_PATH": str(tmp_path / "api-key"),
     }
+    # Its output (and its children's: they inherit it) goes to a file, not a pipe: a pipe
+    # nobody reads until the end fills up under load, and then `mfbo up` blocks on flushing
+    # its own output at exit, which reads as "does not stop" (seen in a CI run).
+    log = tmp_path / "up.log"
+    output = open(log, "w")  # noqa: SIM115 - closed in finally
     proc = subprocess.Popen(
         [sys.executable, "-m", "service", "up", "--port", str(port)],
         env=env,
         cwd=ROOT,
-        stdout=subprocess.PIPE,
+        stdout=output,
         stderr=subprocess.STDOUT,
         text=True,
     )
+
+    def tail() -> str:
+        return log.read_text()[-3000:]
+
     try:
         with MfboClient(f"http://127.0.0.1:{port}", timeout=5, retries=0) as client:
             deadline = time.monotonic() + 120
@@ -62,7 +71,7 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
                     assert client.health()["database"] == "sqlite"
                     break
                 except MfboError:
-                    assert proc.poll() is None, proc.stdout.read()
+                    assert proc.poll() is None, tail()
                     assert time.monotonic() < deadline, "mfbo up did not serve in 120 s"
                     time.sleep(0.3)
         # The embedded default's first start made the local admin key, readable by us only.
@@ -79,9 +88,14 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
         # the server and three workers, each with its pool process(es)
         assert len(children) >= 4, children
         proc.send_signal(signal.SIGINT)  # what Ctrl-C sends (SIGTERM is handled the same)
-        assert proc.wait(timeout=60) == 0
+        try:
+            code = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"mfbo up did not stop in 60 s; its output:\n{tail()}") from None
+        assert code == 0, tail()
         time.sleep(0.5)
         assert not (children & _descendants(1) - {proc.pid}), "children outlived mfbo up"
     finally:
         if proc.poll() is None:
             proc.kill()
+        output.close()
