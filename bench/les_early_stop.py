@@ -77,13 +77,23 @@ def replay(
     loss_sigma: float | None,
     requested: int,
 ) -> dict[str, Any]:
-    """Where the rule stops on this record, and the gains it reports there."""
+    """Where the rule stops on this record, and the gains it reports there.
+
+    The solver checks at the first sample at or past each block boundary, with every sample
+    up to it (so a check sees its last block complete), and runs to the first sample at or
+    past the cap: the replay cuts the record at the same samples.
+    """
+
+    def upto(t: float) -> np.ndarray:
+        last = min(int(np.searchsorted(times, t - 1e-6)), len(times) - 1)
+        return np.arange(len(times)) <= last
+
     end = min(times[-1], spinup + cap)
     check = spinup + min_blocks * block
     stop, lost = None, []
     while check <= end + 1e-6:
-        upto = times <= check + 1e-6
-        g = paired_gains(times[upto], power[upto], reference=reference, t_start=spinup, block=block)
+        cut = upto(check)
+        g = paired_gains(times[cut], power[cut], reference=reference, t_start=spinup, block=block)
         p0 = g.farm_power[reference]
         done, by_loss = converged_sets(
             g.gain / p0, g.gain_se / p0, target_se=target_se, loss_sigma=loss_sigma
@@ -92,16 +102,16 @@ def replay(
             stop, lost = check, [int(k) for k in np.flatnonzero(by_loss[:requested])]
             break
         check += block
-    at = end if stop is None else stop
-    upto = times <= at + 1e-6
-    g = paired_gains(times[upto], power[upto], reference=reference, t_start=spinup, block=block)
+    cut = upto(end if stop is None else stop)
+    at = float(times[cut][-1])
+    g = paired_gains(times[cut], power[cut], reference=reference, t_start=spinup, block=block)
     p0 = g.farm_power[reference]
     return {
         # a record shorter than the cap that the rule does not stop (a run made with a laxer
         # rule than the one replayed) ends before the replay could: say so
         "stopped": "target"
         if stop is not None
-        else ("cap" if end >= spinup + cap - 1e-6 else "record ended"),
+        else ("cap" if times[-1] >= spinup + cap - 1e-6 else "record ended"),
         "simulated_time": float(at),
         "averaged_s": float(at - spinup),
         "converged_by_loss": lost,
