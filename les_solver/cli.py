@@ -198,7 +198,16 @@ class Progress:
     def write(self, status: dict[str, Any]) -> None:
         """Write ``status`` (plus the wall time it was written at) to ``status.json``."""
         if self.status_path is not None:
-            write_json_atomic(self.status_path, {**status, "updated_at": time.time()})
+            _write_status(self.status_path, status)
+
+
+def _write_status(path: Path, status: dict[str, Any]) -> None:
+    """``status.json``, for watchers only: a failure to write it (a full disk, a value JSON
+    cannot hold) is logged and the run goes on."""
+    try:
+        write_json_atomic(path, {**status, "updated_at": time.time()})
+    except (OSError, ValueError) as exc:
+        _log(f"could not write {path.name} ({exc}); the run goes on")
 
 
 class _ListedSeries:
@@ -291,7 +300,7 @@ def run_case(
 
         def precursor_status(status: dict[str, Any]) -> None:
             if writes:
-                write_json_atomic(out / STATUS_FILE, {**status, "updated_at": time.time()})
+                _write_status(out / STATUS_FILE, status)
 
         ensure_precursor(config, device=device, dtype=dtype, comm=comm, status=precursor_status)
     sim = Simulation(
