@@ -254,3 +254,11 @@ def test_loss_sigma_without_a_target_is_refused(tmp_path):
     proc = les("run", str(case), "--yaw", "20,0", "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert "time.loss_sigma" in proc.stderr and "target_se" in proc.stderr
+
+
+def test_a_status_file_that_cannot_be_written_does_not_stop_the_run(tmp_path, capsys):
+    from les_solver.cli import Progress
+
+    progress = Progress(10.0, 100.0, 1.0, status_path=tmp_path / "gone" / "status.json")
+    progress(50.0, 25, force=True)  # the folder does not exist: the write fails
+    assert "could not write status.json" in capsys.readouterr().err
