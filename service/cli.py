@@ -219,26 +219,50 @@ def cmd_worker(args: argparse.Namespace) -> int:
     return 0  # pragma: no cover - execv does not return
 
 
-def _raise_keyboard_interrupt(*_: object) -> None:
+_STOP_REQUESTED: list[int] = []  # the signals asked to stop `mfbo up` (Ctrl-C, kill)
+
+
+def _request_stop(signum: int, _frame: object) -> None:
+    # Remembered as well as raised: a KeyboardInterrupt that some library call swallows
+    # (while the children start, say) must not leave `mfbo up` running without its stop.
+    _STOP_REQUESTED.append(signum)
     raise KeyboardInterrupt
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    import faulthandler
+
     cluster = Cluster(args.host, args.port)
-    # `kill PID` stops the children as cleanly as Ctrl-C does.
-    signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    # Ctrl-C and `kill PID` stop the children alike; `kill -USR1 PID` prints where every
+    # thread of this process is (for a stop that seems to hang).
+    _STOP_REQUESTED.clear()
+    signal.signal(signal.SIGINT, _request_stop)
+    signal.signal(signal.SIGTERM, _request_stop)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         cluster.start()
-        print(f"mfbo is up at {cluster.url} (API docs at {cluster.url}/docs); Ctrl-C stops it")
-        while all(proc.poll() is None for proc in cluster.processes):
+        if _STOP_REQUESTED:
+            return 0
+        print(
+            f"mfbo is up at {cluster.url} (API docs at {cluster.url}/docs); Ctrl-C stops it",
+            flush=True,
+        )
+        while not _STOP_REQUESTED and all(proc.poll() is None for proc in cluster.processes):
             time.sleep(0.5)
+        if _STOP_REQUESTED:
+            return 0
         dead = [p for p in cluster.processes if p.poll() is not None]
         print(f"`{' '.join(dead[0].args)}` exited with code {dead[0].returncode}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 0
     finally:
+        # a second Ctrl-C while the children stop must not cut their stop short
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        print("mfbo up: stopping the server and workers", file=sys.stderr, flush=True)
         cluster.stop()
+        print("mfbo up: stopped", file=sys.stderr, flush=True)
 
 
 def cmd_submit(args: argparse.Namespace) -> int:

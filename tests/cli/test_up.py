@@ -61,7 +61,8 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
     )
 
     def tail() -> str:
-        return log.read_text()[-3000:]
+        text = log.read_text()
+        return text if len(text) < 8000 else f"{text[:3000]}\n[...]\n{text[-5000:]}"
 
     try:
         with MfboClient(f"http://127.0.0.1:{port}", timeout=5, retries=0) as client:
@@ -91,8 +92,11 @@ def test_up_serves_and_ctrl_c_stops_everything(tmp_path: Path) -> None:
         try:
             code = proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)  # mfbo up prints where each of its threads is
+            time.sleep(2)
             raise AssertionError(f"mfbo up did not stop in 60 s; its output:\n{tail()}") from None
         assert code == 0, tail()
+        assert "mfbo up: stopped" in log.read_text()
         time.sleep(0.5)
         assert not (children & _descendants(1) - {proc.pid}), "children outlived mfbo up"
     finally:
