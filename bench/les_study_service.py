@@ -21,6 +21,17 @@ best point; then MF / SF gain (target >= 0.95) and MF / SF LES runs (target <= 0
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies mf --mf-budget 7 \
         --ranks 2 --json bench/out/study_mf.json   # the MF arm alone, the paper's 7 LES runs
 
+A study that outlives its machine goes on elsewhere: ``--save DIR`` writes each study's JSON
+export (``GET /studies/{id}/export``: its evaluations, their noise and cost, the engine's
+state) to ``DIR/<mf|sf>.json`` at every poll, and ``--resume-from sf=FILE`` imports such a
+document (``POST /studies/import``) instead of submitting the study, and resumes it: the
+finished LES runs are kept, the one that was running is run again, and the study goes on as
+it would have. Its LES runs and core-hours then count the whole study; its wall time only
+this leg.
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies sf --ranks 2 \
+        --resume-from sf=bench/records/study_sf.json --save bench/records
+
 ``--case ci_tiny`` is a seconds-cheap smoke run of the harness (its LES is not a physical
 level). The D/8 case costs about 17-29 core-minutes per yaw set on this machine: the SF study
 alone is a night of one core.
@@ -74,6 +85,32 @@ def summarize(study: dict[str, Any], evaluations: list[dict[str, Any]]) -> dict[
     }
 
 
+def resume(client: Any, spec: dict[str, Any], path: Path) -> int:
+    """Import the study exported to ``path`` and resume it; its id. Refused unless its spec
+    is this bench's spec for it (a resumed arm must be the same study)."""
+    import json
+
+    from service.spec import load_spec
+
+    document = json.loads(path.read_text())
+    if document["study"]["spec"] != load_spec(spec).model_dump(mode="json"):
+        raise SystemExit(f"{path}: its study spec is not this bench's {spec['name']!r} spec")
+    study = client.import_study(document)
+    done = sum(f["succeeded"] for f in study["fidelities"])
+    print(f"imported {path} as study {study['id']} ({done} evaluations done); resuming", flush=True)
+    client.resume(study["id"])
+    return int(study["id"])
+
+
+def save(client: Any, study_id: int, path: Path) -> None:
+    """Write the study's JSON export to ``path`` (through a temporary file: a reader never
+    sees half a document)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial")
+    partial.write_text(client.export(study_id, format="json"))
+    partial.replace(path)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", default="two_turbines_d8", help="LES case id")
@@ -89,8 +126,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=["mf", "sf"],
         help="which studies to run (one at a time shares the LES worker with nothing else)",
     )
+    parser.add_argument(
+        "--save", type=Path, default=None, help="write each study's export to DIR/<name>.json"
+    )
+    parser.add_argument(
+        "--resume-from",
+        nargs="+",
+        default=[],
+        metavar="NAME=FILE",
+        help="import and resume a study from its export (mf=FILE, sf=FILE) instead of submitting",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
+    resume_from = dict(item.split("=", 1) for item in args.resume_from)
+    if unknown := set(resume_from) - set(args.studies):
+        parser.error(f"--resume-from names {sorted(unknown)}, not among --studies")
 
     from service.auth import create_key
     from service.client import MfboClient
@@ -120,17 +170,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             _, key = create_key(session, scope="user", owner="bench")
         with MfboClient(cluster.url, api_key=key, timeout=60) as client:
             specs = study_specs(args.case, args.mf_budget, args.sf_budget, args.ranks)
-            ids = {name: client.submit(specs[name])["id"] for name in args.studies}
+            ids = {
+                name: (
+                    resume(client, specs[name], Path(resume_from[name]))
+                    if name in resume_from
+                    else client.submit(specs[name])["id"]
+                )
+                for name in args.studies
+            }
             started = {name: time.monotonic() for name in ids}
             for name, study_id in ids.items():
 
-                def progress(study: dict[str, Any], name: str = name) -> None:
+                def progress(
+                    study: dict[str, Any], name: str = name, study_id: int = study_id
+                ) -> None:
                     done = {f["name"]: f["succeeded"] + f["failed"] for f in study["fidelities"]}
                     print(f"  {name}: {study['status']}, finished {done}", flush=True)
+                    if args.save is not None:
+                        save(client, study_id, args.save / f"{name}.json")
 
                 study = client.wait(
                     study_id, poll_s=30.0, timeout_s=3600 * args.timeout_h, progress=progress
                 )
+                if args.save is not None:
+                    save(client, study_id, args.save / f"{name}.json")
                 row = summarize(study, client.evaluations(study_id))
                 row["wall_h"] = (time.monotonic() - started[name]) / 3600.0
                 results[name] = row

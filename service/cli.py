@@ -307,6 +307,33 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    path = Path(args.document)
+    if not path.is_file():
+        print(f"mfbo import: no such file {path}", file=sys.stderr)
+        return 2
+    with MfboClient(args.url) as client:
+        study = client.import_study(path)
+        n = sum(f["succeeded"] + f["failed"] for f in study["fidelities"])
+        print(
+            f"imported study {study['id']} ({study['name']}) from {path}: {n} finished "
+            f"evaluations, {study['status']}"
+        )
+        if args.resume and study["status"] == "paused":
+            study = client.resume(study["id"])
+            print(f"resumed study {study['id']}")
+        elif study["status"] == "paused":
+            print(f"run it with: mfbo resume {study['id']}")
+    return 0
+
+
+def cmd_steer(args: argparse.Namespace) -> int:
+    with MfboClient(args.url) as client:
+        study = getattr(client, args.command)(args.id)
+    print(f"study {study['id']} ({study['name']}): {study['status']}")
+    return 0
+
+
 def cmd_run_local(args: argparse.Namespace) -> int:
     summary = _run_local(args.spec, args.seed)
     _print_local_summary(summary)
@@ -554,6 +581,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("csv", "json"), default="csv", help="output format")
     p.add_argument("-o", "--output", default=None, help="write to FILE instead of stdout")
     _add_url(p)
+
+    p = add(
+        "import",
+        cmd_import,
+        "Import a study from a JSON export (`mfbo export ID --format json`, from this or "
+        "another server): same spec, seed, evaluations and engine state; it comes back "
+        "paused, or running with --resume.",
+    )
+    p.add_argument("document", help="path to the exported JSON document")
+    p.add_argument("--resume", action="store_true", help="resume it at once (runs evaluations)")
+    _add_url(p)
+
+    for name, text in (
+        ("pause", "Pause a running study: what is running finishes, nothing new is proposed."),
+        ("resume", "Resume a paused (or imported) study where it stopped."),
+        ("cancel", "Cancel a study for good; its queued evaluations are dropped."),
+    ):
+        p = add(name, cmd_steer, text)
+        p.add_argument("id", type=int, help="study id")
+        _add_url(p)
 
     p = add("run-local", cmd_run_local, "Run a whole study in this process (no server).")
     p.add_argument("spec", help="path to the study spec")

@@ -188,6 +188,30 @@ class MfboClient:
         body, content_type = _spec_payload(spec)
         return self._json("POST", "/studies", content=body, headers={"Content-Type": content_type})
 
+    def import_study(
+        self, document: dict[str, Any] | str | Path, owner: str | None = None
+    ) -> dict[str, Any]:
+        """Import a study from an exported JSON document (``export(id, format="json")``, here
+        or on another server): a new study with the same spec, seed, evaluations and engine
+        state. An unfinished one comes back paused: :meth:`resume` runs it.
+
+        Args:
+            document: the document as a mapping, JSON text, or a path to a JSON file.
+            owner: admin keys only: the user the study is for.
+        """
+        if isinstance(document, Path) or (
+            isinstance(document, str) and not document.lstrip().startswith("{")
+        ):
+            document = Path(document).read_text()
+        body = document if isinstance(document, str) else json.dumps(document)
+        return self._json(
+            "POST",
+            "/studies/import",
+            content=body.encode(),
+            headers={"Content-Type": "application/json"},
+            params={"owner": owner} if owner else None,
+        )
+
     def get(self, study_id: int) -> dict[str, Any]:
         """The study's status, best yaw, efficiency and gain, counts and cost, convergence."""
         return self._json("GET", f"/studies/{study_id}")

@@ -34,6 +34,7 @@ __all__ = [
     "Plan",
     "Record",
     "Summary",
+    "check_state",
     "efficiency",
     "farm_power",
     "initial_design",
@@ -253,6 +254,12 @@ def _engine(spec: StudySpec, seed: int | None, state: dict[str, Any] | None) -> 
     if state is not None:
         engine.load_state_dict(state)
     return engine
+
+
+def check_state(spec: StudySpec, seed: int | None, state: dict[str, Any]) -> None:
+    """Raise ValueError if ``state`` is not an engine state for this spec's problem (an
+    imported study's warm start: its version, fidelities and kernel must match)."""
+    _engine(spec, seed, portable_state(state))
 
 
 def initial_design(spec: StudySpec, seed: int | None = None) -> list[Candidate]:

@@ -150,6 +150,14 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _study_state(_: Request, exc: scheduler.StudyStateError) -> JSONResponse:
         return JSONResponse(error_body("invalid_state", str(exc)), status_code=409)
 
+    @app.exception_handler(scheduler.DocumentError)
+    async def _document(_: Request, exc: scheduler.DocumentError) -> JSONResponse:
+        problems = exc.problems
+        return JSONResponse(
+            error_body("invalid_request", _summary("invalid study document", problems), problems),
+            status_code=422,
+        )
+
     @app.exception_handler(evaluations.EvaluationError)
     async def _evaluation_error(_: Request, exc: evaluations.EvaluationError) -> JSONResponse:
         kind = evaluation_kinds.get(type(exc), "conflict")

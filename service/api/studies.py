@@ -28,8 +28,9 @@ from service.api.errors import (
 )
 from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
 from service.auth import Principal
-from service.models import Evaluation, Study, StudyStatus
+from service.models import Evaluation, Study, StudyStatus, SurrogateSnapshot
 from service.schemas import ErrorBody, EvaluationOut, StudyDetail, StudySummary
+from service.schemas.transfer import StudyDocument
 from service.spec import SpecError, StudySpec, load_spec, parse_yaml
 
 router = APIRouter(prefix="/studies", tags=["studies"])
@@ -167,15 +168,38 @@ def create_study(
 ) -> StudyDetail:
     """Create a study (owned by the key's user) and queue its initial design; later
     proposals happen in the workers."""
+    study = scheduler.create_study(session, spec, owner=_owner(principal, owner))
+    ids = scheduler.start_study(session, study)
+    after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
+    return _detail(session, study)
+
+
+def _owner(principal: Principal, owner: str | None) -> str | None:
+    """Whose a new study is: the key's user, or for an admin key whoever it names."""
     if owner is not None and not principal.is_admin and owner != principal.owner:
         raise InvalidRequest(
             f"owner={owner!r}: a {principal.scope} key creates studies of its own user "
             f"({principal.owner!r}) only",
             [("owner", f"expected {principal.owner!r} or nothing")],
         )
-    study = scheduler.create_study(session, spec, owner=owner or principal.owner)
-    ids = scheduler.start_study(session, study)
-    after_commit(session, lambda: enqueue_evaluations(ids, settings.database_url))
+    return owner or principal.owner
+
+
+@router.post("/import", status_code=201, response_model=StudyDetail, responses=_ERRORS)
+def import_study(
+    principal: UserDep,
+    document: StudyDocument,
+    session: SessionDep,
+    owner: Annotated[
+        str | None,
+        Query(min_length=1, max_length=200, description="admin keys only: on whose behalf"),
+    ] = None,
+) -> StudyDetail:
+    """Import a study from the document that ``GET /studies/{id}/export?format=json`` wrote
+    (here or on another deployment): a new study with the same spec, seed, evaluations and
+    engine state, so that it goes on as the original would have. An unfinished study comes
+    back ``paused``, its in-flight evaluations queued again: ``POST .../resume`` runs it."""
+    study = scheduler.import_study(session, document, owner=_owner(principal, owner))
     return _detail(session, study)
 
 
@@ -271,7 +295,9 @@ def export_study(
     session: ReadSessionDep,
     format: Literal["csv", "json"] = "json",
 ) -> Response:
-    """Every evaluation of the study, as CSV (one row each) or JSON (with the summary)."""
+    """Every evaluation of the study, as CSV (one row each) or JSON: the summary, every
+    evaluation with its noise and cost, and the engine's last state, which
+    ``POST /studies/import`` reads back."""
     evaluations = _evaluations(session, study.id)
     if format == "csv":
         return Response(
@@ -279,4 +305,10 @@ def export_study(
             media_type="text/csv",
             headers={"Content-Disposition": f'attachment; filename="study-{study.id}.csv"'},
         )
-    return Response(export_json(study, evaluations), media_type="application/json")
+    last = session.scalars(
+        select(SurrogateSnapshot)
+        .where(SurrogateSnapshot.study_id == study.id)
+        .order_by(SurrogateSnapshot.iteration.desc())
+        .limit(1)
+    ).first()
+    return Response(export_json(study, evaluations, last), media_type="application/json")

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from service import loop
-from service.models import Evaluation, EvaluationStatus, Study
+from service.models import Evaluation, EvaluationStatus, Study, SurrogateSnapshot
 from service.schemas import (
     BestPoint,
     ConvergencePoint,
@@ -17,6 +17,7 @@ from service.schemas import (
     FidelityStats,
     StudyDetail,
     StudySummary,
+    transfer,
 )
 
 #: Columns of the CSV export, in order; per-turbine yaw and power follow as yaw_0.., power_0..
@@ -164,12 +165,26 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     )
 
 
-def export_json(study: Study, evaluations: Sequence[Evaluation]) -> str:
-    """The whole study as one JSON document: its summary plus every evaluation."""
+def export_json(
+    study: Study, evaluations: Sequence[Evaluation], last: SurrogateSnapshot | None = None
+) -> str:
+    """The whole study as one JSON document (``service.schemas.transfer``): its summary,
+    every evaluation with its ``extra`` (the LES noise among it) and acquisition value, and
+    the engine's state after the last step (``last``), so that an import goes on exactly."""
     detail = study_detail(study, evaluations)
     payload: dict[str, Any] = {
+        "format": transfer.FORMAT,
+        "version": transfer.VERSION,
         "study": detail.model_dump(mode="json"),
-        "evaluations": [evaluation_out(e, study).model_dump(mode="json") for e in evaluations],
+        "evaluations": [
+            {
+                **evaluation_out(e, study).model_dump(mode="json"),
+                "acquisition": e.acquisition,
+                "extra": e.extra,
+            }
+            for e in evaluations
+        ],
+        "engine": None if last is None else {"iteration": last.iteration, "state": last.state},
     }
     return json.dumps(payload, indent=2)
 

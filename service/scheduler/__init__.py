@@ -7,7 +7,8 @@ calls the loop and persists its plan. Each part has a module of its own:
 - :mod:`.persistence`: write a step (the one write path: a version-guarded UPDATE of the
   study, then its new evaluations and surrogate snapshot);
 - :mod:`.lifecycle`: create, start, pause, resume and cancel studies;
-- :mod:`.repair`: repair what a lost message or a lost worker left behind.
+- :mod:`.repair`: repair what a lost message or a lost worker left behind;
+- :mod:`.transfer`: import a study from its exported document.
 
 Every function takes the caller's session and only flushes; the caller commits and, *after*
 the commit, sends the returned evaluation ids to their queues (``service.dispatch``). The
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
-from .errors import StepOutdated, StudyNotFound, StudyStateError
+from .errors import DocumentError, StepOutdated, StudyNotFound, StudyStateError
 from .lifecycle import (
     cancel_study,
     create_study,
@@ -30,8 +31,10 @@ from .lifecycle import (
 from .persistence import apply_step
 from .planning import Step, plan_step
 from .repair import reconcile, stalled_studies
+from .transfer import import_study
 
 __all__ = [
+    "DocumentError",
     "Step",
     "StepOutdated",
     "StudyNotFound",
@@ -40,6 +43,7 @@ __all__ = [
     "apply_step",
     "cancel_study",
     "create_study",
+    "import_study",
     "pause_study",
     "plan_step",
     "reconcile",

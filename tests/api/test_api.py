@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import re
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -406,6 +407,119 @@ def test_export_csv_and_json(client: MfboClient, study: dict[str, Any]) -> None:
     with pytest.raises(MfboError) as info:
         client.export(study["id"], format="xlsx")
     assert info.value.status_code == 422
+
+
+def test_import_gives_back_the_exported_study(
+    server: dict[str, str],
+    client: MfboClient,
+    study: dict[str, Any],
+    db: Engine,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Export (two results, one with a known noise, one failed attempt, the rest queued) and import:
+    a new paused study of the importing user with the same spec, seed and evaluations, in the
+    same order, powers and noise exact; in-flight ones queued again; nothing sent until it is
+    resumed. A cancelled study comes back cancelled. ``mfbo import`` does the same."""
+    first = client.claim(study["id"], "gch", "w", lease_s=60)
+    client.result(first["id"], "w", [1.25e6, 0.75e6], core_seconds=3.5, extra={"gain_se": 1234.5})
+    second = client.claim(study["id"], "gch", "w", lease_s=60)
+    client.result(second["id"], "w", [1.5e6, 0.625e6])
+    third = client.claim(study["id"], "gch", "w", lease_s=60)
+    client.failure(third["id"], "w", "solver diverged")
+    client.claim(study["id"], "gch", "w", lease_s=60)  # still running at the export
+    document = json.loads(client.export(study["id"], format="json"))
+    assert document["format"] == "mfbo-study" and document["version"] == 1
+
+    alice = MfboClient(server["url"], timeout=60, api_key=server["alice_key"])
+    imported = alice.import_study(document)
+    assert imported["id"] != study["id"] and imported["status"] == "paused"
+    assert imported["owner"] == "alice" and imported["seed"] == study["seed"]
+    assert imported["spec"] == study["spec"]
+    old, new = client.evaluations(study["id"]), alice.evaluations(imported["id"])
+    assert [(e["x"], e["source"], e["fidelity"]) for e in new] == [
+        (e["x"], e["source"], e["fidelity"]) for e in old
+    ]
+    assert [e["status"] for e in new] == [
+        "queued" if e["status"] == "running" else e["status"] for e in old
+    ]
+    assert [e["farm_power"] for e in new] == [e["farm_power"] for e in old]
+    at = {e["id"]: n for n, e in enumerate(old)}
+    extra = row(db, new[at[first["id"]]]["id"])["extra"]  # JSON text on SQLite
+    assert (json.loads(extra) if isinstance(extra, str) else extra) == {"gain_se": 1234.5}
+    assert new[at[first["id"]]]["core_seconds"] == 3.5
+    assert new[at[third["id"]]]["status"] == "queued"  # it had attempts left: queued again
+    assert all(e["worker"] is None for e in new)
+    with pytest.raises(MfboError) as info:  # bob does not see alice's import
+        MfboClient(server["url"], timeout=60, api_key=server["bob_key"]).get(imported["id"])
+    assert info.value.status_code == 404
+    resumed = alice.resume(imported["id"])
+    assert resumed["status"] == "running"
+    alice.cancel(imported["id"])
+
+    client.cancel(study["id"])
+    archived = client.import_study(client.export(study["id"], format="json"))
+    assert archived["status"] == "cancelled" and archived["stop_reason"] == "cancelled"
+
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(document))
+    monkeypatch.setenv("MFBO_API_KEY", server["alice_key"])
+    assert cli.main(["import", str(path), "--resume", "--url", server["url"]]) == 0
+    said = capsys.readouterr().out
+    assert re.search(r"imported study (\d+) .*: 2 finished evaluations, paused", said), said
+    again = int(re.search(r"imported study (\d+)", said).group(1))
+    assert f"resumed study {again}" in said and alice.get(again)["status"] == "running"
+    for command, status in (("pause", "paused"), ("resume", "running"), ("cancel", "cancelled")):
+        assert cli.main([command, str(again), "--url", server["url"]]) == 0
+        assert f"study {again} (two-turbines-mf): {status}" in capsys.readouterr().out
+        assert alice.get(again)["status"] == status
+    assert cli.main(["import", str(tmp_path / "missing.json")]) == 2
+    alice.close()
+
+
+def _document(client: MfboClient, study: dict[str, Any]) -> dict[str, Any]:
+    claimed = client.claim(study["id"], "gch", "w", lease_s=60)
+    client.result(claimed["id"], "w", [1.25e6, 0.75e6])
+    return json.loads(client.export(study["id"], format="json"))
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "words"),
+    [
+        (lambda d: d["evaluations"][0].update(fidelity="les"), "evaluations.0.fidelity",
+         "not one of"),
+        (lambda d: d["evaluations"][0].update(fidelity_index=7), "evaluations.0.fidelity_index", "is fidelity"),
+        (lambda d: d["evaluations"][0].update(x=[1.0, 2.0, 3.0]), "evaluations.0.x",
+         "controls"),
+        (lambda d: next(e for e in d["evaluations"] if e["status"] == "succeeded").update(
+            turbine_powers=None), "evaluations.", "needs farm_power"),
+        (lambda d: d["evaluations"][1].update(id=d["evaluations"][0]["id"]), "evaluations.",
+         "appears twice"),
+        (lambda d: d["study"]["spec"].update(fidelities=[]), "study.spec", ""),
+        (lambda d: d.update(engine={"iteration": 1, "state": {"version": -1}}),
+         "engine.state", "version"),
+        (lambda d: d["evaluations"][0].update(status="done"), "evaluations.0.status", ""),
+        (lambda d: d.update(format="other"), "format", ""),
+    ],
+)  # fmt: skip
+def test_a_bad_document_is_422_naming_where_and_stores_nothing(
+    server: dict[str, str],
+    client: MfboClient,
+    study: dict[str, Any],
+    db: Engine,
+    change: Any,
+    path: str,
+    words: str,
+) -> None:
+    document = _document(client, study)
+    change(document)
+    before = count(db, "studies"), count(db, "evaluations")
+    response = post(server, "/studies/import", json=document)
+    assert response.status_code == 422, response.text
+    problems = response.json()["problems"]
+    assert any(p["path"].startswith(path) and words in p["message"] for p in problems), problems
+    assert (count(db, "studies"), count(db, "evaluations")) == before
 
 
 def test_metrics_health_and_openapi(

@@ -26,6 +26,10 @@ COMMANDS = (
     "submit",
     "status",
     "export",
+    "import",
+    "pause",
+    "resume",
+    "cancel",
     "run-local",
     "demo",
 )

@@ -6,6 +6,7 @@ handling drifted apart by up to 16.8 deg), driven in-process on both backends.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -15,10 +16,13 @@ import pytest
 
 from service import evaluations as ev
 from service import scheduler
+from service.api.views import export_json
+from service.db import get_sessionmaker, upgrade_database
 from service.evaluators import Runs, get_evaluator, register_evaluator
-from service.models import Evaluation, Study
+from service.models import Evaluation, Study, SurrogateSnapshot
 from service.runner import run_local
 from service.scheduler.planning import load_records
+from service.schemas.transfer import StudyDocument
 from service.spec import load_spec
 
 pytestmark = pytest.mark.integration
@@ -147,3 +151,66 @@ def test_known_noise_takes_the_same_steps(sessions):
     data["fidelities"][1]["evaluator"] = "floris"
     plain = run_local(load_spec(data))
     assert [h["x"] for h in plain["history"]] != [h["x"] for h in local["history"]]
+
+
+def test_an_exported_study_goes_on_where_it_is_imported(sessions, tmp_path):
+    """A study exported half-way (the step just written, its proposals still queued) and
+    imported into another database (a SQLite file; from PostgreSQL too, in that run) goes on
+    as the original does: the same points and powers after the import, bit for bit, and the
+    same known noise. Gauss -> a GCH that reports a paired SE, as the LES does."""
+    data = load_spec(Path(__file__).resolve().parents[2] / "cases" / "two_turbines_mf.yaml")
+    data = data.model_dump()
+    data["fidelities"][1]["evaluator"] = "test_paired_se"
+    data["optimizer"]["max_evaluations"] = {"gauss": 10, "gch": 7}
+    spec = load_spec(data)
+    original_id, whole, best = through_the_service(sessions, spec)
+
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    for _ in range(3):  # evaluate what is queued, then one step: its proposals stay queued
+        for fidelity in spec.fidelities:
+            with sessions.begin() as session:
+                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
+                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+            if ids:
+                results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
+                with sessions.begin() as session:
+                    for eid, result in zip(ids, results, strict=True):
+                        ev.record_evaluator_result(session, eid, "w", result)
+        with sessions.begin() as session:
+            assert scheduler.advance(session, study_id)
+    with sessions.begin() as session:
+        study = session.get(Study, study_id)
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
+        last = (
+            session.query(SurrogateSnapshot)
+            .filter_by(study_id=study_id)
+            .order_by(SurrogateSnapshot.iteration.desc())
+            .first()
+        )
+        text = export_json(study, rows.all(), last)
+    document = StudyDocument.model_validate(json.loads(text))
+    assert {e.status for e in document.evaluations} == {"succeeded", "queued"}
+    assert document.engine is not None and document.engine.iteration == 3
+
+    elsewhere = f"sqlite:///{tmp_path / 'elsewhere.sqlite3'}"
+    upgrade_database(elsewhere)
+    other = get_sessionmaker(elsewhere)
+    with other.begin() as session:
+        imported = scheduler.import_study(session, document, owner="alice")
+        assert imported.status == "paused" and imported.owner == "alice"
+        assert scheduler.advance(session, imported.id) == []  # paused: nothing proposed
+        scheduler.resume_study(session, imported.id)
+        imported_id = imported.id
+    drive(other, spec, imported_id)
+    with other.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=imported_id).order_by(Evaluation.id)
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows.all()]
+        assert session.get(Study, imported_id).best_efficiency == best
+        noise = [r.noise for r in load_records(session, imported_id)]
+    assert len(got) == len(whole) == 17
+    assert got == whole  # exact: the same floats, not approximately
+    with sessions.begin() as session:
+        assert noise == [r.noise for r in load_records(session, original_id)]
