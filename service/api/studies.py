@@ -123,6 +123,11 @@ def read_only_study(session: ReadSessionDep, study_id: StudyId, principal: UserD
 
 
 StudyDep = Annotated[Study, Depends(get_study)]
+#: ``?owner=``: whose a new study is (admin keys only; see :func:`_owner`)
+OwnerQuery = Annotated[
+    str | None,
+    Query(min_length=1, max_length=200, description="admin keys only: on whose behalf"),
+]
 ReadStudyDep = Annotated[Study, Depends(read_only_study)]
 
 
@@ -161,10 +166,7 @@ def create_study(
     spec: SpecBody,
     session: SessionDep,
     settings: SettingsDep,
-    owner: Annotated[
-        str | None,
-        Query(min_length=1, max_length=200, description="admin keys only: on whose behalf"),
-    ] = None,
+    owner: OwnerQuery = None,
 ) -> StudyDetail:
     """Create a study (owned by the key's user) and queue its initial design; later
     proposals happen in the workers."""
@@ -190,10 +192,7 @@ def import_study(
     principal: UserDep,
     document: StudyDocument,
     session: SessionDep,
-    owner: Annotated[
-        str | None,
-        Query(min_length=1, max_length=200, description="admin keys only: on whose behalf"),
-    ] = None,
+    owner: OwnerQuery = None,
 ) -> StudyDetail:
     """Import a study from the document that ``GET /studies/{id}/export?format=json`` wrote
     (here or on another deployment): a new study with the same spec, seed, evaluations and

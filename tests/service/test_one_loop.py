@@ -40,10 +40,12 @@ def nine_dimensional_spec(strategy: str = "gp"):
     return load_spec(data)
 
 
-def drive(sessions, spec, study_id: int) -> None:
+def drive(sessions, spec, study_id: int, steps: int | None = None) -> None:
     """Act as the workers: evaluate everything queued, fidelity by fidelity, with the
-    fidelity's evaluator, then take a step; until the study takes no more."""
-    while True:
+    fidelity's evaluator, then take a step; until the study takes no more, or for ``steps``
+    steps (each of which must propose something)."""
+    taken = 0
+    while steps is None or taken < steps:
         for fidelity in spec.fidelities:
             with sessions.begin() as session:
                 rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
@@ -54,8 +56,11 @@ def drive(sessions, spec, study_id: int) -> None:
                     for eid, result in zip(ids, results, strict=True):
                         ev.record_evaluator_result(session, eid, "w", result)
         with sessions.begin() as session:
-            if not scheduler.advance(session, study_id):
-                return
+            proposed = scheduler.advance(session, study_id)
+        taken += 1
+        if not proposed:
+            assert steps is None, f"step {taken} of {steps} proposed nothing"
+            return
 
 
 def through_the_service(sessions, spec) -> tuple[int, list[tuple], float]:
@@ -169,18 +174,7 @@ def test_an_exported_study_goes_on_where_it_is_imported(sessions, tmp_path):
         study = scheduler.create_study(session, spec)
         scheduler.start_study(session, study)
         study_id = study.id
-    for _ in range(3):  # evaluate what is queued, then one step: its proposals stay queued
-        for fidelity in spec.fidelities:
-            with sessions.begin() as session:
-                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
-                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
-            if ids:
-                results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
-                with sessions.begin() as session:
-                    for eid, result in zip(ids, results, strict=True):
-                        ev.record_evaluator_result(session, eid, "w", result)
-        with sessions.begin() as session:
-            assert scheduler.advance(session, study_id)
+    drive(sessions, spec, study_id, steps=3)  # its third step's proposals stay queued
     with sessions.begin() as session:
         study = session.get(Study, study_id)
         rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
