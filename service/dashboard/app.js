@@ -139,6 +139,19 @@ function actionButtons(container, id, onDone) {
   };
 }
 
+// The study's JSON export (what `POST /studies/import` reads back), saved as a file: fetched with
+// the key in its header, so the download is a blob, not a link that would need the key in it.
+async function exportStudy(id) {
+  const response = await fetch(`${API}/studies/${id}/export?format=json`, { headers: authHeaders() });
+  if (!response.ok) throw new Error(`export of study ${id}: ${response.status} ${response.statusText}`);
+  const url = URL.createObjectURL(await response.blob());
+  const link = el("a", { href: url, download: `study-${id}.json` });
+  document.body.append(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
 // -- study list -----------------------------------------------------------------------------------
 class ListPage {
   constructor(root, gen) {
@@ -150,6 +163,7 @@ class ListPage {
   async start() {
     this.root.append($("#list-template").content.cloneNode(true));
     this.setupForm().catch(showError);
+    this.setupImport();
     loop(this);
   }
 
@@ -251,6 +265,31 @@ class ListPage {
       }
     });
   }
+
+  setupImport() {
+    $("#import-form").addEventListener("submit", async (event) => {
+      event.preventDefault();
+      const result = $("#import-result");
+      try {
+        const file = $("#import-file").files[0];
+        const study = await api("/studies/import", {
+          method: "POST",
+          headers: { "Content-Type": "application/json" },
+          body: await file.text(),
+        });
+        result.className = "";
+        result.replaceChildren(
+          "Imported as ",
+          el("a", { href: `#/study/${study.id}` }, `study ${study.id}`),
+          ` (${study.status}${study.status === "paused" ? ": resume it to go on" : ""})`,
+        );
+        this.poll();
+      } catch (error) {
+        result.className = "err";
+        result.textContent = String(error.message || error);
+      }
+    });
+  }
 }
 
 // -- study page -----------------------------------------------------------------------------------
@@ -280,6 +319,10 @@ class StudyPage {
     this.names = this.spec.fidelities.map((f) => f.name);
     this.top = this.names.length - 1;
     this.setButtons = actionButtons($("#s-actions"), this.id, () => this.poll());
+    const exportButton = el("button", { type: "button", className: "action-export" }, "export JSON");
+    exportButton.title = "download this study as JSON (mfbo import, or the list page's Import, reads it back)";
+    exportButton.addEventListener("click", () => exportStudy(this.id).catch(showError));
+    $("#s-actions").append(exportButton);
     this.initPlots();
     const select = $("#slice-turbine");
     this.spec.controls.turbines.forEach((t, k) => select.append(el("option", { value: k }, `T${t + 1}`)));

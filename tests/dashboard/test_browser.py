@@ -8,6 +8,7 @@ to the test's output folder.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -255,6 +256,59 @@ def test_a_running_evaluation_shows_the_progress_it_reports(
         page.locator("#workers li.worker-run", has_text="averaging 90 %").wait_for(timeout=30_000)
         shot(page, tmp_path, "progress", full_page=False)
         client.cancel(study["id"])
+    assert not refused and not errors, (refused, errors)
+
+
+def test_a_study_exported_from_its_page_imports_from_the_list(
+    page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
+) -> None:
+    """The study page's "export JSON" saves the study's document; the list page's Import
+    reads it back as a new, paused study with the same evaluations; a file that is no study
+    document is refused with the server's message by the form."""
+    page, refused, errors = page
+    url, key = stack
+    spec = case("two_turbines.yaml")
+    spec["name"] = "moved-between-servers"
+    spec["fidelities"] = [{"name": "ext", "evaluator": "external", "initial_points": 2}]
+    spec["optimizer"]["max_evaluations"] = {"ext": 10}
+    with MfboClient(url, api_key=key) as client:
+        study = client.submit(spec)
+        for powers in ([2.0e6, 1.1e6], [1.9e6, 1.3e6]):
+            claimed = client.claim(study["id"], "ext", "cluster-a", lease_s=600)
+            client.result(claimed["id"], "cluster-a", powers)
+        page.goto(f"{url}/?poll_ms={POLL_MS}#/study/{study['id']}")
+        page.wait_for_selector("#s-status.running")
+        with page.expect_download() as download:
+            page.click("#s-actions button.action-export")
+        saved = tmp_path / download.value.suggested_filename
+        download.value.save_as(saved)
+        assert saved.name == f"study-{study['id']}.json"
+        document = json.loads(saved.read_text())
+        assert document["format"] == "mfbo-study" and len(document["evaluations"]) == 3
+
+        page.goto(f"{url}/?poll_ms={POLL_MS}#/")
+        page.set_input_files("#import-file", str(saved))
+        page.click("#import-button")
+        page.wait_for_selector("#import-result a")
+        assert "(paused: resume it to go on)" in page.inner_text("#import-result")
+        new_id = int(page.inner_text("#import-result a").split()[-1])
+        row = page.locator(f"tr.study-row[data-id='{new_id}']")
+        row.locator(".c-status", has_text="paused").wait_for(timeout=30_000)
+        assert row.locator("button.action-resume").is_enabled()
+        imported = client.evaluations(new_id)
+        assert [e["farm_power"] for e in imported] == [
+            e["farm_power"] for e in client.evaluations(study["id"])
+        ]
+        shot(page, tmp_path, "imported", full_page=False)
+
+        bad = tmp_path / "not-a-study.json"
+        bad.write_text(json.dumps({"study": {"name": "x"}, "evaluations": []}))
+        page.set_input_files("#import-file", str(bad))
+        page.click("#import-button")
+        page.wait_for_selector("#import-result.err")
+        assert "study.spec" in page.inner_text("#import-result")
+        client.cancel(study["id"])
+        client.cancel(new_id)
     assert not refused and not errors, (refused, errors)
 
 
