@@ -58,6 +58,7 @@ from les_solver.io import (
     SLICE_FILE,
     STATUS_FILE,
     TIMESERIES_FILE,
+    checkpoints,
     write_hub_slice,
     write_json_atomic,
     write_power_timeseries,
@@ -247,6 +248,7 @@ def run_case(
     case_name: str = "",
     comm: Any = None,
     reuse_mirrors: bool = True,
+    resume: bool = True,
 ) -> dict[str, Any]:
     """Run a case for all yaw sets at once, paired with a zero-yaw reference; write ``out``.
 
@@ -266,6 +268,10 @@ def run_case(
             `run_case`; rank 0 writes the files); None: one rank.
         reuse_mirrors: do not simulate a (yaw set, member) whose mirror image the batch
             already simulates; take it from that one reflected (`les_solver.symmetry`).
+        resume: go on from the newest checkpoint in ``out/checkpoint`` if it is of this run
+            (same case, yaw sets, dtype and solver version); the run writes one every
+            ``output.checkpoint_every`` s of simulated time and removes them when it ends
+            (`les_solver.io.checkpoints`).
 
     Returns:
         The dictionary written to ``out/result.json`` (format: `les_solver/io/README.md`).
@@ -303,15 +309,33 @@ def run_case(
                 _write_status(out / STATUS_FILE, status)
 
         ensure_precursor(config, device=device, dtype=dtype, comm=comm, status=precursor_status)
-    sim = Simulation(
-        config,
-        [discs] if discs else [],
-        device=device,
-        dtype=dtype,
-        batch=plan.simulated,
-        comm=comm,
-        member_index=plan.member if members else None,
-    )
+    identity = {
+        "version": les_solver.__version__,
+        "config": _run_identity(config),
+        "yaw_sets": batch_sets,
+        "dtype": str(dtype),
+        "simulated": plan.simulated,
+        "member": plan.member,
+    }
+    found, ignored = checkpoints.find(out, identity) if resume else (None, None)
+    if ignored and writes:
+        _log(f"not resuming: {ignored}; starting from t = 0")
+    if found is not None:
+        sim = Simulation.restart(
+            found.simulation, [discs] if discs else [], device=device, dtype=dtype, comm=comm
+        )
+        if writes:
+            _log(f"resuming from the checkpoint at t = {found.t:.1f} s (step {found.steps})")
+    else:
+        sim = Simulation(
+            config,
+            [discs] if discs else [],
+            device=device,
+            dtype=dtype,
+            batch=plan.simulated,
+            comm=comm,
+            member_index=plan.member if members else None,
+        )
     timing = config.time
     spinup, average = timing.spinup, timing.average
     t_end = spinup + average
@@ -332,9 +356,28 @@ def run_case(
     next_check = [spinup + timing.block]
     stopped = ["cap"]
     lost: list[int] = []  # requested sets that converged by the loss rule
+    every_s = config.output.checkpoint_every
+    next_checkpoint = [every_s]
+    earlier = {"wall": 0.0, "cpu": 0.0, "resumed": []}  # of the runs this one goes on from
+    if found is not None:
+        recorder.load_state_dict(found.state["recorder"], grid.device)
+        slice_average.load_state_dict(found.state["slice"], grid.device)
+        next_check[0] = float(found.state["next_check"])
+        next_checkpoint[0] = float(found.state["next_checkpoint"])
+        earlier = {
+            "wall": float(found.state["wall"]),
+            "cpu": float(found.state["cpu"]),
+            "resumed": [*found.state["resumed"], {"t": found.t, "steps": found.steps}],
+        }
+
+    def cost() -> tuple[float, float]:
+        """Wall [s] and CPU [core s, every rank] of this run and those it goes on from."""
+        cpu = comm.sum(torch.tensor([time.process_time() - cpu_start], dtype=torch.float64))[0]
+        return earlier["wall"] + time.perf_counter() - wall_start, earlier["cpu"] + float(cpu)
 
     def summary() -> dict[str, Any]:
-        return _summarise(
+        wall, cpu = cost()
+        result = _summarise(
             config,
             batch_sets,
             requested,
@@ -348,15 +391,37 @@ def run_case(
             case_name=case_name,
             stopped=stopped[0],
             by_loss=lost,
-            wall=time.perf_counter() - wall_start,
-            cpu=float(
-                comm.sum(torch.tensor([time.process_time() - cpu_start], dtype=torch.float64))[0]
-            ),
+            wall=wall,
+            cpu=cpu,
             ranks=comm.size,
             simulated_batch=plan.simulated,
         )
+        if earlier["resumed"]:
+            result["resumed"] = earlier["resumed"]
+        return result
+
+    def checkpoint(s: Simulation) -> None:
+        while next_checkpoint[0] <= s.t + 1e-9:
+            next_checkpoint[0] += every_s
+        wall, cpu = cost()
+        state = {
+            "recorder": recorder.state_dict(),
+            "slice": slice_average.state_dict(),
+            "next_check": next_check[0],
+            "next_checkpoint": next_checkpoint[0],
+            "wall": wall,
+            "cpu": cpu,
+            "resumed": earlier["resumed"],
+        }
+        checkpoints.write(out, s, state, identity)
 
     def callback(s: Simulation) -> bool:
+        stop = sample(s)
+        if not stop and every_s > 0 and s.t >= next_checkpoint[0] - 1e-9 and s.t < t_end - 1e-9:
+            checkpoint(s)
+        return stop
+
+    def sample(s: Simulation) -> bool:
         if s.steps % every:
             return False
         if discs is not None:
@@ -440,7 +505,18 @@ def run_case(
         u_std=u_std,
     )
     write_json_atomic(out / RESULT_FILE, result)
+    checkpoints.remove(out)
     return result
+
+
+def _run_identity(config: CaseConfig) -> dict[str, Any]:
+    """What of a case a checkpoint must share with the run that goes on from it: all but
+    where files go (output folder, precursor cache) and how often it reports or checkpoints."""
+    data = config.to_dict()
+    data["output"] = {"sample_every": config.output.sample_every}
+    if isinstance(data["inflow"].get("precursor"), dict):
+        data["inflow"]["precursor"]["cache_dir"] = ""
+    return data
 
 
 def _summarise(
@@ -627,6 +703,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         case_name=Path(args.case).name,
         comm=args.comm,
         reuse_mirrors=args.reuse_mirrors,
+        resume=not args.fresh,
     )
     powers = ", ".join(f"{t['power'] / 1e6:.4g}" for t in result["turbines"])
     _log(
@@ -689,6 +766,12 @@ def build_parser() -> argparse.ArgumentParser:
         dest="reuse_mirrors",
         action="store_false",
         help="simulate every (yaw set, member) even where the batch holds its mirror image",
+    )
+    run.add_argument(
+        "--fresh",
+        action="store_true",
+        help="start from t = 0 even where --out holds a checkpoint of this run (by default a "
+        "run that died goes on from its last checkpoint when started again)",
     )
     _add_threads(run)
     run.set_defaults(func=_cmd_run)

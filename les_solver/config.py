@@ -327,13 +327,14 @@ class OutputConfig:
     Attributes:
         dir: output directory (the CLI's --out overrides it).
         sample_every: record diagnostics (power time series) every this many steps.
-        checkpoint_every: write a checkpoint every this many steps (0: never).
+        checkpoint_every: write a resumable checkpoint of a run into ``OUT/checkpoint/``
+            every this many seconds of simulated time [s] (0: never; `les_solver.io.checkpoints`).
         progress_every: report progress every this many seconds of wall time.
     """
 
     dir: str | None = None
     sample_every: int = 1
-    checkpoint_every: int = 0
+    checkpoint_every: float = 300.0
     progress_every: float = 10.0
 
     def __post_init__(self) -> None:

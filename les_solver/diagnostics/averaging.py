@@ -68,6 +68,32 @@ class TurbineRecorder:
         times[: self.count] = self._times[: self.count]
         self._values, self._times = values, times
 
+    def state_dict(self) -> dict[str, object]:
+        """The samples so far (host tensors), for a resumable checkpoint of the run."""
+        values = None if self._values is None else self._values[: self.count].cpu()
+        return {
+            "t_start": self.t_start,
+            "times": torch.from_numpy(self._times[: self.count].copy()),
+            "values": values,
+        }
+
+    def load_state_dict(self, state: dict[str, object], device: torch.device | str) -> None:
+        """Continue from `state_dict()`: the same samples, on `device`, room for more."""
+        times = state["times"]
+        values = state["values"]
+        assert isinstance(times, Tensor)
+        self.t_start = float(state["t_start"])  # type: ignore[arg-type]
+        self.count = int(times.numel())
+        self._capacity = max(self._capacity, 2 * self.count, 16)
+        self._times = np.empty(self._capacity, dtype=np.float64)
+        self._times[: self.count] = times.numpy()
+        self._values = None
+        if isinstance(values, Tensor):
+            self._values = torch.empty(
+                (self._capacity, *values.shape[1:]), dtype=torch.float64, device=device
+            )
+            self._values[: self.count].copy_(values)
+
     @property
     def times(self) -> np.ndarray:
         """Sample times [s], (T,)."""
@@ -162,6 +188,19 @@ class HubSliceAverage:
         self._plane(v, False, sums[1])
         self._plane(w, True, sums[2])
         self.count += 1
+
+    def state_dict(self) -> dict[str, object]:
+        """The sums so far (a host tensor; the same on every rank), for a run checkpoint."""
+        return {"count": self.count, "sums": None if self._sums is None else self._sums.cpu()}
+
+    def load_state_dict(self, state: dict[str, object], device: torch.device | str) -> None:
+        """Continue from `state_dict()`, on `device`."""
+        sums = state["sums"]
+        self.count = int(state["count"])  # type: ignore[call-overload]
+        self._sums = None
+        if isinstance(sums, Tensor):
+            self._sums = sums.to(device=device, dtype=torch.float64).clone()
+            self._plane_u = torch.empty(sums.shape[1:], dtype=torch.float64, device=device)
 
     def mean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Mean (u, v, w) [m/s] on the plane, each (B, nx, ny)."""

@@ -128,7 +128,8 @@ class Runs(StrEnum):
     BATCH = "batch"  # in a worker process: every queued yaw set of a study's fidelity, one call
     # a detached run per evaluation (or batch of them), launched, then harvested periodically;
     # such an evaluator also provides launch, harvest, is_alive, stop_if_overdue, batch_size,
-    # permanent_errors and run_failed (see service.evaluators.les.LESEvaluator)
+    # permanent_errors and run_failed (see service.evaluators.les.LESEvaluator); its launch
+    # takes the folder of the evaluation's attempt before (``previous``), to go on from there
     LAUNCH = "launch"
     EXTERNAL = "external"  # claimed and posted by an outside evaluator over the REST API
 

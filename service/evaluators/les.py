@@ -15,6 +15,7 @@ in two so that a Celery worker never holds a broker message for hours:
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import shlex
@@ -44,6 +45,8 @@ from service.settings import get_settings
 if TYPE_CHECKING:  # pragma: no cover - type hints only
     from service.spec import FidelitySpec, StudySpec
 
+log = logging.getLogger(__name__)
+
 RESULT_FILE = "result.json"
 EXIT_CODE_FILE = "exit_code"
 LAUNCH_FILE = "launch.json"
@@ -52,6 +55,10 @@ STDERR_FILE = "stderr.log"
 CASE_FILE = "case.yaml"
 STATUS_FILE = "status.json"  # the solver's phase and time left, rewritten as it runs
 STOPPED_FILE = "stopped"  # written, with the reason, when a run is stopped for its time limit
+#: a run's checkpoints (``les_solver.io.checkpoints``): the folder and the file that names the
+#: newest complete one
+CHECKPOINT_DIR = "checkpoint"
+LATEST_FILE = "latest.json"
 #: options of an LES fidelity: MPI ranks of a run, threads of each rank, how many of a
 #: study's queued evaluations one run takes as yaw sets of its batch (plus its zero-yaw
 #: reference), and a run's wall-clock limit
@@ -154,9 +161,16 @@ def launch(
     fidelity: FidelitySpec,
     yaw_sets: Sequence[Sequence[float]],
     run_dir: str | Path,
+    previous: str | Path | None = None,
 ) -> dict[str, Any]:
     """Start one LES run of a batch of yaw sets in ``run_dir`` (which must not exist yet)
     and return at once.
+
+    A run that died (its process killed, its node lost) leaves its checkpoints in its folder
+    (``les_solver``: every ``output.checkpoint_every`` s of simulated time). Its next attempt
+    names that folder as ``previous``: they are copied into the new folder, and the solver
+    goes on from the newest if it is of the same run (case, yaw sets in the same order,
+    dtype), else starts afresh and says why in its log.
 
     The command runs in its own session under ``/bin/sh``, with stdout/stderr in the run
     folder and this Python environment's ``bin`` folder first on its ``PATH`` (where the
@@ -169,9 +183,11 @@ def launch(
         yaw_sets: the yaw sets of the run's batch, each every turbine's yaw [deg]; the
             solver adds its own zero-yaw reference.
         run_dir: the run's own folder.
+        previous: the folder of the attempt before, if any (its checkpoints are taken over).
 
     Returns:
-        The run's handle (JSON): ``run_dir``, ``pid``, ``host``, ``command``, ``sets``.
+        The run's handle (JSON): ``run_dir``, ``pid``, ``host``, ``command``, ``sets``, and
+        ``resumes`` (the folder whose checkpoint was taken over) where one was.
 
     Raises:
         LESRunFailed: the case file is missing or the folder is already used.
@@ -188,6 +204,7 @@ def launch(
     except FileExistsError:
         raise LESRunFailed(f"run folder {run_dir} already exists; refusing to reuse it") from None
     _copy_case(case, run_dir / CASE_FILE)
+    resumes = _take_over_checkpoint(previous, run_dir)
     threads = _threads(fidelity)
     command = command_line(run_dir / CASE_FILE, yaw_sets, run_dir, _ranks(fidelity), threads)
     script = f"{command} > {STDOUT_FILE} 2> {STDERR_FILE}; echo $? > {EXIT_CODE_FILE}"
@@ -218,8 +235,28 @@ def launch(
         "time_limit_s": time_limit(fidelity),
         "sets": len(yaw_sets),
     }
+    if resumes is not None:
+        handle["resumes"] = resumes
     (run_dir / LAUNCH_FILE).write_text(json.dumps(handle, indent=2) + "\n")
     return handle
+
+
+def _take_over_checkpoint(previous: str | Path | None, run_dir: Path) -> str | None:
+    """Copy the checkpoints of the attempt before (if it left any) into ``run_dir``; the
+    folder they came from, or None. A copy, not a move: should this attempt die before its
+    first checkpoint, the next one still finds them where they were."""
+    if previous is None:
+        return None
+    source = Path(previous) / CHECKPOINT_DIR
+    if not (source / LATEST_FILE).is_file():
+        return None
+    try:
+        shutil.copytree(source, run_dir / CHECKPOINT_DIR)
+    except OSError as exc:  # a checkpoint that cannot be taken over: start afresh
+        log.warning("not resuming from %s: %s", source, exc)
+        shutil.rmtree(run_dir / CHECKPOINT_DIR, ignore_errors=True)
+        return None
+    return str(Path(previous))
 
 
 def _tail(path: Path, chars: int = 2000) -> str:
@@ -311,7 +348,7 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         raise LESRunFailed(f"{path}: turbine powers {powers} are empty or not finite")
     extra = {
         k: data[k]
-        for k in ("cells", "steps", "ranks", "threads", "version", "case_hash")
+        for k in ("cells", "steps", "ranks", "threads", "version", "case_hash", "resumed")
         if k in data
     }
     extra.update({k: entry[k] for k in _SET_KEYS if k in entry})
@@ -414,9 +451,11 @@ class LESEvaluator:
         fidelity: FidelitySpec,
         yaw_sets: Sequence[Sequence[float]],
         run_dir: str | Path,
+        previous: str | Path | None = None,
     ) -> dict[str, Any]:
-        """Start one run of a batch of yaw sets; see :func:`launch`."""
-        return launch(spec, fidelity, yaw_sets, run_dir)
+        """Start one run of a batch of yaw sets (going on from the checkpoint the attempt
+        in ``previous`` left, if any); see :func:`launch`."""
+        return launch(spec, fidelity, yaw_sets, run_dir, previous)
 
     def harvest(self, run_dir: str | Path, index: int = 0) -> EvaluationResult | None:
         """A finished run's result for yaw set ``index``, None while it runs."""

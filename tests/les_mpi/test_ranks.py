@@ -9,12 +9,19 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import yaml
+
+from tests.les_mpi.conftest import MPIRUN, _environment
 
 ROOT = Path(__file__).resolve().parents[2]
 DRIVER = str(ROOT / "tests" / "les_mpi" / "mpi_driver.py")
@@ -195,3 +202,39 @@ def test_ranks_that_cannot_share_the_grid_are_refused(tmp_path, ranks_run):
     assert done.stderr.count(message) == 1, done.stderr[-3000:]
     assert "run this grid on at most 2 rank(s)" in done.stderr
     assert not (tmp_path / "out" / "result.json").exists()
+
+
+def test_a_run_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
+    """The CLI under ``mpirun -n 2`` writes a checkpoint and is killed (the whole process
+    group, with SIGKILL); started again on one rank with the same --out it goes on from the
+    checkpoint and ends with the uninterrupted one-rank run's powers and fields."""
+    case = yaml.safe_load(TINY.read_text())
+    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 3000.0}
+    case["output"] = {"sample_every": 1, "checkpoint_every": 40.0, "progress_every": 5.0}
+    path = tmp_path / "long.yaml"
+    path.write_text(yaml.safe_dump(case))
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    done = _les_run(ranks_run, 1, path, whole)
+    assert done.returncode == 0, done.stderr[-4000:]
+    command = [str(MPIRUN), "--oversubscribe", "-n", "2", sys.executable, "-m", "les_solver"]
+    command += ["run", str(path), *YAW, "--out", str(resumed)]
+    proc = subprocess.Popen(
+        command, cwd=ROOT, env=_environment(), stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    latest = resumed / "checkpoint" / "latest.json"
+    deadline = time.monotonic() + 120
+    while not latest.is_file() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert latest.is_file() and not (resumed / "result.json").exists()
+    done = _les_run(ranks_run, 1, path, resumed)
+    assert done.returncode == 0, done.stderr[-4000:]
+    assert "resuming from the checkpoint" in done.stderr
+    serial, again = (json.loads((out / "result.json").read_text()) for out in (whole, resumed))
+    assert again["resumed"][0]["steps"] > 0 and again["steps"] == serial["steps"]
+    for ours, theirs in zip(again["yaw_sets"], serial["yaw_sets"], strict=True):
+        assert ours["farm_power"] == pytest.approx(theirs["farm_power"], rel=TOLERANCE)
+    slices = [np.load(out / "hub_slice.npz") for out in (resumed, whole)]
+    for key in ("u", "v", "w"):
+        assert relative(slices[0][key], slices[1][key]) < TOLERANCE, key

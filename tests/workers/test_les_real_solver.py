@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -62,3 +64,75 @@ def test_an_les_fidelity_with_two_ranks_runs_them_and_agrees_with_one(kit, real_
     for a, b in zip(one, two, strict=True):
         assert (a.extra["ranks"], b.extra["ranks"]) == (1, 2)  # as result.json says
         assert b.turbine_powers == pytest.approx(a.turbine_powers, rel=1e-5)
+
+
+def test_an_les_run_that_dies_goes_on_from_its_checkpoint(kit, real_les, monkeypatch, tmp_path):
+    """Through the launch task and the harvest pass, with the real solver: the run is killed
+    (its whole process group) after a checkpoint; the harvest fails that attempt and queues
+    the evaluation again; the next launch takes the checkpoint over, and the evaluation ends
+    with the powers of a run that never died, its result saying where it went on from."""
+    import os
+    import signal
+    import time
+
+    import yaml
+
+    from service import scheduler
+    from service.db import session_scope, upgrade_database
+    from service.dispatch import default_app
+    from service.models import Evaluation, EvaluationStatus
+    from workers.evaluate import launch as tasks
+
+    cases = tmp_path / "cases"
+    cases.mkdir()
+    tiny = Path(__file__).resolve().parents[2] / "les_solver" / "examples" / "ci_tiny.yaml"
+    case = yaml.safe_load(tiny.read_text())
+    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 3000.0}
+    case["output"] = {"sample_every": 1, "checkpoint_every": 40.0, "progress_every": 5.0}
+    (cases / "ci_long.yaml").write_text(yaml.safe_dump(case))
+    database = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
+    monkeypatch.setenv("MFBO_LES_CASE_DIR", str(cases))
+    monkeypatch.setenv("MFBO_DATABASE_URL", database)
+    monkeypatch.setenv("MFBO_BROKER_URL", f"sqla+sqlite:///{tmp_path / 'broker.sqlite3'}")
+    get_settings.cache_clear()
+    default_app.cache_clear()
+    try:
+        upgrade_database(database)
+        data = kit.tiny_spec().model_dump()
+        data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "ci_long"}
+        data["optimizer"]["max_evaluations"] = {"gauss": 8, "les": 5}
+        spec = type(kit.tiny_spec()).model_validate(data)
+        with session_scope(database) as session:
+            study = scheduler.create_study(session, spec)
+            scheduler.start_study(session, study)
+            first = next(e for e in study.evaluations if e.fidelity == "les")
+            evaluation_id, yaw = first.id, list(first.yaw)
+        handle = tasks.launch(evaluation_id)
+        latest = Path(handle["run_dir"]) / "checkpoint" / "latest.json"
+        deadline = time.monotonic() + 120
+        while not latest.is_file() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.killpg(handle["pid"], signal.SIGKILL)
+        assert latest.is_file(), "the run wrote no checkpoint"
+        while get_evaluator("les").is_alive(handle):
+            time.sleep(0.05)
+        assert tasks.harvest()[str(evaluation_id)] == "failed"
+        with session_scope(database) as session:
+            row = session.get(Evaluation, evaluation_id)
+            assert row.status == EvaluationStatus.QUEUED and row.attempts == 1
+        again = tasks.launch(evaluation_id)
+        assert again["resumes"] == handle["run_dir"] and again["run_dir"] != handle["run_dir"]
+        deadline = time.monotonic() + 120
+        while (outcome := tasks.harvest()).get(str(evaluation_id)) != "succeeded":
+            assert time.monotonic() < deadline and outcome.get(str(evaluation_id)) == "running"
+            time.sleep(0.1)
+        with session_scope(database) as session:
+            row = session.get(Evaluation, evaluation_id)
+            powers, extra = list(row.turbine_powers), dict(row.extra)
+        assert extra["resumed"][0]["t"] > 0  # it went on from the checkpoint, not from t = 0
+        (whole,) = get_evaluator("les").evaluate(spec, spec.fidelity("les"), np.array([yaw]))
+        assert "resumed" not in whole.extra
+        assert powers == whole.turbine_powers  # the same floats as a run that never died
+    finally:
+        get_settings.cache_clear()
+        default_app.cache_clear()

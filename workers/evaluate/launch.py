@@ -42,6 +42,11 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
     beyond that leaves its evaluation queued, and the harvest of a finished run sends it
     again. Each evaluation keeps the run's handle with its ``index`` in the batch.
 
+    An evaluation whose run died comes back queued with that run's handle: its new run takes
+    the dead run's other evaluations first and in their order, and starts from the dead run's
+    last checkpoint (the evaluator's ``launch(..., previous=)``), so that what it had computed
+    is not computed again.
+
     Returns:
         The run's handle (``run_dir``, ``pid``, ``host``, ``command``, ``evaluations``), or
         None when the evaluation was not claimable (already taken, finished, its study not
@@ -56,6 +61,9 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
         spec = parsed_spec(queued.study.spec)
         fidelity = spec.fidelity(queued.fidelity)
         evaluator = get_evaluator(queued.evaluator)
+        # the handle of its attempt before (a failure keeps it; a claim clears it): the run
+        # that died, whose checkpoint and batch the new run takes over where it can
+        before = dict(queued.handle or {}) if queued.status == EvaluationStatus.QUEUED else {}
         row = evaluations.claim(
             session,
             evaluation_id,
@@ -71,19 +79,34 @@ def launch(evaluation_id: int) -> dict[str, Any] | None:
             evaluator.batch_size(fidelity) - 1,
             fidelity.max_in_flight - _running(session, study_id, fidelity.name),
         )
+        # the dead run's other evaluations first, so that the batch can be the same again
+        for companion in (int(i) for i in before.get("evaluations", [])):
+            if room <= 0:
+                break
+            if companion == evaluation_id:
+                continue
+            again = evaluations.claim(session, companion, worker, lease_s=settings.les_lease_s)
+            if again is not None:
+                claimed.append((again.id, list(again.yaw)))
+                room -= 1
         if room > 0:  # the study's other queued evaluations of this fidelity join the run
             more, _ = evaluations.claim_batch(
                 session, study_id, fidelity.name, worker, limit=room, lease_s=settings.les_lease_s
             )
             claimed += [(r.id, list(r.yaw)) for r in more]
+        order = {int(i): k for k, i in enumerate(before.get("evaluations", []))}
+        claimed.sort(key=lambda item: order.get(item[0], len(order)))  # the dead run's order
         run_dir = (
             settings.les_run_dir
             / f"study-{study_id}"
             / f"evaluation-{evaluation_id}-attempt-{row.attempts}-{uuid.uuid4().hex[:8]}"
         )
     ids = [i for i, _ in claimed]
+    previous = before.get("run_dir")
     try:
-        handle = evaluator.launch(spec, fidelity, [yaw for _, yaw in claimed], run_dir)
+        handle = evaluator.launch(
+            spec, fidelity, [yaw for _, yaw in claimed], run_dir, previous=previous
+        )
     except Exception as exc:
         # A missing case file stays missing; an OS error starting the process may pass.
         retry = not isinstance(exc, evaluator.permanent_errors)
