@@ -19,6 +19,7 @@ rank count. The cache directory must be one that every rank sees.
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -40,6 +41,7 @@ from les_solver.config import (
     config_key,
 )
 from les_solver.grid import Grid
+from les_solver.io import checkpoints
 from les_solver.parallel import as_communicator
 
 
@@ -108,6 +110,15 @@ class PlaneRecorder:
         for i, f in enumerate((u, v, w)):
             self._planes[self.count, i].copy_(f[0, 0])
         self.count += 1
+
+    @classmethod
+    def restore(cls, times: Tensor, planes: Tensor) -> PlaneRecorder:
+        """A recorder holding ``times`` (T,) and ``planes`` (T, 3, ny, nz), room for more."""
+        recorder = cls(planes[0], 2 * len(times))
+        recorder._times[: len(times)] = times
+        recorder._planes[: len(times)] = planes
+        recorder.count = len(times)
+        return recorder
 
     @property
     def times(self) -> Tensor:
@@ -195,12 +206,31 @@ def run_precursor(
 
     The planes are recorded into a buffer on the run's device and copied to the host once,
     at the end, so recording does not synchronise the device with the host at every step.
+
+    Every ``config.output.checkpoint_every`` s of simulated time it writes a checkpoint (the
+    flow, and the planes so far) beside the cache file, in ``<key>.partial/``; a precursor
+    that was cut short (its run killed) goes on from there the next time it is asked for,
+    with any number of ranks, and ends as if it had never stopped. The folder goes once the
+    record is complete.
     """
     from les_solver.simulation import Simulation
 
     case = precursor_case(config)
     comm = as_communicator(comm)
-    sim = Simulation(case, device=device, dtype=dtype, comm=comm)
+    key = precursor_key(config, dtype=dtype)
+    partial = partial_path(config, dtype=dtype)
+    found, ignored = checkpoints.find(partial, {"precursor": key})
+    if ignored and comm.rank == 0 and progress:
+        print(f"precursor: not resuming: {ignored}", file=sys.stderr, flush=True)
+    if found is not None:
+        sim = Simulation.restart(found.simulation, device=device, dtype=dtype, comm=comm)
+        if comm.rank == 0 and progress:
+            print(f"precursor: resuming from t = {found.t:.1f} s", file=sys.stderr, flush=True)
+    else:
+        sim = Simulation(case, device=device, dtype=dtype, comm=comm)
+    saved = found.state if found is not None else {}
+    every_s = config.output.checkpoint_every
+    next_checkpoint = [float(saved.get("next_checkpoint", every_s))]
     settings = case.inflow.precursor
     duration = config.time.spinup + config.time.average
     started = time.monotonic()
@@ -236,19 +266,49 @@ def run_precursor(
                 }
             )
 
-    sim.run(settings.spinup, callback=report)
-    t_start = sim.t
-    state = sim.state
-    field = torch.stack((state.u[0], state.v[0], state.w[0]))
-    step = case.time.dt or sim.dt
-    capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
-    recorder = PlaneRecorder(field[:, 0], capacity)
+    recording: dict[str, Any] = {}  # t_start, field, recorder once the spin-up is done
+
+    def checkpoint(s: Simulation) -> None:
+        if every_s <= 0 or s.t < next_checkpoint[0] - 1e-9 or s.t >= t_end - 1e-9:
+            return
+        while next_checkpoint[0] <= s.t + 1e-9:
+            next_checkpoint[0] += every_s
+        state: dict[str, Any] = {"next_checkpoint": next_checkpoint[0]}
+        if recording:  # gathers are collective: every rank takes part
+            recorder = recording["recorder"]
+            state.update(
+                t_start=recording["t_start"],
+                times=recorder.times.clone(),
+                field=comm.gather_z(recording["field"]),
+                planes=comm.gather_z(recorder.planes),
+            )
+        checkpoints.write(partial, s, state, {"precursor": key})
+
+    def spinup_step(s: Simulation) -> None:
+        report(s)
+        checkpoint(s)
+
+    sim.run(settings.spinup, callback=spinup_step)
+    if "planes" in saved:  # resumed while recording
+        grid = sim.grid
+        field = grid.local_z(saved["field"]).to(device=grid.device, dtype=grid.dtype)
+        planes = grid.local_z(saved["planes"]).to(device=grid.device, dtype=grid.dtype)
+        recording.update(t_start=float(saved["t_start"]), field=field)
+        recording["recorder"] = PlaneRecorder.restore(saved["times"], planes)
+    else:
+        state = sim.state
+        field = torch.stack((state.u[0], state.v[0], state.w[0]))
+        step = case.time.dt or sim.dt
+        capacity = int(duration / (step * settings.record_every)) + 2 if step > 0 else 1024
+        recording.update(t_start=sim.t, field=field, recorder=PlaneRecorder(field[:, 0], capacity))
+    t_start, field, recorder = recording["t_start"], recording["field"], recording["recorder"]
     while sim.t - t_start < duration - 1e-9:
         sim.step()
         report(sim)
         if sim.steps % settings.record_every == 0:
             state = sim.state
             recorder.record(sim.t - t_start, state.u, state.v, state.w)
+        checkpoint(sim)
     times, planes = recorder.times, recorder.planes
     sim.check()
     whole_planes = comm.gather_z(planes)
@@ -262,6 +322,11 @@ def run_precursor(
         field=whole_field.cpu().contiguous(),
         lx=case.domain.lx,
     )
+
+
+def partial_path(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> Path:
+    """Where a precursor that is being computed keeps its checkpoints."""
+    return precursor_path(config, dtype=dtype).with_suffix(".partial")
 
 
 def save_precursor(record: PrecursorRecord, path: str | Path) -> Path:
@@ -304,5 +369,6 @@ def ensure_precursor(
     )
     if record is not None:
         save_precursor(record, path)
+        shutil.rmtree(partial_path(config, dtype=dtype), ignore_errors=True)
     comm.barrier()
     return record if record is not None else load_precursor(path)

@@ -238,3 +238,34 @@ def test_a_run_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
     slices = [np.load(out / "hub_slice.npz") for out in (resumed, whole)]
     for key in ("u", "v", "w"):
         assert relative(slices[0][key], slices[1][key]) < TOLERANCE, key
+
+
+def test_a_precursor_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
+    """The precursor's planes so far are gathered into its checkpoint from both slabs, and one
+    rank goes on from them: the record is the one-rank precursor's (1e-12)."""
+    case = {**ABL_CASE, "time": {"dt": 2.0, "spinup": 10.0, "average": 3000.0}}
+    case["output"] = {"sample_every": 1, "checkpoint_every": 40.0}
+    path = tmp_path / "abl.yaml"
+    path.write_text(yaml.safe_dump(case))
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    done = ranks_run(1, ["-m", "les_solver", "precursor", str(path), "--cache", str(whole)])
+    assert done.returncode == 0, done.stderr[-4000:]
+    command = [str(MPIRUN), "--oversubscribe", "-n", "2", sys.executable, "-m", "les_solver"]
+    command += ["precursor", str(path), "--cache", str(cut)]
+    proc = subprocess.Popen(
+        command, cwd=ROOT, env=_environment(), stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline = time.monotonic() + 120
+    while not list(cut.glob("*.partial/checkpoint/latest.json")) and time.monotonic() < deadline:
+        time.sleep(0.005)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert not list(cut.glob("*.pt")), "the precursor was complete before it was killed"
+    done = ranks_run(1, ["-m", "les_solver", "precursor", str(path), "--cache", str(cut)])
+    assert done.returncode == 0, done.stderr[-4000:]
+    assert "precursor: resuming from t = " in done.stderr
+    (a,), (b,) = whole.glob("*.pt"), cut.glob("*.pt")
+    x, y = torch.load(a, weights_only=True), torch.load(b, weights_only=True)
+    assert torch.equal(x["times"], y["times"])
+    for name in ("planes", "field"):
+        assert relative(x[name], y[name]) < TOLERANCE, name

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,3 +114,40 @@ def test_a_checkpoint_of_another_run_is_not_continued(case, tmp_path):
     proc = run([*command(path, out, cache, "20,0"), "--fresh"])
     assert "resuming" not in proc.stderr
     assert "resumed" not in json.loads((out / "result.json").read_text())
+
+
+@pytest.mark.parametrize("spinup", [10.0, 100.0], ids=["while-recording", "in-the-spin-up"])
+def test_a_killed_precursor_resumes_and_records_what_it_would_have(tmp_path, spinup):
+    """``les_solver precursor`` killed after a checkpoint (in the spin-up, or while it records
+    planes) and asked again goes on from ``<key>.partial/`` and caches the record an
+    uninterrupted precursor caches: the same planes, times and initial field."""
+    data = yaml.safe_load(TINY.read_text())
+    data["physics"] = {"sgs": "smagorinsky"}
+    data["inflow"] = {"kind": "precursor", "precursor": {"spinup": spinup}}
+    data["time"] = {"cfl": 0.5, "spinup": 20.0, "average": 1500.0}
+    data["output"] = {"sample_every": 1, "checkpoint_every": 40.0}
+    path = tmp_path / "abl.yaml"
+    path.write_text(yaml.safe_dump(data))
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    precursor = [sys.executable, "-m", "les_solver", "precursor", str(path), "--dtype", "float64"]
+    run([*precursor, "--cache", str(whole)])
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([*precursor, "--cache", str(cut)], cwd=ROOT, env=env,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.monotonic() + 240
+    while not list(cut.glob("*.partial/checkpoint/latest.json")) and time.monotonic() < deadline:
+        assert proc.poll() is None, "the precursor ended before a checkpoint was seen"
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert not list(cut.glob("*.pt")), "the precursor was complete before it was killed"
+    (pointer,) = cut.glob("*.partial/checkpoint/latest.json")
+    assert (json.loads(pointer.read_text())["t"] < spinup) == (spinup > 40.0)
+    done = run([*precursor, "--cache", str(cut)])
+    assert "precursor: resuming from t = " in done.stderr
+    assert not list(cut.glob("*.partial"))  # gone once the record is complete
+    (a,), (b,) = whole.glob("*.pt"), cut.glob("*.pt")
+    assert a.name == b.name
+    x, y = torch.load(a, weights_only=True), torch.load(b, weights_only=True)
+    for name in ("times", "planes", "field"):
+        assert torch.equal(x[name], y[name]), name
