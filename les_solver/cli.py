@@ -413,7 +413,13 @@ def run_case(
             "cpu": cpu,
             "resumed": earlier["resumed"],
         }
-        checkpoints.write(out, s, state, identity)
+        began = time.perf_counter()
+        size = checkpoints.write(out, s, state, identity)
+        if writes:
+            _log(
+                f"checkpoint at t = {s.t:.1f} s (step {s.steps}): {size / 1e6:.1f} MB in "
+                f"{time.perf_counter() - began:.2f} s"
+            )
 
     def callback(s: Simulation) -> bool:
         stop = sample(s)

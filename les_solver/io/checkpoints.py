@@ -72,14 +72,15 @@ def find(out: Path, identity: dict[str, Any]) -> tuple[Found | None, str | None]
     return Found(simulation, state, float(pointer["t"]), steps), None
 
 
-def write(out: Path, sim: Any, state: dict[str, Any], identity: dict[str, Any]) -> None:
-    """Write a checkpoint of ``sim`` (every rank calls it) and of ``state`` (rank 0's)."""
+def write(out: Path, sim: Any, state: dict[str, Any], identity: dict[str, Any]) -> int:
+    """Write a checkpoint of ``sim`` (every rank calls it) and of ``state`` (rank 0's); its
+    size in bytes (0 on the other ranks)."""
     folder = _folder(out)
     steps = int(sim.steps)
     simulation = folder / f"simulation-{steps}.pt"
     sim.checkpoint(simulation)  # collective; rank 0 writes
     if sim.comm.rank != 0:
-        return
+        return 0
     run = folder / f"run-{steps}.pt"
     partial = run.with_suffix(".pt.tmp")
     torch.save(state, partial)
@@ -90,6 +91,7 @@ def write(out: Path, sim: Any, state: dict[str, Any], identity: dict[str, Any]) 
     for old in folder.glob("*-*.pt"):
         if old.stem.rsplit("-", 1)[-1] != str(steps):
             old.unlink(missing_ok=True)
+    return simulation.stat().st_size + run.stat().st_size
 
 
 def remove(out: Path) -> None:
