@@ -32,6 +32,9 @@ this leg.
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies sf --ranks 2 \
         --resume-from sf=bench/records/study_sf.json --save bench/records
 
+``--table FILE...`` runs nothing: it prints the LES runs of exported studies (yaw, paired
+gain and SE, how the averaging stopped, cost, precursor) as a Markdown table.
+
 ``--case ci_tiny`` is a seconds-cheap smoke run of the harness (its LES is not a physical
 level). The D/8 case costs about 17-29 core-minutes per yaw set on this machine: the SF study
 alone is a night of one core.
@@ -85,6 +88,35 @@ def summarize(study: dict[str, Any], evaluations: list[dict[str, Any]]) -> dict[
     }
 
 
+def run_table(document: dict[str, Any]) -> str:
+    """The LES runs of an exported study as a Markdown table, in creation order."""
+    lines = [
+        "| LES run | kind | theta | gain (P - P0) / P0 | paired SE | stopped | steps | core-s "
+        "| precursor |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    runs = [e for e in document["evaluations"] if e["fidelity"] == "les"]
+    for n, e in enumerate(runs, 1):
+        extra = e.get("extra") or {}
+        gain, se = extra.get("gain_relative"), extra.get("gain_se_relative")
+        cells = [
+            str(n),
+            e["source"],
+            ", ".join(f"{v:.2f}" for v in e["x"]) + " deg",
+            "" if gain is None else f"{100 * gain:+.3f} %",
+            "" if se is None else f"{100 * se:.3f} %",
+            str(extra.get("stopped") or e["status"]),
+            str(extra.get("steps", "")),
+            "" if e.get("core_seconds") is None else f"{e['core_seconds']:.0f}",
+            str(extra.get("precursor_key") or "")[:8],
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    done = [e for e in runs if e["status"] == "succeeded"]
+    core_h = sum(e.get("core_seconds") or 0.0 for e in runs) / 3600.0
+    lines.append(f"\n{len(done)} LES runs finished, {core_h:.2f} LES core-hours")
+    return "\n".join(lines)
+
+
 def resume(client: Any, spec: dict[str, Any], path: Path) -> int:
     """Import the study exported to ``path`` and resume it; its id. Refused unless its spec
     is this bench's spec for it (a resumed arm must be the same study)."""
@@ -136,8 +168,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         metavar="NAME=FILE",
         help="import and resume a study from its export (mf=FILE, sf=FILE) instead of submitting",
     )
+    parser.add_argument("--table", nargs="+", type=Path, default=None, metavar="FILE",
+                        help="print the LES runs of exported studies, run nothing")  # fmt: skip
     add_json_arg(parser)
     args = parser.parse_args(argv)
+    if args.table:
+        import json
+
+        for path in args.table:
+            print(f"{path}:\n{run_table(json.loads(path.read_text()))}\n")
+        return {}
     resume_from = dict(item.split("=", 1) for item in args.resume_from)
     if unknown := set(resume_from) - set(args.studies):
         parser.error(f"--resume-from names {sorted(unknown)}, not among --studies")

@@ -357,6 +357,7 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         yaw_set=index,
         batch=len(sets),
         precursor_key=data.get("precursor_key"),
+        stopped=(data.get("averaging") or {}).get("stopped"),  # target, cap (or None)
     )
     return EvaluationResult(
         turbine_powers=powers,
