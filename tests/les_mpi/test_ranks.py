@@ -209,7 +209,7 @@ def test_a_run_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
     group, with SIGKILL); started again on one rank with the same --out it goes on from the
     checkpoint and ends with the uninterrupted one-rank run's powers and fields."""
     case = yaml.safe_load(TINY.read_text())
-    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 3000.0}
+    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 800.0}
     case["output"] = {"sample_every": 1, "checkpoint_every": 40.0, "progress_every": 5.0}
     path = tmp_path / "long.yaml"
     path.write_text(yaml.safe_dump(case))
@@ -243,7 +243,7 @@ def test_a_run_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
 def test_a_precursor_killed_on_2_ranks_resumes_on_1(tmp_path, ranks_run):
     """The precursor's planes so far are gathered into its checkpoint from both slabs, and one
     rank goes on from them: the record is the one-rank precursor's (1e-12)."""
-    case = {**ABL_CASE, "time": {"dt": 2.0, "spinup": 10.0, "average": 3000.0}}
+    case = {**ABL_CASE, "time": {"dt": 2.0, "spinup": 10.0, "average": 800.0}}
     case["output"] = {"sample_every": 1, "checkpoint_every": 40.0}
     path = tmp_path / "abl.yaml"
     path.write_text(yaml.safe_dump(case))

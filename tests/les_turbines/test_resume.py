@@ -65,7 +65,7 @@ def case(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
         "precursor": {"spinup": 10.0},
         "members": [{"shift": 0.0}, {"shift": 0.0, "mirror": True}],
     }
-    data["time"] = {"cfl": 0.5, "spinup": 20.0, "average": 1500.0, "block": 100.0}
+    data["time"] = {"cfl": 0.5, "spinup": 20.0, "average": 600.0, "block": 100.0}
     data["output"] = {"sample_every": 1, "checkpoint_every": 100.0, "progress_every": 5.0}
     path = folder / "abl.yaml"
     path.write_text(yaml.safe_dump(data))
@@ -124,7 +124,7 @@ def test_a_killed_precursor_resumes_and_records_what_it_would_have(tmp_path, spi
     data = yaml.safe_load(TINY.read_text())
     data["physics"] = {"sgs": "smagorinsky"}
     data["inflow"] = {"kind": "precursor", "precursor": {"spinup": spinup}}
-    data["time"] = {"cfl": 0.5, "spinup": 20.0, "average": 1500.0}
+    data["time"] = {"cfl": 0.5, "spinup": 20.0, "average": 600.0}
     data["output"] = {"sample_every": 1, "checkpoint_every": 40.0}
     path = tmp_path / "abl.yaml"
     path.write_text(yaml.safe_dump(data))

@@ -87,7 +87,7 @@ def test_an_les_run_that_dies_goes_on_from_its_checkpoint(kit, real_les, monkeyp
     cases.mkdir()
     tiny = Path(__file__).resolve().parents[2] / "les_solver" / "examples" / "ci_tiny.yaml"
     case = yaml.safe_load(tiny.read_text())
-    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 3000.0}
+    case["time"] = {"dt": 2.0, "spinup": 20.0, "average": 1000.0}
     case["output"] = {"sample_every": 1, "checkpoint_every": 40.0, "progress_every": 5.0}
     (cases / "ci_long.yaml").write_text(yaml.safe_dump(case))
     database = f"sqlite:///{tmp_path / 'mfbo.sqlite3'}"
