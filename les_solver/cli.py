@@ -576,6 +576,12 @@ def _summarise(
         thrust_mean = thrust.reshape(shape)[window].mean(axis=(0, 2))
         u_d_mean = u_d.reshape(shape)[window].mean(axis=(0, 2))
         p0 = float(gains.farm_power[reference])
+        common = _common_window(timing)
+        in_common = window & (times <= common[1] + 1e-9)
+        reference_series = power.reshape(shape)[:, reference].mean(axis=1).sum(axis=-1)
+        p_common = float(reference_series[in_common].mean()) if in_common.any() else p0
+        scale = p_common / p0 if p0 else 1.0
+        averaging["common_window"] = {"start": common[0], "end": common[1], "farm_power": p_common}
         for k, angles in enumerate(batch_sets):
             turbines = []
             for i, t in enumerate(config.turbines):
@@ -585,6 +591,7 @@ def _summarise(
                     "y": t.y,
                     "yaw": angles[i],
                     "power": float(gains.turbine_power[k, i]),
+                    "power_paired": float(gains.turbine_power[k, i]) * scale,
                     "power_se": _none_if_nan(gains.turbine_power_se[k, i]),
                     "thrust": float(thrust_mean[k, i]),
                     "u_d": float(u_d_mean[k, i]),
@@ -603,6 +610,9 @@ def _summarise(
                     "yaw": angles,
                     "turbines": turbines,
                     "farm_power": float(gains.farm_power[k]),
+                    # the reference's power over the window every run of the case averages,
+                    # times this set's paired gain: comparable between runs (see below)
+                    "farm_power_paired": p_common * (1.0 + float(gains.gain[k]) / p0),
                     "farm_power_se": _none_if_nan(gains.farm_power_se[k]),
                     "gain": float(gains.gain[k]),
                     "gain_se": gain_se,
@@ -663,6 +673,24 @@ def _summarise(
         "dtype": str(dtype).removeprefix("torch."),
         "files": {"hub_slice": SLICE_FILE, "power_timeseries": TIMESERIES_FILE},
     }
+
+
+def _common_window(timing: Any) -> tuple[float, float]:
+    """The averaging window [start, end] [s] that every run of a case covers: the minimum
+    blocks when the run may stop at a target SE, else the whole averaging.
+
+    Why: runs on one precursor see the same inflow at the same times, so the zero-yaw
+    reference's power over this window is the same in every run (to the chaos between
+    them, 0.02 % at D/8), while its power over a run's own window is not: a run that
+    averages to 2400 s and one that stops at 1200 s differ by the inflow's slow
+    fluctuations (0.9 % of P0 on the D/8 precursor of session 9). A set's absolute mean
+    power carries that difference; the reference's power over the common window times the
+    set's paired gain (``farm_power_paired``) does not, and its error is the paired SE.
+    """
+    start = timing.spinup
+    if timing.target_se is not None:
+        return start, start + min(timing.min_blocks * timing.block, timing.average)
+    return start, start + timing.average
 
 
 def _load(path: str, cache: Path | None) -> CaseConfig:

@@ -331,12 +331,21 @@ _SET_KEYS = ("farm_power_se", "gain", "gain_se", "gain_relative", "gain_se_relat
 def _read_result(path: Path, index: int = 0) -> EvaluationResult:
     """The ``index``-th yaw set of a ``result.json``: its turbines' powers, its share of
     the run's cost, and its paired gain over the run's zero-yaw reference with the gain's
-    standard error (``extra``). A result without ``yaw_sets`` (one set) is read whole."""
+    standard error (``extra``). A result without ``yaw_sets`` (one set) is read whole.
+
+    The powers are the paired ones (``power_paired``: the reference's power over the window
+    every run of the case averages, times the set's paired gain) where the run gives them,
+    so that evaluations from runs that averaged for different times compare with the paired
+    SE as their error; the raw means are kept in ``extra.turbine_powers_raw``."""
     try:
         data = json.loads(path.read_text())
         sets = data.get("yaw_sets") or [data]
         entry = sets[index]
-        powers = [float(t["power"]) for t in entry["turbines"]]
+        # the paired powers where the run gives them (the reference's power over the window
+        # every run covers, times this set's paired gain): the engine compares evaluations
+        # of different runs, and a set's raw mean power carries its run's own window
+        paired = all("power_paired" in t for t in entry["turbines"])
+        powers = [float(t["power_paired" if paired else "power"]) for t in entry["turbines"]]
         wall_time = float(data.get("wall_time", 0.0))
         core_seconds = float(data.get("core_seconds", wall_time))
     except (ValueError, KeyError, TypeError, IndexError) as exc:
@@ -358,7 +367,10 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         batch=len(sets),
         precursor_key=data.get("precursor_key"),
         stopped=(data.get("averaging") or {}).get("stopped"),  # target, cap (or None)
+        paired=paired,
     )
+    if paired:  # what the run measured over its own window, for the record
+        extra["turbine_powers_raw"] = [float(t["power"]) for t in entry["turbines"]]
     return EvaluationResult(
         turbine_powers=powers,
         farm_power=farm_power(powers),

@@ -262,3 +262,32 @@ def test_a_status_file_that_cannot_be_written_does_not_stop_the_run(tmp_path, ca
     progress = Progress(10.0, 100.0, 1.0, status_path=tmp_path / "gone" / "status.json")
     progress(50.0, 25, force=True)  # the folder does not exist: the write fails
     assert "could not write status.json" in capsys.readouterr().err
+
+
+def test_paired_powers_compare_runs_that_averaged_for_different_times(tmp_path):
+    """Two runs of one case, one stopped at its SE target after the minimum blocks and one at
+    the cap: their zero-yaw references' raw means differ (different windows of a changing
+    flow), their powers over the window both covered, and so every paired power, do not."""
+    common = dict(time__average=200.0, time__block=20.0, time__min_blocks=2)
+    results = {}
+    for target in (1.0, 1e-15):
+        (tmp_path / str(target)).mkdir()
+        case = write_case(tmp_path / str(target), **common, time__target_se=target)
+        out = tmp_path / str(target) / "o"
+        assert main(["run", str(case), "--yaw", "20,0", "--out", str(out)]) == 0
+        results[target] = json.loads((out / "result.json").read_text())
+    short, long = results[1.0], results[1e-15]
+    assert (short["averaging"]["stopped"], long["averaging"]["stopped"]) == ("target", "cap")
+    assert short["averaging"]["common_window"] == long["averaging"]["common_window"]
+    assert short["averaging"]["common_window"]["end"] == pytest.approx(20.0 + 2 * 20.0)
+    raw = [r["reference"]["farm_power"] for r in (short, long)]
+    assert abs(raw[0] - raw[1]) > 1e-4 * raw[0]  # the windows differ
+    paired = [r["reference"]["farm_power_paired"] for r in (short, long)]
+    assert paired[0] == pytest.approx(paired[1], rel=1e-12)
+    for r in (short, long):
+        entry = r["yaw_sets"][0]
+        p = r["averaging"]["common_window"]["farm_power"]
+        assert entry["farm_power_paired"] == pytest.approx(p * (1 + entry["gain_relative"]))
+        assert sum(t["power_paired"] for t in entry["turbines"]) == pytest.approx(
+            entry["farm_power_paired"], rel=1e-12
+        )

@@ -46,6 +46,13 @@ def test_default_template_runs_the_real_les(kit, real_les):
         assert result.core_seconds > 0
     # a disc yawed by 20 deg takes less power out of the same uniform inflow
     assert yawed.turbine_powers[0] < straight.turbine_powers[0]
+    # the engine gets the paired powers (comparable between runs), the raw ones are kept
+    import json
+
+    run = json.loads((Path(yawed.extra["run_dir"]) / "result.json").read_text())
+    assert yawed.extra["paired"]
+    assert yawed.farm_power == pytest.approx(run["yaw_sets"][0]["farm_power_paired"], rel=1e-12)
+    assert yawed.extra["turbine_powers_raw"] == [t["power"] for t in run["yaw_sets"][0]["turbines"]]
     assert yawed.extra["threads"] == 1  # one thread per rank unless options.threads says
 
 
