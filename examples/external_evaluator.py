@@ -51,7 +51,7 @@ def compute_with_command(
     ``{out}/result.json``.
 
     Returns:
-        ``{"turbine_powers": [W, ...], "wall_time": s, "core_seconds": core s}``.
+        ``{"turbine_powers": [W, ...], "wall_time": s, "core_seconds": core s, "extra": {...}}``.
     """
     yaw = ",".join(f"{v:g}" for v in evaluation["yaw_deg"])
     command = template.format(case=case or "", yaw=yaw, out=out)
@@ -62,10 +62,17 @@ def compute_with_command(
             f"`{command}` exited with {proc.returncode}: {proc.stderr.strip()[-2000:]}"
         )
     result = json.loads((out / "result.json").read_text())
+    # les_solver's paired powers where it gives them (comparable between runs that averaged
+    # for different times), and the paired gain's SE as the evaluation's known noise
+    first = (result.get("yaw_sets") or [result])[0]
+    turbines = first["turbines"]
+    key = "power_paired" if all("power_paired" in t for t in turbines) else "power"
+    noise = {k: first[k] for k in ("gain_se", "gain_relative", "gain_se_relative") if k in first}
     return {
-        "turbine_powers": [float(t["power"]) for t in result["turbines"]],
+        "turbine_powers": [float(t[key]) for t in turbines],
         "wall_time": float(result.get("wall_time", time.perf_counter() - started)),
         "core_seconds": float(result.get("core_seconds", 0.0)),
+        "extra": {k: v for k, v in noise.items() if v is not None},
     }
 
 
