@@ -190,13 +190,14 @@ def test_study_page_grows_while_running_and_pauses_and_resumes(
         page.wait_for_function(
             "() => document.getElementById('plot-layout').data?.length === 11", timeout=30_000
         )
-        # pause: the page says so, and once in-flight work is in, nothing more is added
+        # pause: the page says so, and once in-flight work is in, nothing more is added. A
+        # proposal written just before the pause and not claimed yet stays queued (resume
+        # sends it again): only the running ones have to finish.
         page.click("#s-actions button.action-pause")
         page.wait_for_selector("#s-status.paused")
         assert client.get(study["id"])["status"] == "paused"
         page.wait_for_function(
-            "() => !document.querySelector('#evaluations tbody tr.ev-running, "
-            "#evaluations tbody tr.ev-queued')",
+            "() => !document.querySelector('#evaluations tbody tr.ev-running')",
             timeout=30_000,
         )
         polls = int(page.evaluate("document.body.dataset.polls"))
