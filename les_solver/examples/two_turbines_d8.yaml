@@ -8,12 +8,15 @@
 # upstream wake reaches the second disc after about 130 s, the fringe after about 200 s), and
 # averaging stops once
 # the paired standard error of every gain is below 0.25 % of the zero-yaw farm power, after at
-# least 4 blocks of 300 s, or after 2400 s. The precursor's periodic copy is shifted in span by
+# least 4 blocks of 300 s, or after 2400 s; a set more than 2 paired SEs below zero yaw counts as
+# converged (loss_sigma: it is no candidate, and a cap-long run would only pin down how bad it
+# is). The precursor's periodic copy is shifted in span by
 # 21 cells (Munters et al. 2016), so the ABL's streaks do not lock in place
 # (docs/validation.md, item 5).
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 136, ny: 56, nz: 32}
-time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4}
+time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,
+       loss_sigma: 2.0}
 physics: {sgs: smagorinsky, cs: 0.14, wall_damping_n: 3.0, z0: 0.05, ustar: 0.442, delta: 504.0}
 inflow:
   kind: precursor
