@@ -14,6 +14,7 @@ one read back from the database are the same numbers.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -39,6 +40,9 @@ __all__ = [
     "farm_power",
     "initial_design",
     "observation_noise",
+    "observations",
+    "on_study_levels",
+    "paired_gain",
     "plan",
     "portable_state",
     "summarize",
@@ -50,6 +54,18 @@ PENDING_STATUSES = frozenset({"queued", "running"})
 
 #: the keys of an evaluation's ``extra`` that give its noise [W], in order of preference
 NOISE_KEYS = ("gain_se", "farm_power_se")
+#: the keys of an evaluation's ``extra`` that give its paired gain over the zero-yaw reference
+#: of its own run, and that gain's standard error, both relative to that reference's power
+GAIN_KEYS = ("gain_relative", "gain_se_relative")
+#: every member of ``extra`` the loop reads (a reader that selects columns selects these)
+EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS
+
+
+def _finite(value: Any, *, low: float = -math.inf) -> float | None:
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if math.isfinite(value) and value >= low:
+            return float(value)
+    return None
 
 
 def observation_noise(extra: Mapping[str, Any] | None) -> float | None:
@@ -71,11 +87,30 @@ def observation_noise(extra: Mapping[str, Any] | None) -> float | None:
     if not extra:
         return None
     for key in NOISE_KEYS:
-        value = extra.get(key)
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if math.isfinite(value) and value >= 0:
-                return float(value)
+        value = _finite(extra.get(key), low=0.0)
+        if value is not None:
+            return value
     return None
+
+
+def paired_gain(extra: Mapping[str, Any] | None) -> tuple[float | None, float | None]:
+    """An evaluation's paired gain and its standard error, both relative to the zero-yaw
+    reference of its own run (``gain_relative``, ``gain_se_relative`` of the LES evaluator's
+    ``extra``), or None where it has none (FLORIS; a gain of -100 % or less is no gain).
+
+    The gain is what a run measures well (the paired difference of a yaw set and its
+    reference on one inflow); its farm power is on its run's own level, which moves with the
+    stretch of inflow the run averaged and with the precursor's realisation (a study resumed
+    on another machine recomputes it): :func:`on_study_levels` puts every paired evaluation
+    on its study's baseline instead.
+    """
+    if not extra:
+        return None, None
+    gain = _finite(extra.get("gain_relative"), low=-1.0)
+    if gain is not None and gain <= -1.0:
+        gain = None
+    se = _finite(extra.get("gain_se_relative"), low=0.0) if gain is not None else None
+    return gain, se
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +129,9 @@ class Record:
         error: why it failed, if it did.
         noise: the known standard deviation of ``farm_power`` [W] (:func:`observation_noise`
             of the evaluator's ``extra``), or None: the engine's ``Observation.noise``.
+        gain: the paired gain over its run's zero-yaw reference, relative (:func:`paired_gain`),
+            or None.
+        gain_se: that gain's standard error, relative, or None.
     """
 
     level: int
@@ -105,14 +143,19 @@ class Record:
     key: int | None = None
     error: str | None = None
     noise: float | None = None
+    gain: float | None = None
+    gain_se: float | None = None
 
     @classmethod
     def of_row(cls, row: Any) -> Record:
         """The record of a row of the evaluations table (an ORM object or a plain row with
         ``id, status, fidelity_index, x, farm_power, source, error``, and ``turbine_powers``
         and the noise where the reader needs them: summaries do not, the engine does). The
-        noise is read from the row's ``extra`` (an ORM object) or from its columns named
-        after :data:`NOISE_KEYS` (a plain row that selected just those members of it)."""
+        noise and the paired gain are read from the row's ``extra`` (an ORM object) or from its
+        columns named after :data:`EXTRA_KEYS` (a plain row that selected just those members
+        of it)."""
+        extra = row.extra if hasattr(row, "extra") else getattr(row, "_mapping", None)
+        gain, gain_se = paired_gain(extra)
         return cls(
             level=row.fidelity_index,
             x=tuple(row.x),
@@ -124,9 +167,9 @@ class Record:
             ),
             key=row.id,
             error=row.error,
-            noise=observation_noise(
-                row.extra if hasattr(row, "extra") else getattr(row, "_mapping", None)
-            ),
+            noise=observation_noise(extra),
+            gain=gain,
+            gain_se=gain_se,
         )
 
     @property
@@ -162,17 +205,94 @@ class Summary:
 
     def efficiency(self, record: Record, highest: int) -> float | None:
         """eta of one record (None for lower fidelities or without a baseline)."""
-        return efficiency(record.farm_power, record.level, self.baseline_power, highest)
+        return efficiency(
+            record.farm_power, record.level, self.baseline_power, highest, record.gain
+        )
 
 
 def efficiency(
-    power: float | None, level: int, baseline_power: float | None, highest: int
+    power: float | None,
+    level: int,
+    baseline_power: float | None,
+    highest: int,
+    gain: float | None = None,
 ) -> float | None:
     """eta = farm power / zero-yaw farm power, both at the highest fidelity (DESIGN.md 2);
-    None for a lower fidelity's power, a missing result or a missing baseline."""
+    None for a lower fidelity's power, a missing result or a missing baseline.
+
+    For a paired evaluation (``gain``: its paired gain over its run's zero-yaw reference) it
+    is ``1 + gain``: the farm power :func:`on_study_levels` gives it, over the baseline's."""
     if power is None or not baseline_power or level != highest:
         return None
+    if gain is not None:
+        return 1.0 + gain
     return power / baseline_power
+
+
+def _anchor(records: Sequence[Record]) -> float | None:
+    """The reference power [W] a level's paired evaluations are put on: its zero-yaw
+    evaluation's power (the baseline first), else the run reference of its first paired one."""
+    done = [r for r in records if r.succeeded]
+    zero = next((r for r in done if r.source == "baseline"), None) or next(
+        (r for r in done if not any(r.x)), None
+    )
+    if zero is not None:
+        return zero.farm_power
+    first = next((r for r in done if r.gain is not None), None)
+    return first.farm_power / (1.0 + first.gain) if first is not None else None
+
+
+def on_study_levels(records: Sequence[Record]) -> list[Record]:
+    """The records with every paired evaluation's powers put on its study's own level.
+
+    An LES run measures a yaw set's gain over the zero-yaw reference in the same batch to its
+    paired standard error, but the level of both powers is that of the run: of the stretch of
+    inflow it averaged and of its precursor's realisation, which a study resumed on another
+    machine computes again (docs/validation.md, item 5). So within a fidelity, the farm power
+    of a succeeded evaluation with a paired gain g becomes ``P_0 (1 + g)``, its turbines'
+    powers scale with it, and its noise is ``P_0 se(g)``; ``P_0`` is the fidelity's zero-yaw
+    evaluation (the study's baseline at the highest fidelity), else the reference of its first
+    paired evaluation. Evaluations without a gain (FLORIS) are returned as they are. So the
+    engine compares two LES runs through their gains, with the error it is told, whatever
+    precursor or averaging window each had; the efficiency of a paired evaluation at the
+    highest fidelity is exactly ``1 + g``.
+    """
+    out = list(records)
+    for level in {r.level for r in records if r.gain is not None}:
+        anchor = _anchor([r for r in records if r.level == level])
+        if not anchor:
+            continue
+        for i, r in enumerate(out):
+            if r.level != level or r.gain is None or not r.succeeded:
+                continue
+            power = anchor * (1.0 + r.gain)
+            scale = power / r.farm_power if r.farm_power else None
+            if r.gain_se is not None:
+                noise = anchor * r.gain_se
+            else:
+                noise = r.noise * scale if r.noise is not None and scale is not None else r.noise
+            powers = r.turbine_powers
+            if powers is not None and scale is not None:
+                powers = tuple(p * scale for p in powers)
+            out[i] = dataclasses.replace(r, farm_power=power, turbine_powers=powers, noise=noise)
+    return out
+
+
+def observations(records: Sequence[Record]) -> list[Observation]:
+    """What the engine is given of a study's records: the succeeded ones, on the study's
+    levels (:func:`on_study_levels`), in creation order."""
+    return [
+        Observation(
+            x=r.x,
+            fidelity=r.level,
+            y=r.farm_power,
+            source=r.source,
+            turbine_powers=r.turbine_powers,
+            noise=r.noise,
+        )
+        for r in on_study_levels(records)
+        if r.succeeded
+    ]
 
 
 def baseline_record(records: Sequence[Record], highest: int) -> Record | None:
@@ -185,8 +305,10 @@ def baseline_record(records: Sequence[Record], highest: int) -> Record | None:
 
 
 def summarize(spec: StudySpec, records: Sequence[Record]) -> Summary:
-    """The study's summary from its records (any order of creation; ties go to the first)."""
+    """The study's summary from its records (any order of creation; ties go to the first),
+    with paired evaluations on the study's levels (:func:`on_study_levels`)."""
     highest = len(spec.fidelities) - 1
+    records = on_study_levels(records)
     base = baseline_record(records, highest)
     baseline = base.farm_power if base is not None else None
     best: Record | None = None
@@ -338,23 +460,12 @@ def plan(
     if any(r.source != "acquisition" for r in in_flight):
         return Plan(Action.WAIT, summary, reason="waiting for the initial design")
 
-    observations = [
-        Observation(
-            x=r.x,
-            fidelity=r.level,
-            y=r.farm_power,
-            source=r.source,
-            turbine_powers=r.turbine_powers,
-            noise=r.noise,
-        )
-        for r in records
-        if r.succeeded
-    ]
+    observed = observations(records)
     pending = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in in_flight]
     lost = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in failed]
     engine = _engine(spec, seed, state)
     started = clock()
-    decision = engine.should_stop(observations, pending, lost)
+    decision = engine.should_stop(observed, pending, lost)
     if decision.stop:
         if pending:  # stop once what is in flight is in
             return Plan(Action.WAIT, summary, decision=decision, reason="stopping: draining")
@@ -362,7 +473,7 @@ def plan(
     k = 1 if sequential else free_slots(spec, pending)
     if not sequential and spec.optimizer.batch_size is not None:
         k = min(k, spec.optimizer.batch_size)
-    candidates = tuple(engine.suggest(observations, pending, k=k, failed=lost)) if k > 0 else ()
+    candidates = tuple(engine.suggest(observed, pending, k=k, failed=lost)) if k > 0 else ()
     seconds = clock() - started
     if not candidates:
         reason = "no free slot" if k == 0 else "the engine proposed no further candidates"

@@ -82,6 +82,7 @@ def _evaluate_group(
         )
     for i, result in zip(idx, results, strict=True):
         c = candidates[i]
+        gain, gain_se = loop.paired_gain(result.extra) if result is not None else (None, None)
         records[i] = {
             "index": start_index + i,
             "x": [float(v) for v in c.x],
@@ -94,6 +95,8 @@ def _evaluate_group(
             "y": farm_power(result.turbine_powers) if result is not None else None,
             "turbine_powers": list(result.turbine_powers) if result is not None else None,
             "noise": loop.observation_noise(result.extra) if result is not None else None,
+            "gain": gain,
+            "gain_se": gain_se,
             "wall_time": result.wall_time if result is not None else None,
             "cost": fidelity.cost,
         }
@@ -111,7 +114,19 @@ def _record(r: Mapping[str, Any]) -> Record:
         key=r["index"],
         error=r.get("error"),
         noise=r.get("noise"),
+        gain=r.get("gain"),
+        gain_se=r.get("gain_se"),
     )
+
+
+def _eta(r: Mapping[str, Any], baseline: float, highest: int) -> float | None:
+    """A history record's eta: ``1 + gain`` for a paired highest-fidelity result
+    (``loop.efficiency``), else its power over the baseline (lower fidelities too)."""
+    if r["y"] is None:
+        return None
+    if r.get("gain") is not None and r["level"] == highest:
+        return 1.0 + float(r["gain"])
+    return float(r["y"]) / baseline
 
 
 def run_local(
@@ -259,8 +274,8 @@ def summarize(
         "best_controlled_yaw_deg": [float(v) for v in best["x"]],
         "best_efficiency": eta,
         "gain_percent": result.gain_percent,
-        "best_farm_power_w": float(best["y"]),
-        "best_turbine_powers_w": list(best["turbine_powers"]),
+        "best_farm_power_w": float(result.best.farm_power),  # on the study's level
+        "best_turbine_powers_w": list(result.best.turbine_powers or best["turbine_powers"]),
         "baseline_power_w": baseline,
         "evaluations": {
             f.name: sum(1 for r in history if r["fidelity"] == f.name) for f in spec.fidelities
@@ -273,7 +288,5 @@ def summarize(
         "converged": bool(converged),
         "stop_reason": stop_reason,
         "failed": sum(1 for r in history if r.get("status") == loop.FAILED),
-        "history": [
-            {**r, "eta": float(r["y"]) / baseline if r["y"] is not None else None} for r in history
-        ],
+        "history": [{**r, "eta": _eta(r, baseline, len(spec.fidelities) - 1)} for r in history],
     }

@@ -39,6 +39,7 @@ from service.models import (
     Study,
     SurrogateSnapshot,
 )
+from service.models.evaluation import extra_members
 from service.spec import parsed_spec
 
 logger = logging.getLogger(__name__)
@@ -94,6 +95,7 @@ _SUMMARY_COLUMNS = (
     Evaluation.farm_power,
     Evaluation.x,
     Evaluation.yaw,
+    *extra_members(loop.EXTRA_KEYS),  # the paired gain (loop.on_study_levels) and the noise
 )
 
 
@@ -254,7 +256,6 @@ def surrogate_slice(
     from service.engine import stopping
     from service.engine._threads import single_threaded
     from service.engine.acquisition import MFUCB, UCB
-    from service.engine.records import Observation
     from service.engine.suggest import Engine
 
     with read_sessions() as session:
@@ -276,6 +277,8 @@ def surrogate_slice(
                 Evaluation.status,
                 Evaluation.source,
                 Evaluation.error,
+                Evaluation.turbine_powers,
+                *extra_members(loop.EXTRA_KEYS),
             )
             .where(Evaluation.study_id == study_id)
             .order_by(Evaluation.id)
@@ -289,11 +292,8 @@ def surrogate_slice(
     # observations it saw are the succeeded evaluations older than that proposal.
     nxt = next((r for r in reversed(records) if r.source == EvaluationSource.ACQUISITION), None)
     first_new = nxt.key if nxt is not None else (records[-1].key + 1 if records else 1)
-    observations = [  # as service.loop.plan hands them to the engine
-        Observation(x=r.x, fidelity=r.level, y=r.farm_power, source=r.source)
-        for r in records
-        if r.key < first_new and r.succeeded
-    ]
+    # as service.loop.plan handed them to the engine (with their noise, on the study's levels)
+    observations = loop.observations([r for r in records if r.key < first_new])
     problem = spec.to_problem(seed=seed)
     engine = Engine(problem)
     engine.load_state_dict(state)
@@ -370,20 +370,33 @@ def best_configuration(
         if study is None or best is None or best.study_id != study_id:
             raise LookupError(f"evaluation {evaluation_id} of study {study_id} does not exist")
         spec = parsed_spec(study.spec)
-        stored = session.execute(
+        rows = session.execute(
             select(
+                Evaluation.id,
                 Evaluation.fidelity,
+                Evaluation.fidelity_index,
                 Evaluation.evaluator,
+                Evaluation.status,
+                Evaluation.source,
+                Evaluation.error,
+                Evaluation.x,
                 Evaluation.yaw,
+                Evaluation.farm_power,
                 Evaluation.turbine_powers,
                 Evaluation.handle,
-            ).where(
+                *extra_members(loop.EXTRA_KEYS),
+            )
+            .where(
                 Evaluation.study_id == study_id,
                 Evaluation.status == EvaluationStatus.SUCCEEDED,
             )
+            .order_by(Evaluation.id)
         ).all()
         yaw = np.asarray(best.yaw, dtype=float)
         best_powers = best.turbine_powers
+    # paired LES evaluations compare through their gains: their powers on the study's levels
+    levelled = loop.on_study_levels([loop.Record.of_row(r) for r in rows])
+    stored = [(row, record.turbine_powers) for row, record in zip(rows, levelled, strict=True)]
     zero = np.zeros_like(yaw)
     inflow, farm = spec.inflow, spec.farm
     fidelities: list[dict[str, Any]] = []
@@ -409,17 +422,17 @@ def best_configuration(
             def at(target: np.ndarray, name: str = fidelity.name) -> Any:
                 return next(
                     (
-                        row
-                        for row in stored
+                        (row, powers)
+                        for row, powers in stored
                         if row.fidelity == name and np.allclose(row.yaw, target, atol=1e-9)
                     ),
-                    None,
+                    (None, None),
                 )
 
-            row_best, row_zero = at(yaw), at(zero)
-            if row_best is not None and row_zero is not None:
-                p_best = np.asarray(row_best.turbine_powers, dtype=float)
-                efficiency = (p_best / np.asarray(row_zero.turbine_powers)).round(5).tolist()
+            (row_best, p_best), (_, p_zero) = at(yaw), at(zero)
+            if p_best is not None and p_zero is not None:
+                ratio = np.asarray(p_best, dtype=float) / np.asarray(p_zero, dtype=float)
+                efficiency = ratio.round(5).tolist()
             if row_best is not None and row_best.evaluator == "les" and les_flow is None:
                 les_flow = _les_hub_slice(row_best.handle, yaw, les_run_dir)
                 if les_flow is not None:

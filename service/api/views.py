@@ -40,8 +40,9 @@ EXPORT_COLUMNS = (
 
 
 def _efficiency(evaluation: Evaluation, baseline_power: float | None, highest: int) -> float | None:
+    gain, _ = loop.paired_gain(evaluation.extra)
     return loop.efficiency(
-        evaluation.farm_power, evaluation.fidelity_index, baseline_power, highest
+        evaluation.farm_power, evaluation.fidelity_index, baseline_power, highest, gain
     )
 
 
@@ -109,7 +110,8 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     from service.spec import parsed_spec
 
     highest = _highest_index(study)
-    summary = loop.summarize(parsed_spec(study.spec), [loop.Record.of_row(e) for e in evaluations])
+    records = [loop.Record.of_row(e) for e in evaluations]
+    summary = loop.summarize(parsed_spec(study.spec), records)
     stats = {
         f["name"]: {
             "name": f["name"],
@@ -123,7 +125,7 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     convergence: list[ConvergencePoint] = []
     running_best: float | None = None
     best: Evaluation | None = None
-    for evaluation in evaluations:
+    for evaluation, record in zip(evaluations, records, strict=True):
         row = stats[evaluation.fidelity]
         row[str(evaluation.status)] += 1
         row["wall_time"] += evaluation.wall_time or 0.0
@@ -131,7 +133,7 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
         if summary.best is not None and evaluation.id == summary.best.key:
             best = evaluation
         if evaluation.fidelity_index == highest and evaluation.status == EvaluationStatus.SUCCEEDED:
-            eta = _efficiency(evaluation, summary.baseline_power, highest)
+            eta = summary.efficiency(record, highest)
             if eta is not None:
                 running_best = eta if running_best is None else max(running_best, eta)
             convergence.append(
@@ -148,7 +150,7 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
             evaluation_id=best.id,
             x=list(best.x),
             yaw_deg=list(best.yaw),
-            farm_power=best.farm_power,
+            farm_power=summary.best.farm_power,  # on the study's level (loop.on_study_levels)
             efficiency=summary.best_efficiency,
         )
     return StudyDetail(

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text
+from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text, literal
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from service.models.base import Base, UTCDateTime, utcnow
@@ -80,3 +81,16 @@ class Evaluation(Base):
             f"Evaluation(id={self.id}, study_id={self.study_id}, fidelity={self.fidelity!r}, "
             f"status={self.status})"
         )
+
+
+def extra_members(keys: Iterable[str]) -> tuple[Any, ...]:
+    """Members of ``extra`` as columns of their names, for readers that load plain rows.
+
+    Each is ``extra -> 'key'``: the member as JSON text, read back by ``json.loads`` (so
+    exact). Not ``Evaluation.extra[key]``: on SQLite that is ``JSON_QUOTE(JSON_EXTRACT(...))``,
+    which goes through SQLite's own float conversion and loses the last digits; the ``->``
+    operator (SQLite >= 3.38, PostgreSQL) returns the member's text as it was stored.
+    """
+    return tuple(
+        Evaluation.extra.op("->", return_type=JSON)(literal(key, String)).label(key) for key in keys
+    )

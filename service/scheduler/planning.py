@@ -11,11 +11,12 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
-from sqlalchemy import JSON, String, and_, bindparam, func, literal, select
+from sqlalchemy import and_, bindparam, func, select
 from sqlalchemy.orm import Session
 
 from service import loop
 from service.models import Evaluation, Study, StudyMode, StudyStatus, SurrogateSnapshot
+from service.models.evaluation import extra_members
 from service.spec import parsed_spec
 
 from .errors import StudyNotFound
@@ -81,21 +82,13 @@ def _study_with_last_snapshot() -> Any:
     )
 
 
-def _extra_value(key: str) -> Any:
-    """``extra -> 'key'``: one member of the ``extra`` JSON, as JSON text read back by
-    ``json.loads`` (so exact). Not ``Evaluation.extra[key]``: on SQLite that is
-    ``JSON_QUOTE(JSON_EXTRACT(...))``, which goes through SQLite's own float conversion and
-    loses the last digits; the ``->`` operator (SQLite >= 3.38, PostgreSQL) returns the
-    member's text as it was stored."""
-    return Evaluation.extra.op("->", return_type=JSON)(literal(key, String)).label(key)
-
-
 @cache
 def _record_rows() -> Any:
     """The study's evaluations, only the columns the loop reads (plain rows, not ORM
     objects: a third less time for a study's worth of rows). Of ``extra``, which may hold up
-    to ``max_extra_bytes`` of an external evaluator's details per row, only the members that
-    give the noise (``loop.NOISE_KEYS``), as columns of those names."""
+    to ``max_extra_bytes`` of an external evaluator's details per row, only the members the
+    loop reads (``loop.EXTRA_KEYS``: the noise and the paired gain), as columns of those
+    names (``extra_members``: exact on SQLite too)."""
     return (
         select(
             Evaluation.id,
@@ -106,7 +99,7 @@ def _record_rows() -> Any:
             Evaluation.turbine_powers,
             Evaluation.source,
             Evaluation.error,
-            *(_extra_value(key) for key in loop.NOISE_KEYS),
+            *extra_members(loop.EXTRA_KEYS),
         )
         .where(Evaluation.study_id == bindparam("p_study_id"))
         .order_by(Evaluation.id)
