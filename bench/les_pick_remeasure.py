@@ -1,0 +1,169 @@
+"""Each study's pick measured again in one LES batch: MF against SF without the winner's curse.
+
+A study's best point is the largest of its noisy LES evaluations, so the gain its own run
+reports is biased upwards by the selection, and two studies' picks were measured on different
+runs (other averaging windows, perhaps other precursors). This bench takes the best yaw set of
+each exported study (``GET /studies/{id}/export?format=json``, e.g. ``bench/records/``) and
+runs them together in one batch of the LES case, with the zero-yaw reference, on the case's
+inflow members: one inflow, one averaging window. Reported per pick: the gain its study
+reported and the gain measured here with its paired SE; per pair of picks, the gain of one
+over the other, paired sample by sample (batch means of their difference, blocks of
+``time.block``), with its SE; and the ratio of the measured gains (the issue's "MF reaches
+at least 95 % of the SF gain").
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/les_pick_remeasure.py \\
+        mf=bench/records/study_mf_session10.json sf=bench/records/study_sf_session9.json \\
+        --ranks 2 --out var/remeasure --json bench/out/remeasure.json
+
+``--target-se`` and ``--average`` override the case's SE target and cap (a difference of
+0.1 % between picks needs a smaller SE than the case's 0.25 %). ``--reuse`` reads a finished
+run in ``--out`` instead of running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(ROOT))
+
+from _common import add_json_arg, report, run_les_cli  # noqa: E402
+from les_early_stop import read_powers  # noqa: E402
+
+from les_solver.diagnostics.gains import paired_gains  # noqa: E402
+
+CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
+
+
+def pick(document: dict[str, Any]) -> dict[str, Any]:
+    """A study export's best point: its yaw of every turbine and the gain it reported."""
+    study = document["study"]
+    best = study.get("best")
+    if not best:
+        raise SystemExit(f"study {study.get('name')!r}: no best point yet")
+    runs = [
+        e
+        for e in document["evaluations"]
+        if e["fidelity"] == study["spec"]["fidelities"][-1]["name"]
+    ]
+    finished = [e for e in runs if e["status"] == "succeeded"]
+    return {
+        "study": study["name"],
+        "yaw_deg": [float(v) for v in best["yaw_deg"]],
+        "reported_gain_percent": study.get("gain_percent"),
+        "les_runs": sum(int(e.get("attempts") or 0) for e in runs),
+        "les_evaluations": len(finished),
+        "les_core_hours": sum(e.get("core_seconds") or 0.0 for e in runs) / 3600.0,
+    }
+
+
+def derived_case(case: Path, out: Path, target_se: float | None, average: float | None) -> Path:
+    """The case file with the overrides, written into ``out`` (the case itself otherwise)."""
+    if target_se is None and average is None:
+        return case
+    data = yaml.safe_load(case.read_text())
+    if target_se is not None:
+        data["time"]["target_se"] = target_se
+    if average is not None:
+        data["time"]["average"] = average
+    cache = (data.get("inflow") or {}).get("precursor") or {}
+    if "cache_dir" in cache:  # relative to the original case file
+        cache["cache_dir"] = str((case.parent / cache["cache_dir"]).resolve())
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{case.stem}-remeasure.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def measure(picks: dict[str, dict[str, Any]], out: Path, case_path: Path) -> dict[str, Any]:
+    """Gains of the finished run in ``out`` (its sets: the picks in order), paired against
+    the reference and against each other."""
+    result = json.loads((out / "result.json").read_text())
+    times, power = read_powers(out / "power_timeseries.csv")
+    case = yaml.safe_load(case_path.read_text())
+    timing = case["time"]
+    t_start, block = float(timing.get("spinup", 0.0)), float(timing.get("block", 300.0))
+    names = list(picks)
+    sets = list(range(len(result["yaw_sets"])))  # the picks, in order
+    if len(sets) != len(names):
+        raise SystemExit(f"{out}: {len(sets)} yaw sets, {len(names)} picks")
+    index = result.get("reference_index")
+    reference = len(sets) if index is None else int(index)  # appended after the picks
+    base = paired_gains(times, power, reference=reference, t_start=t_start, block=block)
+    p0 = float(base.farm_power[reference])
+    rows: dict[str, Any] = {}
+    for name, k in zip(names, sets, strict=True):
+        rows[name] = {
+            **picks[name],
+            "gain_percent": 100.0 * float(base.gain[k]) / p0,
+            "gain_se_percent": 100.0 * float(base.gain_se[k]) / p0,
+        }
+    pairs = {}
+    for (a, ka), (b, kb) in combinations(zip(names, sets, strict=True), 2):
+        diff = paired_gains(times, power, reference=kb, t_start=t_start, block=block)
+        pairs[f"{a}-{b}"] = {
+            "gain_percent": 100.0 * float(diff.gain[ka]) / p0,
+            "se_percent": 100.0 * float(diff.gain_se[ka]) / p0,
+        }
+    return {
+        "run": str(out),
+        "p0_w": p0,
+        "blocks": base.blocks,
+        "averaged_s": result.get("averaging", {}).get("time"),
+        "stopped": result.get("averaging", {}).get("stopped"),
+        "core_seconds": result.get("core_seconds"),
+        "picks": rows,
+        "pairs": pairs,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("exports", nargs="+", metavar="NAME=FILE", help="study exports (JSON)")
+    parser.add_argument("--case", type=Path, default=CASE, help="LES case file")
+    parser.add_argument("--ranks", type=int, default=1, help="MPI ranks (mpirun)")
+    parser.add_argument("--out", type=Path, default=ROOT / "var" / "remeasure")
+    parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
+    parser.add_argument("--target-se", type=float, default=None, help="override time.target_se")
+    parser.add_argument("--average", type=float, default=None, help="override time.average [s]")
+    parser.add_argument("--reuse", action="store_true", help="read a finished run in --out")
+    add_json_arg(parser)
+    args = parser.parse_args(argv)
+    picks = {}
+    for item in args.exports:
+        name, _, file = item.partition("=")
+        if not file:
+            parser.error(f"{item!r}: expected NAME=FILE")
+        picks[name] = pick(json.loads(Path(file).read_text()))
+    case = derived_case(args.case, args.out, args.target_se, args.average)
+    if not args.reuse:
+        yaws = [",".join(f"{v:.6f}" for v in p["yaw_deg"]) for p in picks.values()]
+        run_les_cli(case, args.out, args.cache, yaws, args.ranks)
+    results = measure(picks, args.out, case)
+    for name, row in results["picks"].items():
+        print(
+            f"{name}: yaw {row['yaw_deg']} deg, its study reported {row['reported_gain_percent']}"
+            f" %; measured here {row['gain_percent']:+.3f} +- {row['gain_se_percent']:.3f} %"
+        )
+    for pair, row in results["pairs"].items():
+        print(f"{pair}: {row['gain_percent']:+.3f} +- {row['se_percent']:.3f} % of P0")
+    names = list(results["picks"])
+    if len(names) == 2:
+        a, b = (results["picks"][n]["gain_percent"] for n in names)
+        if b > 0:
+            results[f"{names[0]}_over_{names[1]}_gain"] = a / b
+            print(f"{names[0]} / {names[1]} measured gain: {a / b:.3f}")
+    report(results, args.json, title="Study picks measured again in one LES batch")
+    return results
+
+
+if __name__ == "__main__":
+    main()

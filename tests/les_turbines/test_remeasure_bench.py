@@ -1,0 +1,84 @@
+"""bench/les_pick_remeasure.py: two studies' picks in one batch, paired against each other."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ROOT / "les_solver" / "examples" / "ci_tiny.yaml"
+
+pytestmark = pytest.mark.integration
+
+
+def bench():
+    sys.path.insert(0, str(ROOT / "bench"))
+    spec = importlib.util.spec_from_file_location(
+        "les_pick_remeasure", ROOT / "bench" / "les_pick_remeasure.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def export(tmp_path: Path, name: str, yaw: list[float], gain: float) -> Path:
+    """The parts of a study export the bench reads."""
+    document = {
+        "format": "mfbo-study",
+        "version": 1,
+        "study": {
+            "name": name,
+            "spec": {"fidelities": [{"name": "gch"}, {"name": "les"}]},
+            "best": {"x": yaw[:1], "yaw_deg": yaw},
+            "gain_percent": gain,
+        },
+        "evaluations": [
+            {"fidelity": "les", "status": "succeeded", "attempts": 1, "core_seconds": 7200.0},
+            {"fidelity": "les", "status": "failed", "attempts": 2, "core_seconds": 3600.0},
+            {"fidelity": "gch", "status": "succeeded", "attempts": 1, "core_seconds": 0.1},
+        ],
+    }
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(document))
+    return path
+
+
+def test_the_picks_are_measured_in_one_batch_and_paired_against_each_other(tmp_path):
+    case = yaml.safe_load(TINY.read_text())
+    case["time"].pop("dt")
+    case["time"].update(cfl=0.3, average=120.0, block=20.0, min_blocks=2)
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump(case))
+    mf, sf = export(tmp_path, "mf", [12.0, 0.0], 0.2), export(tmp_path, "sf", [25.0, 0.0], 0.4)
+    out = tmp_path / "run"
+    results = bench().main(
+        [f"mf={mf}", f"sf={sf}", "--case", str(path), "--out", str(out), "--cache", str(tmp_path)]
+    )
+    solver = json.loads((out / "result.json").read_text())
+    assert [s["yaw"] for s in solver["yaw_sets"]] == [[12.0, 0.0], [25.0, 0.0]]
+    picks = results["picks"]
+    assert picks["mf"]["les_runs"] == 3 and picks["mf"]["les_core_hours"] == 3.0
+    for name, entry in zip(("mf", "sf"), solver["yaw_sets"], strict=True):
+        # the bench's pairing from the time series is the solver's own (to the CSV's digits)
+        assert picks[name]["gain_percent"] == pytest.approx(100 * entry["gain_relative"], 1e-6)
+        assert picks[name]["gain_se_percent"] == pytest.approx(
+            100 * entry["gain_se_relative"], 1e-6
+        )
+    pair = results["pairs"]["mf-sf"]
+    difference = picks["mf"]["gain_percent"] - picks["sf"]["gain_percent"]
+    assert abs(difference) > 0.1  # 12 and 25 deg do differ on this case
+    assert pair["gain_percent"] == pytest.approx(difference, rel=1e-9)
+    assert pair["se_percent"] >= 0.0
+    if picks["sf"]["gain_percent"] > 0:
+        assert results["mf_over_sf_gain"] == pytest.approx(
+            picks["mf"]["gain_percent"] / picks["sf"]["gain_percent"]
+        )
+    else:  # no ratio against a loss
+        assert "mf_over_sf_gain" not in results
+    assert results["averaged_s"] == pytest.approx(120.0, abs=5.0)  # to a CFL step
+    assert results["stopped"] == "cap"
