@@ -117,6 +117,51 @@ def run_table(document: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
+    """The evaluated highest-fidelity point that the study's surrogate ranks highest, beside
+    its largest observation (the study's ``best``).
+
+    A noisy study's best observation is the largest of its noisy runs, biased up by that
+    selection; the surrogate's posterior mean at the evaluated points (the engine refitted
+    to the study's observations as the loop gives them: paired powers on the study's
+    baseline, known noise; warm-started from the export's engine state) weighs each run by
+    its SE and its neighbours. Efficiencies are over the study's baseline. None before the
+    surrogate can be fitted."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from service import loop
+    from service.engine.suggest import Engine
+    from service.spec import load_spec
+
+    study = document["study"]
+    spec = load_spec(study["spec"])
+    records = [loop.Record.of_row(SimpleNamespace(**e)) for e in document["evaluations"]]
+    summary = loop.summarize(spec, records)
+    observations = loop.observations(records)
+    top = len(spec.fidelities) - 1
+    points = sorted({o.x for o in observations if o.fidelity == top})
+    if not points or not summary.baseline_power:
+        return None
+    engine = Engine(spec.to_problem(study.get("seed")))
+    if document.get("engine"):
+        engine.load_state_dict(loop.portable_state(document["engine"]["state"]))
+    try:
+        mean, std = engine.predict(np.array(points), observations=observations)
+    except RuntimeError:
+        return None
+    k = int(np.argmax(mean))
+    base = summary.baseline_power
+    return {
+        "x": list(points[k]),
+        "posterior_gain_percent": 100.0 * (float(mean[k]) / base - 1.0),
+        "posterior_std_percent": 100.0 * float(std[k]) / base,
+        "observed_best_x": list(summary.best.x) if summary.best else None,
+        "observed_best_gain_percent": summary.gain_percent,
+    }
+
+
 def resume(client: Any, spec: dict[str, Any], path: Path) -> int:
     """Import the study exported to ``path`` and resume it; its id. Refused unless its spec
     is this bench's spec for it (a resumed arm must be the same study)."""
@@ -176,7 +221,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         import json
 
         for path in args.table:
-            print(f"{path}:\n{run_table(json.loads(path.read_text()))}\n")
+            document = json.loads(path.read_text())
+            print(f"{path}:\n{run_table(document)}")
+            pick = surrogate_pick(document)
+            if pick is not None:
+                print(
+                    f"largest observation: {pick['observed_best_x']} deg, "
+                    f"{pick['observed_best_gain_percent']:+.3f} %; the surrogate's pick among "
+                    f"the evaluated points: {[round(v, 2) for v in pick['x']]} deg, posterior "
+                    f"{pick['posterior_gain_percent']:+.3f} +- {pick['posterior_std_percent']:.3f} %"
+                )
+            print()
         return {}
     resume_from = dict(item.split("=", 1) for item in args.resume_from)
     if unknown := set(resume_from) - set(args.studies):

@@ -142,3 +142,28 @@ def test_paired_runs_on_moved_levels_take_the_same_steps(sessions):
     assert etas == [1.0 + r.gain for r in paired]
     raw = run_local(spec_with("test_unpaired_runs_shifted"))
     assert [h["x"] for h in raw["history"]] != [h["x"] for h in same["history"]]
+
+
+def test_the_surrogate_pick_of_an_exported_les_study():
+    """bench/les_study_service.py's surrogate pick on the SF arm's export of session 9: a
+    noisy study's largest observation is shrunk towards its neighbours by the GP."""
+    import importlib.util
+    import json
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    sys.path.insert(0, str(root / "bench"))
+    module_spec = importlib.util.spec_from_file_location(
+        "les_study_service", root / "bench" / "les_study_service.py"
+    )
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+    document = json.loads((root / "bench" / "records" / "study_sf_session9.json").read_text())
+    pick = bench.surrogate_pick(document)
+    les = [e for e in document["evaluations"] if e["status"] == "succeeded"]
+    gains = {tuple(e["x"]): 100 * e["extra"]["gain_relative"] for e in les}
+    assert tuple(pick["x"]) in gains  # an evaluated point
+    assert pick["observed_best_x"] == [14.854998589789872]  # +0.363 %, the largest gain
+    assert pick["observed_best_gain_percent"] == pytest.approx(gains[(14.854998589789872,)])
+    assert 0 < pick["posterior_gain_percent"] < pick["observed_best_gain_percent"]
+    assert 0 < pick["posterior_std_percent"] < 0.238  # below the best run's own SE
