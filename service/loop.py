@@ -350,16 +350,62 @@ class Plan:
         engine_seconds: time spent in the engine (stop test, fit and proposal) [s].
         reason: why it waits or stops, in words.
         error: the failure that ends the study (``FAIL`` only).
+        repeats: per candidate, the record it repeats (:func:`repeat_of`), or None: a
+            repeat is not sent to its evaluator; its caller records it at once as succeeded
+            with that record's result (:func:`repeat_result`) and plans again.
     """
 
     action: Action
     summary: Summary
     candidates: tuple[Candidate, ...] = ()
+    repeats: tuple[Record | None, ...] = ()
     decision: StopDecision | None = None
     state: dict[str, Any] | None = None
     engine_seconds: float = 0.0
     reason: str = ""
     error: str | None = None
+
+
+def repeat_of(spec: StudySpec, records: Sequence[Record], candidate: Candidate) -> Record | None:
+    """The succeeded evaluation of ``candidate``'s fidelity that it repeats, or None.
+
+    A candidate repeats an evaluation at most ``FidelitySpec.repeat_tolerance()`` away from
+    it [deg, ``||x - x_r|| / d`` like lambda]: the nearest, the earliest of equals. An
+    evaluator that gives one input one output (FLORIS; the LES on one precursor, whose run
+    of a point it ran before is the same realisation) would only give that result again,
+    so the study takes it instead of running it (at no cost; it still counts as one
+    evaluation for the engine, its budgets and its stopping rule, exactly as a run would).
+    """
+    tolerance = spec.fidelities[candidate.fidelity].repeat_tolerance()
+    if tolerance <= 0.0:
+        return None
+    x = [float(v) for v in candidate.x]
+    found, nearest = None, math.inf
+    for r in records:
+        if r.level != candidate.fidelity or not r.succeeded or len(r.x) != len(x):
+            continue
+        step = math.dist(x, r.x) / len(x)
+        if step <= tolerance and step < nearest:
+            found, nearest = r, step
+    return found
+
+
+def repeat_result(record: Record) -> dict[str, Any]:
+    """What a repeat of ``record`` is recorded with: its farm and turbine powers and the
+    members of its ``extra`` that the loop reads (noise, paired gain); not its cost, which
+    was paid once. ``extra["repeat_of"]`` cites it."""
+    extra: dict[str, Any] = {"repeat_of": record.key}
+    if record.noise is not None:  # read back as its noise whichever key it came from
+        extra["gain_se" if record.gain is not None else "farm_power_se"] = record.noise
+    if record.gain is not None:
+        extra["gain_relative"] = record.gain
+        if record.gain_se is not None:
+            extra["gain_se_relative"] = record.gain_se
+    return {
+        "farm_power": record.farm_power,
+        "turbine_powers": list(record.turbine_powers) if record.turbine_powers else None,
+        "extra": extra,
+    }
 
 
 def portable_state(state: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -482,6 +528,7 @@ def plan(
         Action.PROPOSE,
         summary,
         candidates=candidates,
+        repeats=tuple(repeat_of(spec, records, c) for c in candidates),
         decision=decision,
         state=portable_state(engine.state_dict()),
         engine_seconds=seconds,

@@ -102,6 +102,41 @@ def _evaluate_group(
         }
 
 
+def _evaluate_step(spec: StudySpec, step: loop.Plan, start_index: int) -> list[dict[str, Any]]:
+    """History records of a step's candidates, in their order: a repeat of an earlier
+    evaluation (``step.repeats``) takes that one's result at no cost, as in the service;
+    the others are evaluated (:func:`_evaluate`)."""
+    repeats = step.repeats or (None,) * len(step.candidates)
+    fresh = [c for c, r in zip(step.candidates, repeats, strict=True) if r is None]
+    evaluated = iter(_evaluate(spec, fresh, start_index))
+    records: list[dict[str, Any]] = []
+    for i, (c, earlier) in enumerate(zip(step.candidates, repeats, strict=True)):
+        if earlier is None:
+            record = dict(next(evaluated))
+        else:
+            copied = loop.repeat_result(earlier)
+            record = {
+                "x": [float(v) for v in c.x],
+                "fidelity": spec.fidelities[c.fidelity].name,
+                "level": c.fidelity,
+                "source": c.source,
+                "acquisition": c.acquisition,
+                "status": loop.SUCCEEDED,
+                "error": None,
+                "y": copied["farm_power"],
+                "turbine_powers": copied["turbine_powers"],
+                "noise": earlier.noise,
+                "gain": earlier.gain,
+                "gain_se": earlier.gain_se,
+                "wall_time": 0.0,
+                "cost": 0.0,
+                "repeat_of": earlier.key,
+            }
+        record["index"] = start_index + i
+        records.append(record)
+    return records
+
+
 def _record(r: Mapping[str, Any]) -> Record:
     powers = r["turbine_powers"]
     return Record(
@@ -197,7 +232,7 @@ def run_local(
             converged = bool(step.decision and step.decision.converged)
             break
         state = step.state
-        new = _evaluate(spec, step.candidates, len(history))
+        new = _evaluate_step(spec, step, len(history))
         history.extend(new)
         records.extend(_record(r) for r in new)
         iterations += 1

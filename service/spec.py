@@ -182,6 +182,10 @@ class ControlsSpec(_Frozen):
         return self
 
 
+#: ``FidelitySpec.repeat_tolerance_deg``'s default for the ``les`` evaluator [deg]
+LES_REPEAT_TOLERANCE_DEG = 0.01
+
+
 class FidelitySpec(_Frozen):
     """One fidelity of the study (an evaluator plus its settings).
 
@@ -198,6 +202,13 @@ class FidelitySpec(_Frozen):
             decide (FLORIS is deterministic, LES is not).
         max_in_flight: how many evaluations of this fidelity may run at once.
         options: evaluator-specific settings (e.g. LES ranks); checked by the evaluator.
+        repeat_tolerance_deg: a proposal this close to a succeeded evaluation of this
+            fidelity [deg, norm / number of controlled turbines] is not run again: it is
+            recorded as a repeat of it, with its result, at no cost (:meth:`repeat_tolerance`).
+            For evaluators that give one input the same output: FLORIS, and the LES on one
+            precursor, whose re-run is the same realisation of its inflow (session 10's
+            D/8 study re-ran 12.1265 deg at 12.1263 deg twice and got its gain to 5 digits).
+            ``None``: the evaluator's default, 0.01 deg for ``les`` and off (0) for the rest.
     """
 
     name: Name
@@ -209,6 +220,17 @@ class FidelitySpec(_Frozen):
     noise: float | None = Field(None, gt=0.0)
     max_in_flight: int = Field(1, ge=1, le=10000)
     options: dict[str, Any] = Field(default_factory=dict)
+    repeat_tolerance_deg: float | None = Field(None, ge=0.0, le=90.0)
+
+    def repeat_tolerance(self) -> float:
+        """``repeat_tolerance_deg``, or its default for the evaluator: 0.01 deg for the LES
+        (round-off for the gain: at most 0.004 % of P0 where the D/8 gain curve is steepest,
+        about 0.35 % per degree beyond 25 deg, against a paired SE of 0.25 %), 0 (never a
+        repeat) otherwise: a FLORIS evaluation costs milliseconds, and an external
+        evaluator's noise may be independent between runs (a repeat would then be news)."""
+        if self.repeat_tolerance_deg is not None:
+            return self.repeat_tolerance_deg
+        return LES_REPEAT_TOLERANCE_DEG if self.evaluator == "les" else 0.0
 
     @model_validator(mode="after")
     def _check_options_finite(self) -> FidelitySpec:

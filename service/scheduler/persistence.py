@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from sqlalchemy import bindparam, insert, select, union_all, update
 from sqlalchemy.orm import Session
 
+from service import loop
 from service.engine.records import Candidate
 from service.models import (
     Evaluation,
@@ -39,15 +40,20 @@ from service.spec import StudySpec
 from .errors import StepOutdated, StudyNotFound
 
 if TYPE_CHECKING:
+    from service.loop import Record
+
     from .planning import Step
 
 
-def evaluation_row(study_id: int, spec: StudySpec, candidate: Candidate) -> dict[str, Any]:
+def evaluation_row(
+    study_id: int, spec: StudySpec, candidate: Candidate, repeat: Record | None = None
+) -> dict[str, Any]:
     """The columns of a new queued evaluation for ``candidate`` (``queued_at`` is set when
-    it is written)."""
+    it is written); with ``repeat``, the earlier evaluation it repeats
+    (``service.loop.repeat_of``), of a succeeded one that takes its result, sent nowhere."""
     fidelity = spec.fidelities[candidate.fidelity]
     x = [float(v) for v in candidate.x]
-    return {
+    row = {
         "study_id": study_id,
         "fidelity": fidelity.name,
         "fidelity_index": candidate.fidelity,
@@ -58,18 +64,31 @@ def evaluation_row(study_id: int, spec: StudySpec, candidate: Candidate) -> dict
         "acquisition": candidate.acquisition,
         "status": EvaluationStatus.QUEUED,
     }
+    if repeat is not None:
+        row.update(status=EvaluationStatus.SUCCEEDED, **loop.repeat_result(repeat))
+    return row
+
+
+def is_queued(row: dict[str, Any]) -> bool:
+    """Whether a new evaluation's row is one to send (not a repeat, written succeeded)."""
+    return row["status"] == EvaluationStatus.QUEUED
 
 
 def insert_rows(session: Session, rows: Sequence[dict[str, Any]], now: Any) -> list[int]:
-    """Insert new queued evaluations; their ids in the rows' order."""
+    """Insert new evaluations; their ids in the rows' order. A repeat (succeeded at once)
+    is stamped started and finished now."""
     if not rows:
         return []
-    return list(
-        session.scalars(
-            insert(Evaluation).returning(Evaluation.id, sort_by_parameter_order=True),
-            [{**row, "queued_at": now} for row in rows],
-        )
-    )
+    stamped = [
+        {**row, "queued_at": now}
+        if is_queued(row)
+        else {**row, "queued_at": now, "started_at": now, "finished_at": now}
+        for row in rows
+    ]
+    statement = insert(Evaluation).returning(Evaluation.id, sort_by_parameter_order=True)
+    if all(r.keys() == stamped[0].keys() for r in stamped):
+        return list(session.scalars(statement, stamped))
+    return [session.scalars(statement, [r]).one() for r in stamped]  # in order, one by one
 
 
 def insert_evaluations(
@@ -87,7 +106,8 @@ def apply_step(session: Session, step: Step, *, one_statement: bool | None = Non
             saves the round trips; SQLite runs in-process and has no data-modifying CTEs).
 
     Returns:
-        The new evaluation ids, to send after the commit.
+        The new queued evaluation ids, to send after the commit (``step.targets`` says
+        where); a step with repeats (``step.repeated``) also needs a ``study.advance``.
 
     Raises:
         StepOutdated: the study changed since the step was planned (nothing written).
@@ -106,7 +126,7 @@ def apply_step(session: Session, step: Step, *, one_statement: bool | None = Non
         )
     if one_statement is None:
         one_statement = session.get_bind().dialect.name == "postgresql"
-    if one_statement and step.rows and step.snapshot is not None:
+    if one_statement and step.rows and step.snapshot is not None and not step.repeated:
         new_ids = _write_in_one_statement(session, step, values, now)
         if not new_ids:
             _refuse(session, step)
@@ -130,7 +150,7 @@ def apply_step(session: Session, step: Step, *, one_statement: bool | None = Non
     new_ids = insert_rows(session, step.rows, now)
     if step.snapshot is not None:
         session.execute(insert(SurrogateSnapshot), [{"study_id": step.study_id, **step.snapshot}])
-    return new_ids
+    return [i for i, row in zip(new_ids, step.rows, strict=True) if is_queued(row)]
 
 
 def _refuse(session: Session, step: Step) -> None:

@@ -20,7 +20,7 @@ from service.models.evaluation import extra_members
 from service.spec import parsed_spec
 
 from .errors import StudyNotFound
-from .persistence import evaluation_row
+from .persistence import evaluation_row, is_queued
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,15 @@ class Step:
 
     @property
     def targets(self) -> list[tuple[str, str]]:
-        """``(fidelity, evaluator)`` of each new evaluation: where it is sent."""
-        return [(row["fidelity"], row["evaluator"]) for row in self.rows]
+        """``(fidelity, evaluator)`` of each new queued evaluation: where it is sent (a
+        repeat is sent nowhere)."""
+        return [(row["fidelity"], row["evaluator"]) for row in self.rows if is_queued(row)]
+
+    @property
+    def repeated(self) -> bool:
+        """Whether the step writes repeats (``service.loop.repeat_of``): succeeded at once,
+        no result will come back to advance the study, so its writer sends the advance."""
+        return any(not is_queued(row) for row in self.rows)
 
     @property
     def empty(self) -> bool:
@@ -178,6 +185,13 @@ def plan_step(session: Session, study_id: int) -> Step:
         study_id,
         study.version,
         best=best_columns(summary),
-        rows=tuple(evaluation_row(study_id, spec, c) for c in result.candidates),
+        rows=tuple(
+            evaluation_row(study_id, spec, c, repeat)
+            for c, repeat in zip(
+                result.candidates,
+                result.repeats or (None,) * len(result.candidates),
+                strict=True,
+            )
+        ),
         snapshot=snapshot,
     )

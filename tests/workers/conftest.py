@@ -206,6 +206,7 @@ def kit() -> Any:
 
     return SimpleNamespace(
         tiny_spec=tiny_spec,
+        CASE=CASE,
         app=sender_app,
         purge=purge,
         assert_same_trajectory=assert_same_trajectory,

@@ -47,3 +47,54 @@ def test_study_completes_with_the_in_process_trajectory(
         kit.assert_same_trajectory(rows, local_run["history"])
     assert study.best_yaw == pytest.approx(local_run["best_yaw_deg"], abs=1e-3)
     assert study.best_efficiency == pytest.approx(local_run["best_efficiency"])
+
+
+def test_repeats_are_taken_without_a_run_and_the_study_goes_on(
+    request, kit, pg_schema_url, redis_url, start_worker
+):
+    """A step whose proposal repeats an evaluated point (``service.loop.repeat_of``; here
+    FLORIS with a 1 deg tolerance) writes it succeeded, sends it to no queue, and sends the
+    study's next ``study.advance`` itself: no result will come back to do so."""
+    import torch
+
+    from service.runner import run_local
+    from service.spec import load_spec
+
+    data = load_spec(kit.CASE.parent / "two_turbines.yaml").model_dump()
+    data["fidelities"][0]["repeat_tolerance_deg"] = 1.0
+    spec = load_spec(data)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        local = run_local(spec)
+    finally:
+        torch.set_num_threads(threads)
+    assert sum(h.get("repeat_of") is not None for h in local["history"]) >= 3
+
+    prefix = f"test-{uuid.uuid4().hex[:8]}:"
+    request.addfinalizer(lambda: _delete_keys(redis_url, prefix))
+    sessions = kit.migrated(pg_schema_url)
+    app = kit.app(redis_url, prefix)
+    worker = start_worker(pg_schema_url, redis_url, "floris,scheduler", broker_key_prefix=prefix)
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        ids = scheduler.start_study(session, study)
+        study_id = study.id
+    send_evaluations(ids, url=pg_schema_url, app=app)
+
+    (study,) = kit.wait(sessions, [study_id], [worker], timeout=240).values()
+    assert study.status == StudyStatus.COMPLETED, (study.error, worker.tail())
+    with sessions() as session:
+        rows = session.scalars(
+            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+        ).all()
+        kit.assert_same_trajectory(rows, local["history"])
+        by_id = {r.id: r for r in rows}
+        repeats = [r for r in rows if r.extra and "repeat_of" in r.extra]
+        assert len(repeats) == sum(h.get("repeat_of") is not None for h in local["history"])
+        for r in rows:
+            if r in repeats:
+                assert r.worker is None and r.attempts == 0
+                assert r.farm_power == by_id[r.extra["repeat_of"]].farm_power
+            else:
+                assert r.worker and r.attempts == 1

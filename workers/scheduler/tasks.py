@@ -59,6 +59,8 @@ def advance(study_id: int) -> list[int]:
             for evaluation_id, (fidelity, evaluator) in zip(ids, step.targets, strict=True)
         ]
     )
+    if step.repeated:  # repeats took an earlier result: nothing will report, so step again
+        send_advance(study_id)
     return ids
 
 

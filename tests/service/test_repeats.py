@@ -1,0 +1,208 @@
+"""A proposal that repeats an evaluated point takes that point's result instead of a run.
+
+The LES on one precursor gives a yaw set it ran before the same realisation again (session
+10's D/8 study ran 12.1263 deg twice after 12.1265 deg and got +0.20731 % three times), so a
+repeat costs a run and teaches nothing. ``service.loop.repeat_of`` finds such proposals; the
+scheduler writes them succeeded at once, with the earlier result and no cost, and steps
+again; ``run_local`` does the same. Here on real FLORIS (GCH) with a tolerance of 1 deg, wide
+enough that repeats come in the middle of the study and their copied results steer it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service import evaluations as ev
+from service import loop, scheduler
+from service.engine.records import Candidate
+from service.evaluators import get_evaluator
+from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
+from service.runner import run_local
+from service.spec import LES_REPEAT_TOLERANCE_DEG, FidelitySpec, load_spec
+
+CASE = Path(__file__).resolve().parents[2] / "cases" / "two_turbines.yaml"
+
+
+def spec_with(tolerance: float | None):
+    data = load_spec(CASE).model_dump()
+    data["fidelities"][0]["repeat_tolerance_deg"] = tolerance
+    return load_spec(data)
+
+
+def test_the_default_tolerance_is_the_les_only():
+    assert FidelitySpec(name="les", evaluator="les", case="c").repeat_tolerance() == 0.01
+    assert LES_REPEAT_TOLERANCE_DEG == 0.01
+    assert FidelitySpec(name="gch", evaluator="floris").repeat_tolerance() == 0.0
+    assert FidelitySpec(name="x", evaluator="external").repeat_tolerance() == 0.0
+    explicit = FidelitySpec(name="les", evaluator="les", repeat_tolerance_deg=0.0)
+    assert explicit.repeat_tolerance() == 0.0
+    with pytest.raises(ValueError):
+        FidelitySpec(name="les", evaluator="les", repeat_tolerance_deg=-1.0)
+
+
+def test_repeat_of_takes_the_nearest_succeeded_point_of_the_fidelity():
+    spec = spec_with(0.05)
+    records = [
+        loop.Record(level=0, x=(10.0,), source="initial", farm_power=1.0, key=1),
+        loop.Record(level=0, x=(12.04,), source="initial", farm_power=2.0, key=2),
+        loop.Record(level=0, x=(11.99,), source="acquisition", status="failed", key=3),
+        loop.Record(level=0, x=(11.98,), source="acquisition", farm_power=3.0, key=4),
+        loop.Record(level=0, x=(12.03,), source="acquisition", farm_power=4.0, key=5),
+    ]
+    assert loop.repeat_of(spec, records, Candidate(x=(12.0,), fidelity=0)).key == 4
+    assert loop.repeat_of(spec, records, Candidate(x=(12.026,), fidelity=0)).key == 5
+    assert loop.repeat_of(spec, records, Candidate(x=(12.06,), fidelity=0)).key == 2
+    assert loop.repeat_of(spec, records, Candidate(x=(10.2,), fidelity=0)) is None
+    assert loop.repeat_of(spec_with(None), records, Candidate(x=(12.0,), fidelity=0)) is None
+    paired = loop.Record(
+        level=0,
+        x=(5.0,),
+        source="acquisition",
+        farm_power=9.0,
+        key=7,
+        turbine_powers=(5.0, 4.0),
+        noise=0.5,
+        gain=0.01,
+        gain_se=0.002,
+    )
+    assert loop.repeat_result(paired) == {
+        "farm_power": 9.0,
+        "turbine_powers": [5.0, 4.0],
+        "extra": {"repeat_of": 7, "gain_se": 0.5, "gain_relative": 0.01, "gain_se_relative": 0.002},
+    }
+    # what the loop reads back from that extra: the source's noise and paired gain
+    assert loop.observation_noise(loop.repeat_result(paired)["extra"]) == 0.5
+    assert loop.paired_gain(loop.repeat_result(paired)["extra"]) == (0.01, 0.002)
+
+
+def drive(sessions, spec, study_id: int, max_steps: int = 100) -> list[int]:
+    """Act as the workers (FLORIS) and the scheduler until the study ends; the ids each
+    step sent, concatenated."""
+    sent: list[int] = []
+    for _ in range(max_steps):
+        fidelity = spec.fidelities[0]
+        with sessions.begin() as session:
+            rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
+            ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+        if ids:
+            results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
+            with sessions.begin() as session:
+                for eid, result in zip(ids, results, strict=True):
+                    ev.record_evaluator_result(session, eid, "w", result)
+        with sessions.begin() as session:
+            step = scheduler.plan_step(session, study_id)
+            sent += scheduler.apply_step(session, step)
+            assert len(step.targets) == sum(
+                r["status"] == EvaluationStatus.QUEUED for r in step.rows
+            )
+        with sessions.begin() as session:
+            if session.get(Study, study_id).status != StudyStatus.RUNNING:
+                return sent
+    raise AssertionError(f"study {study_id} still running after {max_steps} steps")
+
+
+@pytest.mark.integration
+def test_the_scheduler_writes_repeats_as_run_local_takes_them(sessions):
+    spec = spec_with(1.0)
+    local = run_local(spec)
+    repeats = [h for h in local["history"] if h.get("repeat_of") is not None]
+    assert len(repeats) >= 3  # in the middle of the study, not only at its end
+    assert local["cost"]["gch"] == pytest.approx(
+        spec.fidelities[0].cost * (len(local["history"]) - len(repeats))
+    )
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    sent = drive(sessions, spec, study_id)
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
+        want = [(h["x"], h["source"], h["y"]) for h in local["history"]]
+        assert got == want  # the same points and powers, bit for bit
+        study = session.get(Study, study_id)
+        assert study.status == StudyStatus.COMPLETED and study.converged
+        assert study.best_efficiency == local["best_efficiency"]
+        by_id = {r.id: r for r in rows}
+        first = rows[0].id
+        written = [r for r in rows if r.extra and "repeat_of" in r.extra]
+        assert [r.id - first for r in written] == [h["index"] for h in repeats]
+        for r in written:
+            source = by_id[r.extra["repeat_of"]]
+            assert r.extra["repeat_of"] - first == local["history"][r.id - first]["repeat_of"]
+            assert abs(r.x[0] - source.x[0]) <= 1.0 and r.x != source.x
+            assert r.farm_power == source.farm_power  # its result, not a run of its own
+            assert r.turbine_powers == source.turbine_powers
+            assert r.status == EvaluationStatus.SUCCEEDED and r.worker is None
+            assert r.attempts == 0 and r.core_seconds is None and r.finished_at is not None
+            assert r.id not in sent  # sent to no queue
+        assert sorted(sent) == [
+            r.id
+            for r in rows
+            if r not in written and r.source != "initial" and r.source != "baseline"
+        ]
+
+
+def test_off_by_default_for_floris_and_no_repeat_without_a_near_point():
+    """FLORIS studies are untouched: the same 15 evaluations as with the tolerance at 0."""
+    default = run_local(load_spec(CASE))
+    assert not any(h.get("repeat_of") is not None for h in default["history"])
+    off = run_local(spec_with(0.0))["history"]
+    assert [(h["x"], h["y"]) for h in default["history"]] == [(h["x"], h["y"]) for h in off]
+
+
+@pytest.mark.integration
+def test_the_replay_bench_reproduces_a_study_and_finds_its_repeats(sessions):
+    """``bench/study_replay.py`` on an export of a study run through the scheduler (no
+    repeats, tolerance 0): replayed as it is, every recorded evaluation comes back in order
+    and the loop stops where the study did; with the spec's tolerance at 0.05 deg, its last two
+    evaluations (the lambda and the finishing point, 0.002 deg from the ones before) are
+    repeats: the replay stops as converged without their runs, and the record check agrees."""
+    import importlib.util
+    import json
+
+    from service.api.views import export_json
+
+    path = Path(__file__).resolve().parents[2] / "bench" / "study_replay.py"
+    module_spec = importlib.util.spec_from_file_location("study_replay", path)
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+
+    spec = spec_with(0.0)
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    drive(sessions, spec, study_id)
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        for r in rows:  # a cost to count, as the LES reports it
+            r.core_seconds = 10.0
+        document = json.loads(export_json(session.get(Study, study_id), rows))
+    n = len(document["evaluations"])
+
+    same = bench.replay(document)
+    assert same["ended"] == "stop" and "converged" in same["reason"]
+    assert [s.get("evaluation") for s in same["steps"]] == [
+        e["id"] for e in document["evaluations"] if e["source"] == "acquisition"
+    ]
+    assert same["fidelities"]["gch"]["replay_runs"] == n
+    assert same["record_check"]["repeats"] == []
+
+    document["study"]["spec"]["fidelities"][0]["repeat_tolerance_deg"] = 0.05
+    with_repeats = bench.replay(document)
+    assert with_repeats["ended"] == "stop" and "converged" in with_repeats["reason"]
+    steps = with_repeats["steps"]
+    assert [s.get("repeat_of") is not None for s in steps][-2:] == [True, True]
+    assert not any(s.get("repeat_of") is not None for s in steps[:-2])
+    gch = with_repeats["fidelities"]["gch"]
+    assert (gch["replay_evaluations"], gch["replay_runs"]) == (n, n - 2)
+    assert gch["replay_core_hours"] == pytest.approx((n - 2) * 10.0 / 3600.0)
+    check = with_repeats["record_check"]
+    assert [r["evaluation"] for r in check["repeats"]] == [
+        e["id"] for e in document["evaluations"][-2:]
+    ]
+    assert check["fidelities"]["gch"]["runs_without_repeats"] == n - 2
