@@ -116,7 +116,9 @@ def test_diverging_les_runs_fail_alone_and_none_starts_twice(
         assert row.attempts == 2  # retried as configured (MFBO_MAX_ATTEMPTS)
     for row in rows:
         if row.status == EvaluationStatus.SUCCEEDED:
-            assert row.attempts == 1 and max(abs(v) for v in row.yaw) <= 15.0
+            # a repeat of an evaluated point takes its result without a run (attempts 0)
+            repeat = bool(row.extra and "repeat_of" in row.extra)
+            assert row.attempts == (0 if repeat else 1) and max(abs(v) for v in row.yaw) <= 15.0
     # no run started twice: one start per attempt, each in a folder of its own
     started = stand_in_registry.read_text().split()
     print(
