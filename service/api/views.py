@@ -70,6 +70,7 @@ def evaluation_out(evaluation: Evaluation, study: Study | None) -> EvaluationOut
         status=str(evaluation.status),
         attempts=evaluation.attempts or 0,
         worker=evaluation.worker,
+        repeat_of=_repeat_of(getattr(evaluation, "extra", None)),
         lease_expires_at=evaluation.lease_expires_at,
         turbine_powers=evaluation.turbine_powers,
         farm_power=evaluation.farm_power,
@@ -85,6 +86,11 @@ def evaluation_out(evaluation: Evaluation, study: Study | None) -> EvaluationOut
         created_at=evaluation.created_at,
         finished_at=evaluation.finished_at,
     )
+
+
+def _repeat_of(extra: dict[str, Any] | None) -> int | None:
+    value = (extra or {}).get("repeat_of")
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
 def study_summary(study: Study, n_evaluations: int) -> StudySummary:

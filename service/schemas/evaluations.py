@@ -98,6 +98,11 @@ class EvaluationOut(BaseModel):
     status: EvaluationStatus
     attempts: int = Field(ge=0)
     worker: str | None = None
+    repeat_of: int | None = Field(
+        default=None,
+        description="the evaluation whose result this one took without a run (a proposal "
+        "within the fidelity's repeat_tolerance_deg of it)",
+    )
     lease_expires_at: datetime | None = None
     turbine_powers: list[float] | None = Field(default=None, description="[W]")
     farm_power: float | None = Field(default=None, description="[W]")

@@ -17,6 +17,7 @@ import pytest
 
 from service import evaluations as ev
 from service import loop, scheduler
+from service.api.views import evaluation_out
 from service.engine.records import Candidate
 from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
@@ -130,6 +131,7 @@ def test_the_scheduler_writes_repeats_as_run_local_takes_them(sessions):
         first = rows[0].id
         written = [r for r in rows if r.extra and "repeat_of" in r.extra]
         assert [r.id - first for r in written] == [h["index"] for h in repeats]
+        assert all(evaluation_out(r, study).repeat_of is None for r in rows if r not in written)
         for r in written:
             source = by_id[r.extra["repeat_of"]]
             assert r.extra["repeat_of"] - first == local["history"][r.id - first]["repeat_of"]
@@ -139,6 +141,7 @@ def test_the_scheduler_writes_repeats_as_run_local_takes_them(sessions):
             assert r.status == EvaluationStatus.SUCCEEDED and r.worker is None
             assert r.attempts == 0 and r.core_seconds is None and r.finished_at is not None
             assert r.id not in sent  # sent to no queue
+            assert evaluation_out(r, study).repeat_of == source.id  # what the API shows
         assert sorted(sent) == [
             r.id
             for r in rows
