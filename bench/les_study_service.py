@@ -170,7 +170,8 @@ def resume(client: Any, spec: dict[str, Any], path: Path) -> int:
     from service.spec import load_spec
 
     document = json.loads(path.read_text())
-    if document["study"]["spec"] != load_spec(spec).model_dump(mode="json"):
+    # compared parsed: an export from before a spec field was added lacks its default
+    if load_spec(document["study"]["spec"]) != load_spec(spec):
         raise SystemExit(f"{path}: its study spec is not this bench's {spec['name']!r} spec")
     study = client.import_study(document)
     done = sum(f["succeeded"] for f in study["fidelities"])
