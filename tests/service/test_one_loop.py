@@ -40,21 +40,27 @@ def nine_dimensional_spec(strategy: str = "gp"):
     return load_spec(data)
 
 
+def evaluate_queued(sessions, spec, study_id: int) -> None:
+    """Act as the workers once: evaluate everything queued, fidelity by fidelity, with the
+    fidelity's evaluator, and record the results."""
+    for fidelity in spec.fidelities:
+        with sessions.begin() as session:
+            rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
+            ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
+        if ids:
+            results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
+            with sessions.begin() as session:
+                for eid, result in zip(ids, results, strict=True):
+                    ev.record_evaluator_result(session, eid, "w", result)
+
+
 def drive(sessions, spec, study_id: int, steps: int | None = None) -> None:
     """Act as the workers: evaluate everything queued, fidelity by fidelity, with the
     fidelity's evaluator, then take a step; until the study takes no more, or for ``steps``
     steps (each of which must propose something)."""
     taken = 0
     while steps is None or taken < steps:
-        for fidelity in spec.fidelities:
-            with sessions.begin() as session:
-                rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
-                ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
-            if ids:
-                results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
-                with sessions.begin() as session:
-                    for eid, result in zip(ids, results, strict=True):
-                        ev.record_evaluator_result(session, eid, "w", result)
+        evaluate_queued(sessions, spec, study_id)
         with sessions.begin() as session:
             proposed = scheduler.advance(session, study_id)
         taken += 1

@@ -12,17 +12,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from service import evaluations as ev
 from service import loop, scheduler
 from service.api.views import evaluation_out
 from service.engine.records import Candidate
-from service.evaluators import get_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 from service.runner import run_local
 from service.spec import LES_REPEAT_TOLERANCE_DEG, FidelitySpec, load_spec
+from tests.service.test_one_loop import evaluate_queued
 
 CASE = Path(__file__).resolve().parents[2] / "cases" / "two_turbines.yaml"
 
@@ -84,15 +82,7 @@ def drive(sessions, spec, study_id: int, max_steps: int = 100) -> list[int]:
     step sent, concatenated."""
     sent: list[int] = []
     for _ in range(max_steps):
-        fidelity = spec.fidelities[0]
-        with sessions.begin() as session:
-            rows, _ = ev.claim_batch(session, study_id, fidelity.name, "w")
-            ids, yaws = [r.id for r in rows], np.array([r.yaw for r in rows])
-        if ids:
-            results = get_evaluator(fidelity.evaluator).evaluate(spec, fidelity, yaws)
-            with sessions.begin() as session:
-                for eid, result in zip(ids, results, strict=True):
-                    ev.record_evaluator_result(session, eid, "w", result)
+        evaluate_queued(sessions, spec, study_id)
         with sessions.begin() as session:
             step = scheduler.plan_step(session, study_id)
             sent += scheduler.apply_step(session, step)

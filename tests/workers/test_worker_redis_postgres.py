@@ -22,9 +22,9 @@ def _delete_keys(redis_url: str, prefix: str) -> None:
     client.close()
 
 
-def test_study_completes_with_the_in_process_trajectory(
-    request, kit, pg_schema_url, redis_url, start_worker, local_run
-):
+def _run_on_a_worker(request, kit, pg_schema_url, redis_url, start_worker, spec):
+    """Run ``spec`` to its end on a real FLORIS + scheduler worker: (sessions, the study's
+    final row, the worker)."""
     # queues of its own (key prefix), so that no other test's worker takes these messages
     prefix = f"test-{uuid.uuid4().hex[:8]}:"
     request.addfinalizer(lambda: _delete_keys(redis_url, prefix))
@@ -32,16 +32,24 @@ def test_study_completes_with_the_in_process_trajectory(
     app = kit.app(redis_url, prefix)
     worker = start_worker(pg_schema_url, redis_url, "floris,scheduler", broker_key_prefix=prefix)
     with sessions.begin() as session:
-        study = scheduler.create_study(session, kit.tiny_spec())
+        study = scheduler.create_study(session, spec)
         ids = scheduler.start_study(session, study)
         study_id = study.id
     send_evaluations(ids, url=pg_schema_url, app=app)  # after the commit
-
     (study,) = kit.wait(sessions, [study_id], [worker], timeout=240).values()
+    return sessions, study, worker
+
+
+def test_study_completes_with_the_in_process_trajectory(
+    request, kit, pg_schema_url, redis_url, start_worker, local_run
+):
+    sessions, study, worker = _run_on_a_worker(
+        request, kit, pg_schema_url, redis_url, start_worker, kit.tiny_spec()
+    )
     assert study.status == StudyStatus.COMPLETED, (study.error, worker.tail())
     with sessions() as session:
         rows = session.scalars(
-            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+            select(Evaluation).where(Evaluation.study_id == study.id).order_by(Evaluation.id)
         ).all()
         assert all(r.worker and r.worker.count(":") == 1 for r in rows)
         kit.assert_same_trajectory(rows, local_run["history"])
@@ -71,22 +79,13 @@ def test_repeats_are_taken_without_a_run_and_the_study_goes_on(
         torch.set_num_threads(threads)
     assert sum(h.get("repeat_of") is not None for h in local["history"]) >= 3
 
-    prefix = f"test-{uuid.uuid4().hex[:8]}:"
-    request.addfinalizer(lambda: _delete_keys(redis_url, prefix))
-    sessions = kit.migrated(pg_schema_url)
-    app = kit.app(redis_url, prefix)
-    worker = start_worker(pg_schema_url, redis_url, "floris,scheduler", broker_key_prefix=prefix)
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        ids = scheduler.start_study(session, study)
-        study_id = study.id
-    send_evaluations(ids, url=pg_schema_url, app=app)
-
-    (study,) = kit.wait(sessions, [study_id], [worker], timeout=240).values()
+    sessions, study, worker = _run_on_a_worker(
+        request, kit, pg_schema_url, redis_url, start_worker, spec
+    )
     assert study.status == StudyStatus.COMPLETED, (study.error, worker.tail())
     with sessions() as session:
         rows = session.scalars(
-            select(Evaluation).where(Evaluation.study_id == study_id).order_by(Evaluation.id)
+            select(Evaluation).where(Evaluation.study_id == study.id).order_by(Evaluation.id)
         ).all()
         kit.assert_same_trajectory(rows, local["history"])
         by_id = {r.id: r for r in rows}
