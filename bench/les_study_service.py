@@ -119,46 +119,29 @@ def run_table(document: dict[str, Any]) -> str:
 
 def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
     """The evaluated highest-fidelity point that the study's surrogate ranks highest, beside
-    its largest observation (the study's ``best``).
-
-    A noisy study's best observation is the largest of its noisy runs, biased up by that
-    selection; the surrogate's posterior mean at the evaluated points (the engine refitted
-    to the study's observations as the loop gives them: paired powers on the study's
-    baseline, known noise; warm-started from the export's engine state) weighs each run by
-    its SE and its neighbours. Efficiencies are over the study's baseline. None before the
-    surrogate can be fitted."""
+    its largest observation (the study's ``best``): ``service.loop.recommend`` on the
+    export (the engine refitted to the study's observations as the loop gives them, warm-
+    started from the export's engine state; what ``GET /studies/{id}/recommendation``
+    answers). Gains are over the study's baseline. None before the surrogate can be fitted."""
     from types import SimpleNamespace
 
-    import numpy as np
-
     from service import loop
-    from service.engine.suggest import Engine
     from service.spec import load_spec
 
     study = document["study"]
-    spec = load_spec(study["spec"])
     records = [loop.Record.of_row(SimpleNamespace(**e)) for e in document["evaluations"]]
-    summary = loop.summarize(spec, records)
-    observations = loop.observations(records)
-    top = len(spec.fidelities) - 1
-    points = sorted({o.x for o in observations if o.fidelity == top})
-    if not points or not summary.baseline_power:
+    engine = document.get("engine") or {}
+    pick = loop.recommend(
+        load_spec(study["spec"]), records, engine.get("state"), seed=study.get("seed")
+    )
+    if pick is None or pick["method"] != "posterior":
         return None
-    engine = Engine(spec.to_problem(study.get("seed")))
-    if document.get("engine"):
-        engine.load_state_dict(loop.portable_state(document["engine"]["state"]))
-    try:
-        mean, std = engine.predict(np.array(points), observations=observations)
-    except RuntimeError:
-        return None
-    k = int(np.argmax(mean))
-    base = summary.baseline_power
     return {
-        "x": list(points[k]),
-        "posterior_gain_percent": 100.0 * (float(mean[k]) / base - 1.0),
-        "posterior_std_percent": 100.0 * float(std[k]) / base,
-        "observed_best_x": list(summary.best.x) if summary.best else None,
-        "observed_best_gain_percent": summary.gain_percent,
+        "x": pick["x"],
+        "posterior_gain_percent": 100.0 * (pick["efficiency"] - 1.0),
+        "posterior_std_percent": 100.0 * pick["efficiency_std"],
+        "observed_best_x": pick["best_observed"]["x"],
+        "observed_best_gain_percent": 100.0 * (pick["best_observed"]["efficiency"] - 1.0),
     }
 
 

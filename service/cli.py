@@ -296,6 +296,35 @@ def cmd_status(args: argparse.Namespace) -> int:
         return 0
 
 
+def cmd_recommend(args: argparse.Namespace) -> int:
+    with MfboClient(args.url) as client:
+        pick = client.recommendation(args.id)
+    if args.json:
+        print(json.dumps(pick, indent=2))
+        return 0
+    if pick is None:
+        print(f"study {args.id}: no recommendation yet (no baseline or no highest-fidelity result)")
+        return 0
+    yaw = ", ".join(f"{v:.2f}" for v in pick["x"])  # of the controlled turbines
+    best = pick["best_observed"]
+    if pick["method"] == "posterior":
+        print(
+            f"recommended controlled yaw [{yaw}] deg: surrogate eta {pick['efficiency']:.5f} +- "
+            f"{pick['efficiency_std']:.5f} ({100 * (pick['efficiency'] - 1):+.3f} %), measured "
+            f"{pick['observed_efficiency']:.5f} (evaluations {pick['evaluations']})"
+        )
+        print(
+            f"largest observation: [{', '.join(f'{v:.2f}' for v in best['x'])}] deg at eta "
+            f"{best['efficiency']:.5f} (a noisy maximum: biased up by being the largest)"
+        )
+    else:
+        print(
+            f"recommended controlled yaw [{yaw}] deg: eta {pick['efficiency']:.5f} "
+            "(the best evaluation)"
+        )
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     with MfboClient(args.url) as client:
         text = client.export(args.id, format=args.format)
@@ -574,6 +603,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("status", cmd_status, "List studies, or show one study's summary.")
     p.add_argument("id", nargs="?", type=int, default=None, help="study id (omit to list)")
+    _add_url(p)
+
+    p = add(
+        "recommend",
+        cmd_recommend,
+        "The yaw set to use: for a noisy highest fidelity (LES), the evaluated point the "
+        "study's surrogate ranks highest (its largest observation is biased up by being the "
+        "largest of noisy runs), else the best evaluation. Fits the surrogate (seconds).",
+    )
+    p.add_argument("id", type=int, help="study id")
+    p.add_argument("--json", action="store_true", help="print the answer as JSON")
     _add_url(p)
 
     p = add("export", cmd_export, "Export a study's evaluations as CSV or JSON.")

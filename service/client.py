@@ -245,6 +245,11 @@ class MfboClient:
         """One evaluation."""
         return self._json("GET", f"/evaluations/{evaluation_id}")
 
+    def recommendation(self, study_id: int) -> dict[str, Any] | None:
+        """The yaw set to use (``GET /studies/{id}/recommendation``), or None before there
+        is one: ``method``, ``x``, ``yaw_deg``, ``efficiency``, ``efficiency_std``, ..."""
+        return self._request("GET", f"/studies/{study_id}/recommendation").json()
+
     def export(self, study_id: int, format: str = "json") -> str:
         """The study's evaluations as CSV or JSON text (``format`` is ``csv`` or ``json``)."""
         response = self._request("GET", f"/studies/{study_id}/export", params={"format": format})

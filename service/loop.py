@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from service.engine.records import Candidate, Observation, StopDecision
 from service.evaluators import farm_power
 
@@ -325,6 +327,81 @@ def summarize(spec: StudySpec, records: Sequence[Record]) -> Summary:
         gain_percent=100.0 * (eta - 1.0) if eta is not None else None,
         counts={f.name: done.get(m, 0) for m, f in enumerate(spec.fidelities)},
     )
+
+
+def recommend(
+    spec: StudySpec,
+    records: Sequence[Record],
+    state: dict[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+) -> dict[str, Any] | None:
+    """The yaw set to use: among the evaluated highest-fidelity points, the one the study's
+    surrogate ranks highest, where that fidelity's evaluations are noisy.
+
+    A noisy study's best observation (``Summary.best``) is the largest of its noisy runs, so
+    its gain is biased up by that selection, and one lucky run can stand above neighbours that
+    say otherwise. The surrogate's posterior mean at the evaluated points (the engine fitted
+    to :func:`observations`, with their known noise, warm-started from ``state``) weighs each
+    run by its SE and its neighbours. Where the highest fidelity has no known noise (FLORIS,
+    deterministic) the best observation is the answer (``method`` "observed"), and the
+    wake-sweep strategy, which fits no surrogate, gets it too.
+
+    Returns:
+        ``{"method": "posterior" | "observed", "x", "yaw_deg", "efficiency",
+        "efficiency_std" (None for "observed"), "evaluations" (keys of the records at that
+        point, or within the fidelity's ``repeat_tolerance()`` of it), "observed_efficiency"
+        (the mean of their efficiencies), "best_observed":
+        {"x", "efficiency"}}``; None before the baseline and one highest-fidelity success.
+    """
+    summary = summarize(spec, records)
+    base = summary.baseline_power
+    if not base or summary.best is None:
+        return None
+    highest = len(spec.fidelities) - 1
+    levelled = [r for r in on_study_levels(records) if r.succeeded]
+    top = [r for r in levelled if r.level == highest]
+
+    near = spec.fidelities[highest].repeat_tolerance()
+
+    def answer(x: tuple[float, ...], method: str, eta: float, std: float | None) -> dict[str, Any]:
+        at = [r for r in top if math.dist(r.x, x) / len(x) <= near]  # with its repeats
+        return {
+            "method": method,
+            "x": [float(v) for v in x],
+            "yaw_deg": [float(v) for v in spec.full_yaw(x)],
+            "efficiency": eta,
+            "efficiency_std": std,
+            "evaluations": [r.key for r in at],
+            "observed_efficiency": math.fsum(r.farm_power for r in at) / len(at) / base,
+            "best_observed": {
+                "x": [float(v) for v in summary.best.x],
+                "efficiency": summary.best_efficiency,
+            },
+        }
+
+    observed = answer(summary.best.x, "observed", summary.best_efficiency, None)
+    noisy = spec.fidelities[highest].noise is not None or any(r.noise for r in top)
+    if not noisy:
+        return observed
+    from service.engine.strategies import resolve_strategy
+    from service.engine.suggest import Engine  # torch and gpytorch: only where it is needed
+
+    problem = spec.to_problem(seed)
+    if resolve_strategy(problem) != "gp":  # the wake sweep fits no surrogate
+        return observed
+    engine = Engine(problem)
+    if state is not None:
+        engine.load_state_dict(portable_state(state))
+    points = sorted({r.x for r in top})
+    try:
+        mean, std = engine.predict(
+            np.array(points, dtype=float), observations=observations(records)
+        )
+    except RuntimeError:  # no surrogate yet (a fidelity without a success)
+        return observed
+    k = int(np.argmax(mean))
+    return answer(points[k], "posterior", float(mean[k]) / base, float(std[k]) / base)
 
 
 class Action(StrEnum):

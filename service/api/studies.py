@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from service import scheduler
+from service import loop, scheduler
 from service.api.deps import (
     ReaderDep,
     ReadSessionDep,
@@ -29,9 +29,10 @@ from service.api.errors import (
 from service.api.views import evaluation_out, export_csv, export_json, study_detail, study_summary
 from service.auth import Principal
 from service.models import Evaluation, Study, StudyStatus, SurrogateSnapshot
-from service.schemas import ErrorBody, EvaluationOut, StudyDetail, StudySummary
+from service.scheduler.planning import load_records
+from service.schemas import ErrorBody, EvaluationOut, Recommendation, StudyDetail, StudySummary
 from service.schemas.transfer import StudyDocument
-from service.spec import SpecError, StudySpec, load_spec, parse_yaml
+from service.spec import SpecError, StudySpec, load_spec, parse_yaml, parsed_spec
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
@@ -286,6 +287,23 @@ def list_evaluations(
 ) -> list[EvaluationOut]:
     """The study's evaluations with an id above ``after``, in id order (incremental polling)."""
     return [evaluation_out(e, study) for e in _evaluations(session, study.id, after)]
+
+
+@router.get("/{study_id}/recommendation", response_model=Recommendation | None, responses=_ERRORS)
+def recommend(study: ReadStudyDep, session: ReadSessionDep) -> Recommendation | None:
+    """The yaw set to use (``service.loop.recommend``): where the highest fidelity is noisy
+    (an LES), the evaluated point the study's surrogate ranks highest, with its posterior
+    efficiency and std, beside the largest observation; else the best observation. ``null``
+    before the baseline and one highest-fidelity result. Fits the surrogate (seconds)."""
+    last = session.scalars(
+        select(SurrogateSnapshot.state)
+        .where(SurrogateSnapshot.study_id == study.id)
+        .order_by(SurrogateSnapshot.iteration.desc())
+        .limit(1)
+    ).first()
+    records = load_records(session, study.id)
+    pick = loop.recommend(parsed_spec(study.spec), records, last, seed=study.seed)
+    return None if pick is None else Recommendation(**pick)
 
 
 @router.get("/{study_id}/export", responses={**_ERRORS, 200: {"content": {"text/csv": {}}}})

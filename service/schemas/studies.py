@@ -38,6 +38,26 @@ class BestPoint(BaseModel):
     )
 
 
+class Recommendation(BaseModel):
+    """The yaw set to use (``service.loop.recommend``): among the evaluated highest-fidelity
+    points, the surrogate's best where that fidelity is noisy (an LES: the largest noisy run
+    is biased up by being picked), else the best observation."""
+
+    method: Literal["posterior", "observed"] = Field(
+        description="posterior: the surrogate's mean ranks the evaluated points; observed: "
+        "the best evaluation (a noise-free highest fidelity, or no surrogate)"
+    )
+    x: list[float] = Field(description="yaw of the controlled turbines [deg]")
+    yaw_deg: list[float] = Field(description="yaw of every turbine [deg]")
+    efficiency: float = Field(description="the surrogate's (or observed) farm power / baseline")
+    efficiency_std: float | None = Field(
+        default=None, description="the surrogate's standard deviation there, over the baseline"
+    )
+    evaluations: list[int] = Field(description="the evaluations at that point (with repeats)")
+    observed_efficiency: float = Field(description="their mean efficiency as measured")
+    best_observed: dict[str, Any] = Field(description="the best evaluation's x and efficiency")
+
+
 class FidelityStats(BaseModel):
     """Counts and cost of one fidelity of a study."""
 

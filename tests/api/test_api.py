@@ -17,6 +17,8 @@ from sqlalchemy import Engine, text
 from service import cli
 from service.client import MfboClient, MfboError
 
+ROOT = Path(__file__).resolve().parents[2]
+
 pytestmark = pytest.mark.integration
 
 API = "/api/v1"
@@ -562,3 +564,33 @@ def test_metrics_health_and_openapi(
     assert {API + p for p in expected} <= set(paths)
     post_studies = paths[API + "/studies"]["post"]["requestBody"]["content"]
     assert {"application/json", "application/yaml"} <= set(post_studies)
+
+
+def test_recommendation_of_a_noisy_study_and_of_one_without_results(
+    server: dict[str, str],
+    client: MfboClient,
+    study: dict[str, Any],
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``GET /studies/{id}/recommendation`` (``service.loop.recommend``) on the D/8 SF arm's
+    record, imported: the surrogate's pick (15.51 deg), not its largest run (14.85 deg);
+    ``null`` for a study without results; 404 for another user's study; ``mfbo recommend``."""
+    assert client.recommendation(study["id"]) is None
+    document = json.loads((ROOT / "bench" / "records" / "study_sf_session10.json").read_text())
+    alice = MfboClient(server["url"], timeout=60, api_key=server["alice_key"])
+    imported = alice.import_study(document)
+    pick = alice.recommendation(imported["id"])
+    assert pick["method"] == "posterior" and pick["x"] == pytest.approx([15.507], abs=1e-3)
+    assert pick["efficiency"] == pytest.approx(1.00241, abs=2e-4)
+    assert pick["best_observed"]["x"] == pytest.approx([14.855], abs=1e-3)
+    with pytest.raises(MfboError) as info:
+        MfboClient(server["url"], timeout=60, api_key=server["bob_key"]).recommendation(
+            imported["id"]
+        )
+    assert info.value.status_code == 404
+    monkeypatch.setenv("MFBO_API_KEY", server["alice_key"])
+    assert cli.main(["recommend", str(imported["id"]), "--url", server["url"]]) == 0
+    said = capsys.readouterr().out
+    assert "recommended controlled yaw [15.51] deg: surrogate eta 1.002" in said, said
+    assert "largest observation: [14.85] deg" in said, said
