@@ -25,6 +25,7 @@ COMMANDS = (
     "up",
     "submit",
     "status",
+    "recommend",
     "export",
     "import",
     "pause",
