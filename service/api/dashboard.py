@@ -37,7 +37,7 @@ from service.api.dashboard_data import (
 )
 from service.api.deps import ReadSessionDep, UserDep
 from service.api.errors import NotFound
-from service.api.studies import ReadStudyDep
+from service.api.studies import ReadStudyDep, recommendation_of
 from service.api.views import evaluation_out
 from service.models import Evaluation, EvaluationStatus, Study
 
@@ -282,6 +282,28 @@ def best(request: Request, study: ReadStudyDep, session: ReadSessionDep) -> dict
         lambda: best_configuration(read_sessions, study_id, evaluation_id, les_run_dir),
     )
     return _plot_answer(data, ready, evaluation_id)
+
+
+@api.get("/studies/{study_id}/recommendation")
+def recommendation(
+    request: Request, study: ReadStudyDep, session: ReadSessionDep
+) -> dict[str, Any]:
+    """``GET /studies/{id}/recommendation``'s answer, computed in the background (a surrogate
+    fit) once per BO step and per finished evaluation."""
+    summaries, plots = caches(request.app)
+    summary = summaries.get(session, study, study_states(session, [study])[study.id])["summary"]
+    done = ",".join(f"{f['name']}={f['succeeded']}" for f in summary["fidelities"])
+    state = f"{last_snapshot_iteration(session, study.id)}:{done}"
+    read_sessions = request.app.state.read_sessionmaker
+    study_id = study.id
+
+    def compute() -> dict[str, Any] | None:
+        with read_sessions() as s:
+            found = s.get(Study, study_id)
+            return None if found is None else recommendation_of(s, found)
+
+    data, ready = plots.get(("recommendation", study_id), state, compute)
+    return _plot_answer(data, ready, state)
 
 
 router.include_router(api)

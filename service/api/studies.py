@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from sqlalchemy import func, select
@@ -295,6 +295,13 @@ def recommend(study: ReadStudyDep, session: ReadSessionDep) -> Recommendation | 
     (an LES), the evaluated point the study's surrogate ranks highest, with its posterior
     efficiency and std, beside the largest observation; else the best observation. ``null``
     before the baseline and one highest-fidelity result. Fits the surrogate (seconds)."""
+    pick = recommendation_of(session, study)
+    return None if pick is None else Recommendation(**pick)
+
+
+def recommendation_of(session: Session, study: Study) -> dict[str, Any] | None:
+    """``service.loop.recommend`` on the study's evaluations, warm-started from its last
+    surrogate snapshot (what the endpoint and the dashboard show)."""
     last = session.scalars(
         select(SurrogateSnapshot.state)
         .where(SurrogateSnapshot.study_id == study.id)
@@ -302,8 +309,7 @@ def recommend(study: ReadStudyDep, session: ReadSessionDep) -> Recommendation | 
         .limit(1)
     ).first()
     records = load_records(session, study.id)
-    pick = loop.recommend(parsed_spec(study.spec), records, last, seed=study.seed)
-    return None if pick is None else Recommendation(**pick)
+    return loop.recommend(parsed_spec(study.spec), records, last, seed=study.seed)
 
 
 @router.get("/{study_id}/export", responses={**_ERRORS, 200: {"content": {"text/csv": {}}}})

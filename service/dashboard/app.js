@@ -370,7 +370,7 @@ class StudyPage {
       this.cursor = delta.cursor;
       more = delta.more;
     }
-    await Promise.all([this.pollSurrogate(), this.pollBest()]);
+    await Promise.all([this.pollSurrogate(), this.pollBest(), this.pollRecommendation()]);
   }
 
   applySummary(s) {
@@ -523,6 +523,22 @@ class StudyPage {
         `${c.highest_fidelity}: ${estimate === null ? "–" : coreHours(estimate)} core-hours ` +
         `(mean ${c.highest_core_seconds_per_run === null ? "–" : c.highest_core_seconds_per_run.toPrecision(3)} core-s per run).`,
     );
+  }
+
+  // -- the yaw set to use: the surrogate's pick among noisy runs (background-computed) ---------
+  async pollRecommendation() {
+    const answer = await api(`/dashboard/studies/${this.id}/recommendation`);
+    if (!answer.ready) return; // the previous answer stays until the new one is computed
+    const r = answer.data;
+    let text = "";
+    if (r && r.method === "posterior") {
+      const at = (x) => `[${x.map((v) => v.toFixed(2)).join(", ")}]°`;
+      text =
+        `recommended ${at(r.x)}: surrogate η ${r.efficiency.toFixed(5)} ± ${r.efficiency_std.toFixed(5)}` +
+        ` (measured ${r.observed_efficiency.toFixed(5)}; the largest run, ${at(r.best_observed.x)}` +
+        ` at η ${r.best_observed.efficiency.toFixed(5)}, is biased up by being the largest)`;
+    }
+    setText($("#s-recommend"), text);
   }
 
   // -- surrogate slice (background-computed on the server, once per BO step) --------------------

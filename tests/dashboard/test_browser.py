@@ -313,6 +313,26 @@ def test_a_study_exported_from_its_page_imports_from_the_list(
     assert not refused and not errors, (refused, errors)
 
 
+def test_a_noisy_study_shows_the_surrogates_pick(
+    page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
+) -> None:
+    """The D/8 SF arm's record, imported: its page names the surrogate's pick among the LES
+    runs (15.51 deg) beside its largest run (14.85 deg), as ``mfbo recommend`` does."""
+    page, refused, errors = page
+    url, key = stack
+    record = Path(__file__).resolve().parents[2] / "bench" / "records" / "study_sf_session10.json"
+    with MfboClient(url, api_key=key) as client:
+        study = client.import_study(json.loads(record.read_text()))
+        page.goto(f"{url}/?poll_ms={POLL_MS}#/study/{study['id']}")
+        page.wait_for_selector("#s-status.paused")
+        page.wait_for_selector("#s-recommend:has-text('recommended [15.51]°')", timeout=60_000)
+        text = page.inner_text("#s-recommend")
+        assert "surrogate η 1.002" in text and "the largest run, [14.85]°" in text, text
+        shot(page, tmp_path, "recommendation", full_page=False)
+        client.cancel(study["id"])
+    assert not refused and not errors, (refused, errors)
+
+
 def test_docs_and_redoc_render_offline(
     page: tuple[Page, list[str], list[str]], stack: tuple[str, str], tmp_path: Path
 ) -> None:
