@@ -20,7 +20,7 @@ from service.engine.records import Candidate
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 from service.runner import run_local
 from service.spec import LES_REPEAT_TOLERANCE_DEG, FidelitySpec, load_spec
-from tests.service.test_one_loop import evaluate_queued
+from tests.service.test_one_loop import evaluate_queued, through_the_service
 
 CASE = Path(__file__).resolve().parents[2] / "cases" / "two_turbines.yaml"
 
@@ -164,12 +164,7 @@ def test_the_replay_bench_reproduces_a_study_and_finds_its_repeats(sessions):
     bench = importlib.util.module_from_spec(module_spec)
     module_spec.loader.exec_module(bench)
 
-    spec = spec_with(0.0)
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
-    drive(sessions, spec, study_id)
+    study_id, _, _ = through_the_service(sessions, spec_with(0.0))  # no repeats
     with sessions.begin() as session:
         rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
         for r in rows:  # a cost to count, as the LES reports it
