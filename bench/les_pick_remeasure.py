@@ -2,9 +2,11 @@
 
 A study's best point is the largest of its noisy LES evaluations, so the gain its own run
 reports is biased upwards by the selection, and two studies' picks were measured on different
-runs (other averaging windows, perhaps other precursors). This bench takes the best yaw set of
-each exported study (``GET /studies/{id}/export?format=json``, e.g. ``bench/records/``) and
-runs them together in one batch of the LES case, with the zero-yaw reference, on the case's
+runs (other averaging windows, perhaps other precursors). This bench takes one yaw set of each
+exported study (``GET /studies/{id}/export?format=json``, e.g. ``bench/records/``): the one
+it recommends (``--pick recommended``, the default: ``service.loop.recommend``, the
+surrogate's best evaluated point where the LES is noisy) or its largest observation
+(``--pick observed``), and runs them together in one batch of the LES case, with the zero-yaw reference, on the case's
 inflow members: one inflow, one averaging window. Reported per pick: the gain its study
 reported and the gain measured here with its paired SE; per pair of picks, the gain of one
 over the other, paired sample by sample (batch means of their difference, blocks of
@@ -37,18 +39,29 @@ sys.path.insert(0, str(ROOT))
 
 from _common import add_json_arg, report, run_les_cli  # noqa: E402
 from les_early_stop import read_powers  # noqa: E402
+from les_study_service import recommendation  # noqa: E402
 
 from les_solver.diagnostics.gains import paired_gains  # noqa: E402
 
 CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
 
 
-def pick(document: dict[str, Any]) -> dict[str, Any]:
-    """A study export's best point: its yaw of every turbine and the gain it reported."""
+def pick(document: dict[str, Any], how: str = "recommended") -> dict[str, Any]:
+    """A study export's pick, its yaw of every turbine and the gain its study gives it:
+    ``recommended``, the yaw set the study recommends (``service.loop.recommend``: for a
+    noisy LES study the surrogate's best evaluated point, with its posterior gain), or
+    ``observed``, its largest observation (``study.best``, with that run's gain)."""
     study = document["study"]
     best = study.get("best")
     if not best:
         raise SystemExit(f"study {study.get('name')!r}: no best point yet")
+    reported = study.get("gain_percent")
+    yaw = [float(v) for v in best["yaw_deg"]]
+    if how == "recommended":
+        chosen = recommendation(document)
+        if chosen is not None:
+            yaw = [float(v) for v in chosen["yaw_deg"]]
+            reported = 100.0 * (chosen["efficiency"] - 1.0)
     runs = [
         e
         for e in document["evaluations"]
@@ -57,8 +70,9 @@ def pick(document: dict[str, Any]) -> dict[str, Any]:
     finished = [e for e in runs if e["status"] == "succeeded"]
     return {
         "study": study["name"],
-        "yaw_deg": [float(v) for v in best["yaw_deg"]],
-        "reported_gain_percent": study.get("gain_percent"),
+        "pick": how,
+        "yaw_deg": yaw,
+        "reported_gain_percent": reported,
         "les_runs": sum(int(e.get("attempts") or 0) for e in runs),
         "les_evaluations": len(finished),
         "les_core_hours": sum(e.get("core_seconds") or 0.0 for e in runs) / 3600.0,
@@ -135,6 +149,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--target-se", type=float, default=None, help="override time.target_se")
     parser.add_argument("--average", type=float, default=None, help="override time.average [s]")
     parser.add_argument("--reuse", action="store_true", help="read a finished run in --out")
+    parser.add_argument(
+        "--pick",
+        choices=("recommended", "observed"),
+        default="recommended",
+        help="each study's recommended yaw set (the surrogate's pick where it is noisy; "
+        "mfbo recommend) or its largest observation",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     picks = {}
@@ -142,7 +163,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         name, _, file = item.partition("=")
         if not file:
             parser.error(f"{item!r}: expected NAME=FILE")
-        picks[name] = pick(json.loads(Path(file).read_text()))
+        picks[name] = pick(json.loads(Path(file).read_text()), args.pick)
     case = derived_case(args.case, args.out, args.target_se, args.average)
     if not args.reuse:
         yaws = [",".join(f"{v:.6f}" for v in p["yaw_deg"]) for p in picks.values()]

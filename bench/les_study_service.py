@@ -117,12 +117,10 @@ def run_table(document: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
-    """The evaluated highest-fidelity point that the study's surrogate ranks highest, beside
-    its largest observation (the study's ``best``): ``service.loop.recommend`` on the
-    export (the engine refitted to the study's observations as the loop gives them, warm-
-    started from the export's engine state; what ``GET /studies/{id}/recommendation``
-    answers). Gains are over the study's baseline. None before the surrogate can be fitted."""
+def recommendation(document: dict[str, Any]) -> dict[str, Any] | None:
+    """``service.loop.recommend`` on a study export: the engine refitted to the study's
+    observations as the loop gives them, warm-started from the export's engine state (what
+    ``GET /studies/{id}/recommendation`` answers)."""
     from types import SimpleNamespace
 
     from service import loop
@@ -131,9 +129,16 @@ def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
     study = document["study"]
     records = [loop.Record.of_row(SimpleNamespace(**e)) for e in document["evaluations"]]
     engine = document.get("engine") or {}
-    pick = loop.recommend(
+    return loop.recommend(
         load_spec(study["spec"]), records, engine.get("state"), seed=study.get("seed")
     )
+
+
+def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
+    """The evaluated highest-fidelity point that the study's surrogate ranks highest, beside
+    its largest observation (the study's ``best``), from :func:`recommendation`. Gains are
+    over the study's baseline. None before the surrogate can be fitted."""
+    pick = recommendation(document)
     if pick is None or pick["method"] != "posterior":
         return None
     return {

@@ -57,7 +57,10 @@ def test_the_picks_are_measured_in_one_batch_and_paired_against_each_other(tmp_p
     mf, sf = export(tmp_path, "mf", [12.0, 0.0], 0.2), export(tmp_path, "sf", [25.0, 0.0], 0.4)
     out = tmp_path / "run"
     results = bench().main(
-        [f"mf={mf}", f"sf={sf}", "--case", str(path), "--out", str(out), "--cache", str(tmp_path)]
+        [
+            *(f"mf={mf}", f"sf={sf}", "--case", str(path), "--out", str(out)),
+            *("--cache", str(tmp_path), "--pick", "observed"),
+        ]
     )
     solver = json.loads((out / "result.json").read_text())
     assert [s["yaw"] for s in solver["yaw_sets"]] == [[12.0, 0.0], [25.0, 0.0]]
@@ -82,3 +85,16 @@ def test_the_picks_are_measured_in_one_batch_and_paired_against_each_other(tmp_p
         assert "mf_over_sf_gain" not in results
     assert results["averaged_s"] == pytest.approx(120.0, abs=5.0)  # to a CFL step
     assert results["stopped"] == "cap"
+
+
+def test_the_default_pick_is_the_studys_recommendation():
+    """On the D/8 SF record: the recommended yaw set (the surrogate's pick, 15.51 deg), not
+    its largest observation (14.85 deg), unless ``--pick observed``."""
+    document = json.loads((ROOT / "bench" / "records" / "study_sf_session10.json").read_text())
+    module = bench()
+    recommended, observed = module.pick(document), module.pick(document, "observed")
+    assert recommended["pick"] == "recommended" and observed["pick"] == "observed"
+    assert recommended["yaw_deg"] == pytest.approx([15.507, 0.0], abs=1e-3)
+    assert recommended["reported_gain_percent"] == pytest.approx(0.241, abs=0.02)
+    assert observed["yaw_deg"] == pytest.approx([14.855, 0.0], abs=1e-3)
+    assert observed["reported_gain_percent"] == document["study"]["gain_percent"]
