@@ -63,6 +63,7 @@ from les_solver.io import (
     write_json_atomic,
     write_power_timeseries,
 )
+from les_solver.reference import END_TOLERANCE, StoredReference, ensure_reference
 from les_solver.symmetry import BatchPlan, batch_plan
 
 EXIT_OK = 0
@@ -212,14 +213,60 @@ def _write_status(path: Path, status: dict[str, Any]) -> None:
 
 
 class _ListedSeries:
-    """The recorder's series for every requested batch member: reused mirror images included."""
+    """The recorder's series for every requested batch member: reused mirror images included.
 
-    def __init__(self, recorder: TurbineRecorder, plan: BatchPlan) -> None:
+    With a stored reference (`les_solver.reference`) the run does not simulate the zero-yaw
+    set: its members (at batch position ``reference`` M ...) come from the stored series at the
+    run's sample times.
+    """
+
+    def __init__(
+        self,
+        recorder: TurbineRecorder,
+        plan: BatchPlan,
+        stored: StoredReference | None = None,
+        reference: int = 0,
+    ) -> None:
         self.recorder, self.plan = recorder, plan
+        self.stored, self.reference = stored, reference
 
     def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         times, power, thrust, u_d = self.recorder.series()
-        return times, *(self.plan.expand(values) for values in (power, thrust, u_d))
+        listed = [self.plan.expand(values) for values in (power, thrust, u_d)]
+        if self.stored is None:
+            return times, *listed
+        at = self.reference * self.stored.power.shape[1]
+        return times, *(
+            np.concatenate([values[:, :at], stored, values[:, at:]], axis=1)
+            for values, stored in zip(listed, self.stored.at(times), strict=True)
+        )
+
+
+class _StoredSeries:
+    """A stored reference's series up to ``t_end``: the series of a run that simulates nothing."""
+
+    def __init__(self, stored: StoredReference, t_end: float) -> None:
+        # to its first sample at or past t_end, where a run of its own would have stopped
+        last = min(int(np.searchsorted(stored.times, t_end - 1e-9)), len(stored.times) - 1)
+        inside = np.arange(len(stored.times)) <= last
+        self.values = (
+            stored.times[inside],
+            stored.power[inside],
+            stored.thrust[inside],
+            stored.u_d[inside],
+        )
+
+    def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self.values
+
+
+@dataclasses.dataclass(frozen=True)
+class _Replayed:
+    """What `_summarise` reads of a simulation, for a run answered from a stored reference."""
+
+    t: float
+    steps: int
+    precursor_key: str | None
 
 
 def with_reference(yaw_sets: list[list[float]]) -> tuple[list[list[float]], int]:
@@ -295,12 +342,6 @@ def run_case(
     n_sets = len(batch_sets)
     batch = n_sets * n_members
     member_yaw = [angles for angles in batch_sets for _ in range(n_members)]  # b = k M + m
-    plan = batch_plan(config, batch_sets, reuse=reuse_mirrors)
-    discs = (
-        ActuatorDiscs(config.turbines, grid, yaw_deg=plan.yaw, rho=config.physics.rho)
-        if config.turbines
-        else None
-    )
     if config.inflow.kind == "precursor":  # compute a missing precursor on this device/dtype
         from les_solver.precursor import ensure_precursor
 
@@ -309,6 +350,39 @@ def run_case(
                 _write_status(out / STATUS_FILE, status)
 
         ensure_precursor(config, device=device, dtype=dtype, comm=comm, status=precursor_status)
+    stored: StoredReference | None = None
+    stored_built = False
+    if config.time.reference == "cached" and config.turbines:
+        stored, stored_built = ensure_reference(
+            config, device=device, dtype=dtype, comm=comm, log=_log if writes else None
+        )
+        if stored.end < config.time.spinup + config.time.average - END_TOLERANCE:
+            raise RunError(
+                f"the stored reference {stored.directory} ends at t = {stored.end} s, before "
+                f"the cap (t = {config.time.spinup + config.time.average} s)"
+            )
+    # the sets the run simulates: all but a stored reference
+    simulated_sets = [a for k, a in enumerate(batch_sets) if stored is None or k != reference]
+    if not simulated_sets:  # zero yaw alone: its answer is the stored run's
+        assert stored is not None
+        return _replay_reference(
+            config,
+            stored,
+            stored_built,
+            out,
+            grid=grid,
+            device=device,
+            dtype=dtype,
+            case_name=case_name,
+            writes=writes,
+            ranks=comm.size,
+        )
+    plan = batch_plan(config, simulated_sets, reuse=reuse_mirrors)
+    discs = (
+        ActuatorDiscs(config.turbines, grid, yaw_deg=plan.yaw, rho=config.physics.rho)
+        if config.turbines
+        else None
+    )
     identity = {
         "version": les_solver.__version__,
         "config": _run_identity(config),
@@ -316,6 +390,7 @@ def run_case(
         "dtype": str(dtype),
         "simulated": plan.simulated,
         "member": plan.member,
+        "reference": None if stored is None else stored.key,
     }
     found, ignored = checkpoints.find(out, identity) if resume else (None, None)
     if ignored and writes:
@@ -339,12 +414,12 @@ def run_case(
     timing = config.time
     spinup, average = timing.spinup, timing.average
     t_end = spinup + average
-    hub = float(np.mean([t.hub_height for t in config.turbines])) if config.turbines else 90.0
-    hub = min(max(hub, 0.5 * grid.dz), grid.lz - 0.5 * grid.dz)  # the first and last centres
+    hub = _hub_height(config, grid)
     every = config.output.sample_every
     expected_steps = int(t_end / timing.dt) + 2 if timing.dt else 1024
     recorder = TurbineRecorder(t_start=spinup, capacity=expected_steps // every + 1)
-    listed = _ListedSeries(recorder, plan)  # every requested batch member, reused ones included
+    # every requested batch member: reused ones and a stored reference included
+    listed = _ListedSeries(recorder, plan, stored, reference)
     slice_average = HubSliceAverage(grid, hub)
     progress = Progress(
         spinup,
@@ -398,6 +473,9 @@ def run_case(
         )
         if earlier["resumed"]:
             result["resumed"] = earlier["resumed"]
+        result["reference_run"] = (
+            {"source": "batch"} if stored is None else stored.summary(built=stored_built)
+        )
         return result
 
     def checkpoint(s: Simulation) -> None:
@@ -490,6 +568,13 @@ def run_case(
     u_std = plan.expand_fields(slice_average.u_std())
     u_mean, w_mean = plan.expand_fields(u_mean), plan.expand_fields(w_mean)
     v_mean = plan.expand_fields(v_mean, odd=True)
+    if stored is not None:  # the reference's members: the stored run's mean over its window
+        at = reference * n_members
+        fields = {"u": u_mean, "v": v_mean, "w": w_mean, "u_std": u_std}
+        u_mean, v_mean, w_mean, u_std = (
+            np.concatenate([values[:at], stored.hub_slice[name], values[at:]])
+            for name, values in fields.items()
+        )
     result = summary()
     if not writes:
         return result
@@ -513,6 +598,85 @@ def run_case(
     write_json_atomic(out / RESULT_FILE, result)
     checkpoints.remove(out)
     return result
+
+
+def _replay_reference(
+    config: CaseConfig,
+    stored: StoredReference,
+    built: bool,
+    out: Path,
+    *,
+    grid: Any,
+    device: str,
+    dtype: torch.dtype,
+    case_name: str,
+    writes: bool,
+    ranks: int,
+) -> dict[str, Any]:
+    """The run of zero yaw alone on a case with a stored reference: the stored run's answer.
+
+    Nothing is simulated. It averages what a run of zero yaw alone would have: with a target,
+    ``time.min_blocks`` blocks (its gain, 0, has no error and meets any target at once), else
+    to the cap; its hub slice is the stored run's, averaged to the cap.
+    """
+    wall_start, cpu_start = time.perf_counter(), time.process_time()
+    timing = config.time
+    if timing.target_se is not None:
+        t_end = timing.spinup + min(timing.min_blocks * timing.block, timing.average)
+        stopped = "target"
+    else:
+        t_end, stopped = timing.spinup + timing.average, "cap"
+    series = _StoredSeries(stored, t_end)
+    times = series.values[0]
+    replayed = _Replayed(
+        t=float(times[-1]),
+        steps=len(times) * config.output.sample_every,
+        precursor_key=stored.result.get("precursor_key"),
+    )
+    n_members = stored.power.shape[1]
+    result = _summarise(
+        config,
+        [[0.0] * len(config.turbines)],
+        1,
+        0,
+        n_members,
+        series,
+        sim=replayed,
+        grid=grid,
+        device=device,
+        dtype=dtype,
+        case_name=case_name,
+        stopped=stopped,
+        wall=time.perf_counter() - wall_start,
+        cpu=(time.process_time() - cpu_start) * ranks,
+        ranks=ranks,
+        simulated_batch=0,
+    )
+    result["reference_run"] = stored.summary(built=built)
+    if not writes:
+        return result
+    _, power, thrust, u_d = series.series()
+    write_power_timeseries(out / TIMESERIES_FILE, times, power, thrust, u_d, members=n_members)
+    hub = stored.hub_slice
+    write_hub_slice(
+        out / SLICE_FILE,
+        x=grid.x.cpu().double().numpy(),
+        y=grid.y.cpu().double().numpy(),
+        z=float(hub["z"]),
+        u=hub["u"],
+        v=hub["v"],
+        w=hub["w"],
+        yaw_deg=np.zeros((n_members, len(config.turbines))),
+        u_std=hub.get("u_std"),
+    )
+    write_json_atomic(out / RESULT_FILE, result)
+    return result
+
+
+def _hub_height(config: CaseConfig, grid: Any) -> float:
+    """The height of a run's hub slice: the turbines' mean hub height, inside the grid."""
+    hub = float(np.mean([t.hub_height for t in config.turbines])) if config.turbines else 90.0
+    return min(max(hub, 0.5 * grid.dz), grid.lz - 0.5 * grid.dz)  # the first and last centres
 
 
 def _run_identity(config: CaseConfig) -> dict[str, Any]:
@@ -662,7 +826,7 @@ def _summarise(
         "cells": grid.cells,
         "batch": n_sets * n_members,
         # batch members simulated: the others are mirror images of simulated ones
-        "simulated_batch": simulated_batch or n_sets * n_members,
+        "simulated_batch": n_sets * n_members if simulated_batch is None else simulated_batch,
         "steps": sim.steps,
         "dt": sim.t / sim.steps if sim.steps else config.time.dt,
         "simulated_time": sim.t,

@@ -66,6 +66,11 @@ class GridConfig:
                 _fail(f"grid.{name}", f"must be even (FFT direction), got {getattr(self, name)}")
 
 
+#: ``time.reference``: the zero-yaw reference simulated in every run's batch, or once per
+#: precursor and stored (`les_solver.reference`)
+REFERENCE_MODES = ("batch", "cached")
+
+
 @dataclass(frozen=True, kw_only=True)
 class TimeConfig:
     """Time stepping: a fixed `dt` [s] or a target `cfl`; spin-up and averaging times [s].
@@ -88,6 +93,11 @@ class TimeConfig:
             more than this many of its paired standard errors also counts as converged: it is
             clearly worse than zero yaw, which every study can choose, so a finer estimate of
             it does not change the search (e.g. 2.0); None: only the target stops.
+        reference: where the zero-yaw reference every gain is paired with comes from:
+            ``batch`` simulates it in every run's batch; ``cached`` simulates it once per
+            precursor, to the cap, stores it beside the precursor and pairs every run with
+            it (`les_solver.reference`; precursor inflow only: the inflow, and so the
+            reference, is then the same in every run).
     """
 
     dt: float | None = None
@@ -100,6 +110,7 @@ class TimeConfig:
     target_se: float | None = None
     min_blocks: int = 4
     loss_sigma: float | None = None
+    reference: str = "batch"
 
     def __post_init__(self) -> None:
         if (self.dt is None) == (self.cfl is None):
@@ -121,6 +132,11 @@ class TimeConfig:
             _fail(
                 "time.min_blocks",
                 f"must be >= 2 (a standard error needs two blocks), got {self.min_blocks}",
+            )
+        if self.reference not in REFERENCE_MODES:
+            _fail(
+                "time.reference",
+                f"must be one of {list(REFERENCE_MODES)}, got {self.reference!r}",
             )
         from les_solver.time_stepping import SCHEMES
 
@@ -358,6 +374,12 @@ class CaseConfig:
     output: OutputConfig = field(default_factory=OutputConfig)
 
     def __post_init__(self) -> None:
+        if self.time.reference == "cached" and self.inflow.kind != "precursor":
+            _fail(
+                "time.reference",
+                "cached needs inflow.kind: precursor (the stored reference is paired with "
+                f"runs on the same recorded inflow), got inflow.kind {self.inflow.kind!r}",
+            )
         for i, turbine in enumerate(self.turbines):
             key = f"turbines[{i}]"
             if not 0.0 <= turbine.x < self.domain.lx:

@@ -150,6 +150,7 @@ def precursor_case(config: CaseConfig) -> CaseConfig:
             target_se=None,
             min_blocks=time_defaults.min_blocks,
             loss_sigma=None,
+            reference="batch",
         ),
         physics=dataclasses.replace(config.physics, pressure_gradient=True),
         inflow=InflowConfig(
@@ -178,9 +179,10 @@ def precursor_key(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> 
     if settings.shift:  # the fringe that applies the shift changes the flow
         inflow = case.inflow
         extra["fringe"] = [inflow.fringe_start, inflow.fringe_end, inflow.fringe_rate]
-    # time.loss_sigma (a turbine run's averaging control, reset to None for the precursor)
-    # came after the cache: left out, every cached precursor keeps its key
-    timing = {k: v for k, v in dataclasses.asdict(case.time).items() if k != "loss_sigma"}
+    # time.loss_sigma and time.reference (a turbine run's averaging controls) came after the
+    # cache: left out, every cached precursor keeps its key
+    later = ("loss_sigma", "reference")
+    timing = {k: v for k, v in dataclasses.asdict(case.time).items() if k not in later}
     return config_key(case.domain, case.grid, timing, case.physics, settings, extra)
 
 
