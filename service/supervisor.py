@@ -6,6 +6,8 @@ production each process is started on its own (README, docker-compose.yml).
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 import signal
 import socket
@@ -24,6 +26,28 @@ def _mpi_env() -> dict[str, str]:
     if os.geteuid() != 0:
         return {}
     return {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+
+
+PR_SET_PDEATHSIG = 1  # prctl(2)
+#: looked up here, not in the forked child: a child of a process with threads must not import
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform.startswith("linux") else None
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a child, before it runs its program: SIGTERM it when the supervisor dies.
+
+    The children run in sessions of their own (a Ctrl-C in the terminal reaches the
+    supervisor alone, which stops them in order), so nothing else would stop them when the
+    supervisor itself is killed (SIGKILL, the OOM killer): the workers would go on running
+    studies with no ``mfbo up`` left to stop them. Linux only (``prctl``); elsewhere a no-op.
+    The signal comes when the thread that started the child ends: start a `Cluster` from a
+    thread that outlives it (the main thread, as ``mfbo up`` does).
+    """
+    if _PRCTL is None:
+        return
+    _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:  # it died before the prctl took hold
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def free_port(host: str) -> int:
@@ -54,6 +78,11 @@ def _wait_for_server(url: str, processes: Sequence[subprocess.Popen], timeout_s:
 
 class Cluster:
     """The server and one worker per queue as child processes (what ``mfbo up`` runs).
+
+    The children stop when the supervisor does: `stop` (or leaving the ``with`` block) asks
+    them to; should the supervisor be killed instead, the kernel sends each of them SIGTERM
+    (`_die_with_parent`), and a worker shuts down as it would on `stop` (an LES run it
+    launched goes on, detached, and a later worker harvests it).
 
     Args:
         host, port: where the API listens.
@@ -109,6 +138,7 @@ class Cluster:
                     stdout=out,
                     stderr=subprocess.STDOUT if out else None,
                     start_new_session=True,
+                    preexec_fn=functools.partial(_die_with_parent, os.getpid()),
                 )
             )
         _wait_for_server(self.url, self.processes, timeout_s)
