@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from service.evaluators import get_evaluator
 from service.settings import get_settings
@@ -143,3 +145,47 @@ def test_an_les_run_that_dies_goes_on_from_its_checkpoint(kit, real_les, monkeyp
     finally:
         get_settings.cache_clear()
         default_app.cache_clear()
+
+
+def test_runs_of_a_cached_reference_case_share_one_stored_reference(
+    kit, real_les, monkeypatch, tmp_path
+):
+    """``time.reference: cached`` through the service: the first run stores the zero-yaw
+    reference beside the precursor (``Settings.les_precursor_dir``), the next run of the
+    case is paired with it and simulates its yaw set alone."""
+    registry, cache = tmp_path / "cases", tmp_path / "precursors"
+    registry.mkdir()
+    (registry / "tiny_abl.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "domain": {"lx": 1000.0, "ly": 1000.0, "lz": 504.0},
+                "grid": {"nx": 32, "ny": 32, "nz": 12},
+                "time": {"dt": 2.0, "spinup": 10.0, "average": 20.0, "reference": "cached"},
+                "inflow": {
+                    "kind": "precursor",
+                    "precursor": {"spinup": 40.0},
+                    "members": [{"shift": 0.0}, {"shift": 0.0, "mirror": True}],
+                },
+                "turbines": [{"x": 300.0, "y": 500.0}, {"x": 700.0, "y": 500.0}],
+            }
+        )
+    )
+    monkeypatch.setenv("MFBO_LES_CASE_DIR", str(registry))
+    monkeypatch.setenv("MFBO_LES_PRECURSOR_DIR", str(cache))
+    get_settings.cache_clear()
+    data = kit.tiny_spec().model_dump()
+    data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "tiny_abl"}
+    data["optimizer"]["max_evaluations"] = {"gauss": 8, "les": 5}
+    spec = type(kit.tiny_spec()).model_validate(data)
+    runs = []
+    for yaw in ([20.0, 0.0], [10.0, 0.0]):
+        (result,) = get_evaluator("les").evaluate(spec, spec.fidelity("les"), np.array([yaw]))
+        runs.append(json.loads((Path(result.extra["run_dir"]) / "result.json").read_text()))
+    first, second = (run["reference_run"] for run in runs)
+    assert first["source"] == second["source"] == "cached"
+    assert (first["built_by_this_run"], second["built_by_this_run"]) == (True, False)
+    assert Path(first["directory"]).parent == cache and first["directory"] == second["directory"]
+    assert [run["simulated_batch"] for run in runs] == [2, 2]  # the yaw set on its 2 members
+    # both gains are over the one stored reference
+    assert runs[0]["reference"]["farm_power"] == runs[1]["reference"]["farm_power"]
+    assert runs[0]["core_seconds"] > runs[1]["core_seconds"]  # the first paid for the reference
