@@ -354,7 +354,12 @@ def run_case(
     stored_built = False
     if config.time.reference == "cached" and config.turbines:
         stored, stored_built = ensure_reference(
-            config, device=device, dtype=dtype, comm=comm, log=_log if writes else None
+            config,
+            device=device,
+            dtype=dtype,
+            comm=comm,
+            log=_log if writes else None,
+            status=lambda status: _write_status(out / STATUS_FILE, status),
         )
         if stored.end < config.time.spinup + config.time.average - END_TOLERANCE:
             raise RunError(

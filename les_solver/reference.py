@@ -200,10 +200,13 @@ def ensure_reference(
     dtype: torch.dtype = torch.float64,
     comm: Any = None,
     log: Callable[[str], None] | None = None,
+    status: Callable[[dict[str, Any]], None] | None = None,
 ) -> tuple[StoredReference, bool]:
     """`config`'s stored reference, simulated and stored first if there is none.
 
-    Every rank calls it; rank 0 holds the lock while the ranks build it together.
+    Every rank calls it; rank 0 holds the lock while the ranks build it together. `status`
+    is told ``{"phase": "reference", "reference_dir": ...}`` before a build (the build's own
+    progress is in that folder's ``status.json``).
 
     Returns:
         (the reference, whether this call built it).
@@ -230,6 +233,8 @@ def ensure_reference(
     try:
         missing = comm.bcast(not (directory / RESULT_FILE).is_file() if comm.rank == 0 else None)
         if missing:
+            if status and comm.rank == 0:
+                status({"phase": "reference", "reference_dir": str(directory)})
             if log:
                 log(
                     f"no stored zero-yaw reference {directory.name}: simulating it once, "

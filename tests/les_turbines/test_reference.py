@@ -99,10 +99,12 @@ def test_a_run_paired_with_the_stored_reference_answers_as_one_that_simulates_it
 @pytest.mark.validation
 def test_zero_yaw_alone_is_answered_from_the_stored_run(tmp_path):
     case = _cached(abl_run_case(tmp_path / "cache", MIRRORED))
-    stored, built = ensure_reference(case, dtype=torch.float64)
+    seen = []
+    stored, built = ensure_reference(case, dtype=torch.float64, status=seen.append)
     assert built and stored.power.shape[1:] == (2, 2)
-    _, built_again = ensure_reference(case, dtype=torch.float64)
-    assert not built_again
+    assert seen == [{"phase": "reference", "reference_dir": str(stored.directory)}]
+    _, built_again = ensure_reference(case, dtype=torch.float64, status=seen.append)
+    assert not built_again and len(seen) == 1
     result = run_case(case, [[0.0, 0.0]], tmp_path / "zero", dtype=torch.float64)
     assert result["simulated_batch"] == 0 and result["reference_run"]["built_by_this_run"] is False
     (entry,) = result["yaw_sets"]
