@@ -21,7 +21,9 @@ yaw), reporting progress on stderr, and writes into DIR:
 
 ``--yaw`` takes one angle per turbine [deg]; repeat it to run several yaw sets in one batched
 run. A zero-yaw reference is always in the batch (the first all-zero set, or one appended),
-and every set runs on each of the case's ``inflow.members``.
+and every set runs on each of the case's ``inflow.members``. With ``time.reference: cached``
+the reference is simulated once per precursor and stored in its cache; runs then take it
+from there instead of simulating it (`les_solver.reference`).
 
 Exit codes: 0 success, 2 bad case or arguments, 3 simulation error (non-finite values, CFL).
 
