@@ -130,6 +130,23 @@ def report(results: Mapping[str, Any], json_path: Path | str | None, title: str 
     print(f"wrote {path}")
 
 
+def case_with_time(case: Path, out: Path, suffix: str, **timing: Any) -> Path:
+    """The LES case file with ``time`` entries replaced, written into ``out`` as
+    ``CASE-SUFFIX.yaml``; a relative precursor ``cache_dir`` is made absolute (it was
+    relative to the original file)."""
+    import yaml
+
+    data = yaml.safe_load(case.read_text())
+    data["time"].update(timing)
+    cache = (data.get("inflow") or {}).get("precursor") or {}
+    if "cache_dir" in cache:
+        cache["cache_dir"] = str((case.parent / cache["cache_dir"]).resolve())
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{case.stem}-{suffix}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
 def run_les_cli(
     case: Path | str, out: Path | str, cache: Path | str, yaw_sets: list[str], ranks: int
 ) -> None:

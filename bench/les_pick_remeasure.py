@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
-from _common import add_json_arg, report, run_les_cli  # noqa: E402
+from _common import add_json_arg, case_with_time, report, run_les_cli  # noqa: E402
 from les_early_stop import read_powers  # noqa: E402
 from les_study_service import recommendation  # noqa: E402
 
@@ -83,18 +83,9 @@ def derived_case(case: Path, out: Path, target_se: float | None, average: float 
     """The case file with the overrides, written into ``out`` (the case itself otherwise)."""
     if target_se is None and average is None:
         return case
-    data = yaml.safe_load(case.read_text())
-    if target_se is not None:
-        data["time"]["target_se"] = target_se
-    if average is not None:
-        data["time"]["average"] = average
-    cache = (data.get("inflow") or {}).get("precursor") or {}
-    if "cache_dir" in cache:  # relative to the original case file
-        cache["cache_dir"] = str((case.parent / cache["cache_dir"]).resolve())
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{case.stem}-remeasure.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    overrides = {"target_se": target_se, "average": average}
+    timing = {key: value for key, value in overrides.items() if value is not None}
+    return case_with_time(case, out, "remeasure", **timing)
 
 
 def measure(picks: dict[str, dict[str, Any]], out: Path, case_path: Path) -> dict[str, Any]:

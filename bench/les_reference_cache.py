@@ -40,26 +40,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
-from _common import add_json_arg, report, run_les_cli  # noqa: E402
+from _common import add_json_arg, case_with_time, report, run_les_cli  # noqa: E402
 from les_early_stop import read_powers  # noqa: E402
 
 from les_solver.diagnostics.gains import block_means  # noqa: E402
 
 CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
 TARGET_CORE_MIN = 15.0  # the issue's cost target per yaw set, on one core
-
-
-def case_with(case: Path, out: Path, reference: str) -> Path:
-    """The case file with ``time.reference`` set, its precursor cache made absolute."""
-    data = yaml.safe_load(case.read_text())
-    data["time"]["reference"] = reference
-    cache = (data.get("inflow") or {}).get("precursor") or {}
-    if "cache_dir" in cache:  # relative to the original case file
-        cache["cache_dir"] = str((case.parent / cache["cache_dir"]).resolve())
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{case.stem}-{reference}.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
 
 
 def summary(directory: Path) -> dict[str, Any]:
@@ -127,8 +114,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--reuse", action="store_true", help="read finished runs in --out")
     add_json_arg(parser)
     args = parser.parse_args(argv)
-    batch_case = case_with(args.case, args.out, "batch")
-    cached_case = case_with(args.case, args.out, "cached")
+    batch_case = case_with_time(args.case, args.out, "batch", reference="batch")
+    cached_case = case_with_time(args.case, args.out, "cached", reference="cached")
     zero = ",".join("0" for _ in args.yaw.split(","))
     runs = {
         "batch": (batch_case, args.yaw),
