@@ -21,7 +21,8 @@ of the batch's own adds to a gain's error).
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_reference_cache.py --yaw 12.5,0 --ranks 2 \\
         --out var/refcache --json bench/out/les_reference_cache.json
 
-``--reuse`` reads the finished runs in ``--out`` instead of running them.
+``--reuse`` reads the finished runs in ``--out`` instead of running them; ``--resume`` runs only
+those without a ``result.json`` there (a bench stopped half-way goes on).
 """
 
 from __future__ import annotations
@@ -112,6 +113,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--out", type=Path, default=ROOT / "var" / "refcache")
     parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
     parser.add_argument("--reuse", action="store_true", help="read finished runs in --out")
+    parser.add_argument(
+        "--resume", action="store_true", help="run only the runs --out has no result of"
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     batch_case = case_with_time(args.case, args.out, "batch", reference="batch")
@@ -124,6 +128,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     }
     if not args.reuse:
         for name, (case, yaw) in runs.items():
+            if args.resume and (args.out / name / "result.json").is_file():
+                print(f"== {name}: finished before, read from {args.out / name}", flush=True)
+                continue
             print(f"== {name}: {case.name} --yaw {yaw}", flush=True)
             run_les_cli(case, args.out / name, args.cache, [yaw], args.ranks)
     rows = {name: summary(args.out / name) for name in runs}

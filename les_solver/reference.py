@@ -43,33 +43,17 @@ from les_solver.parallel import as_communicator
 
 PREFIX = "reference-"
 #: the stored series' times are written to 6 significant digits (``power_timeseries.csv``):
-#: a run may need it up to this much past its last sample [s]
+#: its last sample may lie this much before the cap [s]
 END_TOLERANCE = 0.05
 
 
-def margin(config: CaseConfig) -> float:
-    """How far past a run's cap [s] its stored reference goes.
-
-    A run ends at its first step at or past ``spinup + average``, up to one step later, and
-    another run's step may be longer: the stored run goes on by two fixed steps, or by 1 %
-    of the cap (at least 5 s) with an adaptive step (at D/8 a step is about 0.55 s).
-    """
-    timing = config.time
-    if timing.dt is not None:
-        return 2.0 * timing.dt
-    return max(5.0, 0.01 * (timing.spinup + timing.average))
-
-
 def reference_config(config: CaseConfig) -> CaseConfig:
-    """The run that builds `config`'s reference: zero yaw, averaging past the cap by `margin`
-    (no target)."""
-    timing = dataclasses.replace(
-        config.time,
-        average=config.time.average + margin(config),
-        target_se=None,
-        loss_sigma=None,
-        reference="batch",
-    )
+    """The run that builds `config`'s reference: zero yaw, averaging to the cap (no target).
+
+    Its length is the case's own: the precursor's key holds the length it records, and a
+    longer reference would need (and compute) another precursor.
+    """
+    timing = dataclasses.replace(config.time, target_se=None, loss_sigma=None, reference="batch")
     turbines = tuple(dataclasses.replace(t, yaw_deg=0.0) for t in config.turbines)
     return config.replace(time=timing, turbines=turbines)
 
@@ -123,14 +107,25 @@ class StoredReference:
         """Its last sample time [s]."""
         return float(self.times[-1])
 
+    @property
+    def reach(self) -> float:
+        """The latest time [s] it answers for: its end plus two of its longest sample steps.
+
+        Every run ends at its first step at or past the cap, as the stored run did, and its
+        step may be longer than the stored run's last one: there the last sample is held.
+        """
+        steps = np.diff(self.times)
+        return self.end + 2.0 * float(steps.max() if steps.size else 0.0) + END_TOLERANCE
+
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Power, thrust and u_d at `times` [s], (T', M, N) each, linear in time between samples.
+        """Power, thrust and u_d at `times` [s], (T', M, N) each, linear in time between
+        samples (the last one held to `reach`).
 
         Raises:
-            ValueError: a time past the stored run's end (more than `END_TOLERANCE`).
+            ValueError: a time past `reach`.
         """
         times = np.asarray(times, dtype=np.float64)
-        if times.size and times.max() > self.end + END_TOLERANCE:
+        if times.size and times.max() > self.reach:
             raise ValueError(
                 f"the stored reference {self.directory} ends at t = {self.end:.2f} s, "
                 f"the run needs it to t = {times.max():.2f} s"
@@ -238,7 +233,7 @@ def ensure_reference(
             if log:
                 log(
                     f"no stored zero-yaw reference {directory.name}: simulating it once, "
-                    f"to t = {config.time.spinup + config.time.average + margin(config):g} s"
+                    f"to t = {config.time.spinup + config.time.average:g} s"
                 )
             run_case(
                 reference_config(config),

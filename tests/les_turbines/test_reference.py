@@ -79,7 +79,9 @@ def test_a_run_paired_with_the_stored_reference_answers_as_one_that_simulates_it
         for name in ("batch", "cached")
     }
     np.testing.assert_allclose(series["cached"], series["batch"], rtol=1e-7)
-    # the reference's hub slice is the stored run's (its mean to two steps past the cap)
+    # the stored run is fed by the case's own precursor: no other one was computed
+    assert len(list((tmp_path / "cache").glob("*.pt"))) == 1
+    # the reference's hub slice is the stored run's
     with (
         np.load(tmp_path / "cached" / SLICE_FILE) as a,
         np.load(Path(stored["directory"]) / SLICE_FILE) as b,
@@ -109,10 +111,13 @@ def test_zero_yaw_alone_is_answered_from_the_stored_run(tmp_path):
     assert result["simulated_batch"] == 0 and result["reference_run"]["built_by_this_run"] is False
     (entry,) = result["yaw_sets"]
     assert entry["is_reference"] and entry["gain"] == 0.0
-    # the stored run goes two steps past the cap; a run of zero yaw alone stops at the cap
     cap = case.time.spinup + case.time.average
-    assert stored.end == pytest.approx(cap + 2 * case.time.dt)
-    window = (stored.times > case.time.spinup) & (stored.times <= cap + 1e-9)
+    assert stored.end == pytest.approx(cap) and stored.reach == pytest.approx(cap + 4.05)
+    with pytest.raises(ValueError, match="the run needs it to t = 24.10 s"):
+        stored.at(np.array([cap + 4.1]))
+    held = stored.at(np.array([cap + 1.0]))[0]  # past its last sample: that sample, held
+    np.testing.assert_array_equal(held[0], stored.power[-1])
+    window = stored.times > case.time.spinup
     assert entry["farm_power"] == pytest.approx(
         stored.power[window].mean(axis=1).sum(axis=-1).mean(), rel=1e-12
     )

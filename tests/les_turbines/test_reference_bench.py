@@ -66,6 +66,7 @@ def test_the_stored_reference_stands_in_for_the_batchs_own(tmp_path):
     assert runs["stored_reference"]["reference_run"]["built_by_this_run"] is True
     assert runs["cached"]["reference_run"]["built_by_this_run"] is False
     assert runs["batch"]["reference_run"] == {"source": "batch"}
+    assert len(list((tmp_path / "cache").glob("*.pt"))) == 1  # one precursor for all three
     assert runs["batch"]["blocks"] == runs["cached"]["blocks"] == 4
     # the same set on the same inflow, the reference from elsewhere: the same gain to the
     # chaos between runs (adaptive dt: the runs take other steps)
