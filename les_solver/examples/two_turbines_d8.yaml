@@ -12,11 +12,14 @@
 # converged (loss_sigma: it is no candidate, and a cap-long run would only pin down how bad it
 # is). The precursor's periodic copy is shifted in span by
 # 21 cells (Munters et al. 2016), so the ABL's streaks do not lock in place
-# (docs/validation.md, item 5).
+# (docs/validation.md, item 5). The zero-yaw reference every gain is paired with is simulated
+# once per precursor, to the cap, and stored beside it (time.reference: cached): a one-set run
+# then simulates its set's 2 members instead of 3, and zero yaw alone costs nothing
+# (les_solver/reference.py; bench/les_reference_cache.py measures it against the batch's own).
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 136, ny: 56, nz: 32}
 time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,
-       loss_sigma: 2.0}
+       loss_sigma: 2.0, reference: cached}
 physics: {sgs: smagorinsky, cs: 0.14, wall_damping_n: 3.0, z0: 0.05, ustar: 0.442, delta: 504.0}
 inflow:
   kind: precursor
