@@ -1,6 +1,6 @@
 """Command line: ``python -m les_solver precursor|run CASE.yaml ...``.
 
-    python -m les_solver precursor CASE.yaml [--cache DIR]
+    python -m les_solver precursor CASE.yaml [--cache DIR]    (and the stored reference, if cached)
     python -m les_solver run CASE.yaml --yaw 20,0 --out DIR [--device cpu|cuda]
                                        [--dtype float32|float64] [--cache DIR]
 
@@ -936,6 +936,15 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
         f"precursor {'found in the cache' if cached else 'computed'} in "
         f"{time.perf_counter() - start:.1f} s: {path} ({len(record.times)} inflow planes)"
     )
+    if config.time.reference == "cached" and config.turbines:  # and the case's stored reference
+        start = time.perf_counter()
+        stored, built = ensure_reference(
+            config, device=device, dtype=DTYPES[args.dtype], comm=args.comm, log=_log
+        )
+        _log(
+            f"zero-yaw reference {'simulated and stored' if built else 'found stored'} in "
+            f"{time.perf_counter() - start:.1f} s: {stored.directory}"
+        )
     return EXIT_OK
 
 

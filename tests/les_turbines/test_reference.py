@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from les_solver.cli import run_case
 from les_solver.config import CaseConfig, ConfigError
@@ -131,3 +132,17 @@ def test_zero_yaw_alone_is_answered_from_the_stored_run(tmp_path):
     assert entry["farm_power"] == pytest.approx(batch["yaw_sets"][0]["farm_power"], rel=1e-9)
     for name in (TIMESERIES_FILE, SLICE_FILE):
         assert (tmp_path / "zero" / name).is_file()
+
+
+@pytest.mark.validation
+def test_the_precursor_command_stores_the_reference_ahead_of_the_runs(tmp_path, capsys):
+    from les_solver.cli import main
+
+    case = _cached(abl_run_case(tmp_path / "cache", MIRRORED))
+    path = tmp_path / "case.yaml"
+    path.write_text(yaml.safe_dump(case.to_dict()))
+    assert main(["precursor", str(path), "--dtype", "float64"]) == 0
+    assert "zero-yaw reference simulated and stored" in capsys.readouterr().err
+    assert (reference_dir(case) / "result.json").is_file()
+    assert main(["precursor", str(path), "--dtype", "float64"]) == 0
+    assert "zero-yaw reference found stored" in capsys.readouterr().err
