@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import pytest
 import yaml
 
 from les_solver.cli import main
+from tests.les_turbines.benches import load_bench
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "les_solver" / "examples" / "ci_tiny.yaml"
@@ -18,12 +18,7 @@ pytestmark = pytest.mark.integration
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location(
-        "les_early_stop", ROOT / "bench" / "les_early_stop.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("les_early_stop")
 
 
 def run(tmp_path: Path, name: str, **time) -> Path:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+
+from tests.les_turbines.benches import load_bench
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -15,13 +15,7 @@ pytestmark = pytest.mark.integration
 
 
 def bench():
-    sys.path.insert(0, str(ROOT / "bench"))
-    spec = importlib.util.spec_from_file_location(
-        "les_reference_cache", ROOT / "bench" / "les_reference_cache.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("les_reference_cache")
 
 
 def test_the_stored_reference_stands_in_for_the_batchs_own(tmp_path):

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+
+from tests.les_turbines.benches import load_bench
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "les_solver" / "examples" / "ci_tiny.yaml"
@@ -17,13 +17,7 @@ pytestmark = pytest.mark.integration
 
 
 def bench():
-    sys.path.insert(0, str(ROOT / "bench"))
-    spec = importlib.util.spec_from_file_location(
-        "les_pick_remeasure", ROOT / "bench" / "les_pick_remeasure.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("les_pick_remeasure")
 
 
 def export(tmp_path: Path, name: str, yaw: list[float], gain: float) -> Path:
