@@ -3,12 +3,13 @@
 Runs `les_solver/examples/two_turbines_d8.yaml` (float32) on its cached precursor, theta_2 = 0,
 in one batch by default:
 
-* batch "mirrored": theta_1 in {0, +10, +15, +20, +25, -15, -25} deg. The case's members are
-  the recorded inflow and its mirror image, so for this layout (symmetric about y = ly / 2)
-  -theta sees the same ensemble as +theta; since the solver takes a batch member from its
-  simulated mirror image (`les_solver/symmetry.py`), the -15 and -25 deg sets and the
-  reference's mirrored member are not simulated (9 of the 14 members are), and P(+g) = P(-g)
-  exactly (`--no-mirror-reuse` on the CLI simulates them: their difference is then what
+* batch "mirrored": theta_1 in {0, +-10, +-12.5, +-15, +-20, +-25} deg (the issue's curve and
+  12.5 deg, near the peak the service's studies found). The case's members are the recorded
+  inflow and its mirror image, so for this layout (symmetric about y = ly / 2) -theta sees
+  the same ensemble as +theta; since the solver takes a batch member from its simulated
+  mirror image (`les_solver/symmetry.py`), the negative sets are not simulated, nor is the
+  zero-yaw reference where the case pairs with its stored run (`time.reference: cached`):
+  10 of the 22 members are simulated, and P(+g) = P(-g) exactly (`--no-mirror-reuse` on the CLI simulates them: their difference is then what
   round-off and the domain's own chaos leave);
 * batches "symmetry" ({0, +-15, +-25}) and "curve" ({+-10, +-20}), the earlier layout.
 
@@ -59,7 +60,7 @@ from les_solver.physics.turbines import lifting_line_offset, lifting_line_veloci
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "les_solver" / "examples" / "two_turbines_d8.yaml"
 BATCHES = {
-    "mirrored": [0.0, 10.0, 15.0, 20.0, 25.0, -15.0, -25.0],
+    "mirrored": [0.0, 10.0, -10.0, 12.5, -12.5, 15.0, -15.0, 20.0, -20.0, 25.0, -25.0],
     "symmetry": [0.0, 15.0, -15.0, 25.0, -25.0],
     "curve": [10.0, -10.0, 20.0, -20.0],
 }
