@@ -66,7 +66,7 @@ from les_solver.io import (
     write_power_timeseries,
 )
 from les_solver.reference import END_TOLERANCE, StoredReference, ensure_reference
-from les_solver.symmetry import BatchPlan, batch_plan
+from les_solver.symmetry import BatchPlan, batch_plan, mirror_turbines
 
 EXIT_OK = 0
 EXIT_BAD_CASE = 2
@@ -823,6 +823,8 @@ def _summarise(
         "inflow_members": [{"shift": m.shift, "mirror": m.mirror} for m in config.inflow.members]
         if config.inflow.kind == "precursor"
         else [],
+        # the case's mirror symmetry: a yaw set and its mirror image give one answer
+        "mirror_turbines": mirror_turbines(config),
         "averaging": averaging,
         "wall_time": wall,
         "core_seconds": cpu,

@@ -123,6 +123,22 @@ def _member_mirror(config: CaseConfig) -> list[int] | None:
     return partner
 
 
+def mirror_turbines(config: CaseConfig) -> list[int] | None:
+    """``pi`` where the case's answer is symmetric under the mirror, else None.
+
+    The run of yaw set Y then gives, exactly (to round-off), the farm power of the mirrored
+    yaw set ``Y'[pi(i)] = -Y[i]``, turbine i's power being turbine ``pi(i)``'s of Y': the case
+    has precursor inflow whose members come in mirrored pairs and a layout that maps onto
+    itself. ``result.json`` says so (``mirror_turbines``), so that a study need not run the
+    mirror image of a yaw set it ran (``service.loop.repeat_of``).
+    """
+    if config.inflow.kind != "precursor" or not config.turbines:
+        return None
+    if _member_mirror(config) is None:
+        return None
+    return _turbine_mirror(config)
+
+
 def batch_plan(
     config: CaseConfig, yaw_sets: Sequence[Sequence[float]], reuse: bool = True
 ) -> BatchPlan:
@@ -177,4 +193,4 @@ def batch_plan(
     return BatchPlan(yaw=yaw, member=member, source=source, mirrored=mirrored, turbines=turbines)
 
 
-__all__ = ["BatchPlan", "batch_plan"]
+__all__ = ["BatchPlan", "batch_plan", "mirror_turbines"]

@@ -59,8 +59,11 @@ NOISE_KEYS = ("gain_se", "farm_power_se")
 #: the keys of an evaluation's ``extra`` that give its paired gain over the zero-yaw reference
 #: of its own run, and that gain's standard error, both relative to that reference's power
 GAIN_KEYS = ("gain_relative", "gain_se_relative")
+#: the key of an evaluation's ``extra`` that gives its evaluator's mirror symmetry: per
+#: turbine, the turbine at its mirrored position (:func:`mirror_map`)
+MIRROR_KEY = "mirror_turbines"
 #: every member of ``extra`` the loop reads (a reader that selects columns selects these)
-EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS
+EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS + (MIRROR_KEY,)
 
 
 def _finite(value: Any, *, low: float = -math.inf) -> float | None:
@@ -115,6 +118,24 @@ def paired_gain(extra: Mapping[str, Any] | None) -> tuple[float | None, float | 
     return gain, se
 
 
+def mirror_map(extra: Mapping[str, Any] | None) -> tuple[int, ...] | None:
+    """The mirror symmetry an evaluation's evaluator declared (``extra["mirror_turbines"]``),
+    or None: ``pi``, an involution of the layout's turbines, such that the yaw set Y and its
+    mirror image ``Y'[pi(i)] = -Y[i]`` have the same farm power and turbine i of one has
+    turbine ``pi(i)``'s power of the other, exactly (the LES on a case whose inflow members
+    come in mirrored pairs and whose layout maps onto itself: ``les_solver.symmetry``).
+    Anything else (not a permutation that is its own inverse) is no symmetry."""
+    value = (extra or {}).get(MIRROR_KEY)
+    if not isinstance(value, list | tuple) or not value:
+        return None
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        return None
+    n = len(value)
+    if sorted(value) != list(range(n)) or any(value[value[i]] != i for i in range(n)):
+        return None
+    return tuple(value)
+
+
 @dataclass(frozen=True, slots=True)
 class Record:
     """One evaluation of a study as the loop sees it (a database row or a local result).
@@ -134,6 +155,9 @@ class Record:
         gain: the paired gain over its run's zero-yaw reference, relative (:func:`paired_gain`),
             or None.
         gain_se: that gain's standard error, relative, or None.
+        mirror: the evaluator's mirror symmetry (:func:`mirror_map`), or None.
+        mirrored: True for the mirror image of an evaluation (:func:`repeat_of`): ``x`` and
+            ``turbine_powers`` are that evaluation's, reflected.
     """
 
     level: int
@@ -147,6 +171,8 @@ class Record:
     noise: float | None = None
     gain: float | None = None
     gain_se: float | None = None
+    mirror: tuple[int, ...] | None = None
+    mirrored: bool = False
 
     @classmethod
     def of_row(cls, row: Any) -> Record:
@@ -172,6 +198,7 @@ class Record:
             noise=observation_noise(extra),
             gain=gain,
             gain_se=gain_se,
+            mirror=mirror_map(extra),
         )
 
     @property
@@ -443,6 +470,32 @@ class Plan:
     error: str | None = None
 
 
+def mirror_image(spec: StudySpec, record: Record) -> Record | None:
+    """``record`` reflected by its evaluator's mirror symmetry (:func:`mirror_map`): the
+    evaluation of the mirrored yaw set, which that symmetry says has the same farm power and
+    gain and the turbines' powers permuted. None where it declared none, where the map does
+    not fit the layout, or where the mirror would yaw a turbine the study does not control."""
+    pi = record.mirror
+    if pi is None or len(pi) != spec.n_turbines or len(record.x) != spec.dim:
+        return None
+    yaw = spec.full_yaw(np.asarray(record.x, dtype=float))
+    image = np.zeros_like(yaw)
+    image[list(pi)] = -yaw
+    controlled = list(spec.controls.turbines)
+    rest = np.delete(image, controlled)
+    if rest.size and np.max(np.abs(rest)) > 0.0:
+        return None
+    powers = record.turbine_powers
+    if powers is not None and len(powers) == len(pi):
+        powers = tuple(powers[j] for j in pi)
+    return dataclasses.replace(
+        record,
+        x=tuple(float(v) + 0.0 for v in image[controlled]),
+        turbine_powers=powers,
+        mirrored=not record.mirrored,
+    )
+
+
 def repeat_of(spec: StudySpec, records: Sequence[Record], candidate: Candidate) -> Record | None:
     """The succeeded evaluation of ``candidate``'s fidelity that it repeats, or None.
 
@@ -452,6 +505,12 @@ def repeat_of(spec: StudySpec, records: Sequence[Record], candidate: Candidate) 
     of a point it ran before is the same realisation) would only give that result again,
     so the study takes it instead of running it (at no cost; it still counts as one
     evaluation for the engine, its budgets and its stopping rule, exactly as a run would).
+
+    Where the evaluation's evaluator declared a mirror symmetry (:func:`mirror_map`: the
+    LES with mirrored inflow members on a layout that maps onto itself gives -theta exactly
+    what it gives +theta), a candidate near its mirror image repeats it too: the record
+    returned is then that image (:func:`mirror_image`, ``mirrored`` set), the direct match
+    preferred at equal distance.
     """
     tolerance = spec.fidelities[candidate.fidelity].repeat_tolerance()
     if tolerance <= 0.0:
@@ -461,17 +520,25 @@ def repeat_of(spec: StudySpec, records: Sequence[Record], candidate: Candidate) 
     for r in records:
         if r.level != candidate.fidelity or not r.succeeded or len(r.x) != len(x):
             continue
-        step = math.dist(x, r.x) / len(x)
-        if step <= tolerance and step < nearest:
-            found, nearest = r, step
+        for seen in (r, mirror_image(spec, r) if r.mirror is not None else None):
+            if seen is None:
+                continue
+            step = math.dist(x, seen.x) / len(x)
+            if step <= tolerance and step < nearest:
+                found, nearest = seen, step
     return found
 
 
 def repeat_result(record: Record) -> dict[str, Any]:
     """What a repeat of ``record`` is recorded with: its farm and turbine powers and the
-    members of its ``extra`` that the loop reads (noise, paired gain); not its cost, which
-    was paid once. ``extra["repeat_of"]`` cites it."""
+    members of its ``extra`` that the loop reads (noise, paired gain, mirror symmetry); not
+    its cost, which was paid once. ``extra["repeat_of"]`` cites it, and
+    ``extra["repeat_mirrored"]`` says the repeat is its mirror image (:func:`repeat_of`)."""
     extra: dict[str, Any] = {"repeat_of": record.key}
+    if record.mirrored:  # the mirror image of that evaluation, its turbines permuted
+        extra["repeat_mirrored"] = True
+    if record.mirror is not None:  # a repeat answers for its own mirror image as well
+        extra[MIRROR_KEY] = list(record.mirror)
     if record.noise is not None:  # read back as its noise whichever key it came from
         extra["gain_se" if record.gain is not None else "farm_power_se"] = record.noise
     if record.gain is not None:

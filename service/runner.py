@@ -97,6 +97,7 @@ def _evaluate_group(
             "noise": loop.observation_noise(result.extra) if result is not None else None,
             "gain": gain,
             "gain_se": gain_se,
+            "mirror": _listed(loop.mirror_map(result.extra)) if result is not None else None,
             "wall_time": result.wall_time if result is not None else None,
             "cost": fidelity.cost,
         }
@@ -128,9 +129,11 @@ def _evaluate_step(spec: StudySpec, step: loop.Plan, start_index: int) -> list[d
                 "noise": earlier.noise,
                 "gain": earlier.gain,
                 "gain_se": earlier.gain_se,
+                "mirror": _listed(earlier.mirror),
                 "wall_time": 0.0,
                 "cost": 0.0,
                 "repeat_of": earlier.key,
+                "repeat_mirrored": earlier.mirrored,
             }
         record["index"] = start_index + i
         records.append(record)
@@ -151,7 +154,12 @@ def _record(r: Mapping[str, Any]) -> Record:
         noise=r.get("noise"),
         gain=r.get("gain"),
         gain_se=r.get("gain_se"),
+        mirror=tuple(r["mirror"]) if r.get("mirror") else None,
     )
+
+
+def _listed(mirror: Sequence[int] | None) -> list[int] | None:
+    return list(mirror) if mirror is not None else None
 
 
 def _eta(r: Mapping[str, Any], baseline: float, highest: int) -> float | None:

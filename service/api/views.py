@@ -71,6 +71,7 @@ def evaluation_out(evaluation: Evaluation, study: Study | None) -> EvaluationOut
         attempts=evaluation.attempts or 0,
         worker=evaluation.worker,
         repeat_of=_repeat_of(getattr(evaluation, "extra", None)),
+        repeat_mirrored=(getattr(evaluation, "extra", None) or {}).get("repeat_mirrored") is True,
         lease_expires_at=evaluation.lease_expires_at,
         turbine_powers=evaluation.turbine_powers,
         farm_power=evaluation.farm_power,

@@ -479,7 +479,7 @@ class StudyPage {
       e.status,
       e.x.map((v) => v.toFixed(1)).join(", "),
       e.status === "succeeded" ? fmt(this.eta(e)) : "",
-      e.worker || (e.repeat_of != null ? `repeat of ${e.repeat_of}` : ""),
+      e.worker || (e.repeat_of != null ? `${e.repeat_mirrored ? "mirror" : "repeat"} of ${e.repeat_of}` : ""),
       String(e.attempts),
       duration,
       e.error || "",

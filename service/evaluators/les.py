@@ -331,7 +331,8 @@ _SET_KEYS = ("farm_power_se", "gain", "gain_se", "gain_relative", "gain_se_relat
 def _read_result(path: Path, index: int = 0) -> EvaluationResult:
     """The ``index``-th yaw set of a ``result.json``: its turbines' powers, its share of
     the run's cost, and its paired gain over the run's zero-yaw reference with the gain's
-    standard error (``extra``). A result without ``yaw_sets`` (one set) is read whole.
+    standard error (``extra``), with the case's mirror symmetry where it has one
+    (``extra.mirror_turbines``). A result without ``yaw_sets`` (one set) is read whole.
 
     The powers are the paired ones (``power_paired``: the reference's power over the window
     every run of the case averages, times the set's paired gain) where the run gives them,
@@ -371,6 +372,13 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
     )
     if paired:  # what the run measured over its own window, for the record
         extra["turbine_powers_raw"] = [float(t["power"]) for t in entry["turbines"]]
+    mirror = data.get("mirror_turbines")  # the case's mirror symmetry (service.loop.mirror_map)
+    if (
+        isinstance(mirror, list)
+        and len(mirror) == len(powers)
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in mirror)
+    ):
+        extra["mirror_turbines"] = mirror
     return EvaluationResult(
         turbine_powers=powers,
         farm_power=farm_power(powers),

@@ -101,7 +101,13 @@ class EvaluationOut(BaseModel):
     repeat_of: int | None = Field(
         default=None,
         description="the evaluation whose result this one took without a run (a proposal "
-        "within the fidelity's repeat_tolerance_deg of it)",
+        "within the fidelity's repeat_tolerance_deg of it, or of its mirror image where the "
+        "evaluator declares the mirror symmetry: see repeat_mirrored)",
+    )
+    repeat_mirrored: bool = Field(
+        default=False,
+        description="whether this repeat is the mirror image of repeat_of (yaw angles "
+        "negated and mirrored, turbine powers permuted: the LES on a mirror-symmetric case)",
     )
     lease_expires_at: datetime | None = None
     turbine_powers: list[float] | None = Field(default=None, description="[W]")

@@ -13,7 +13,7 @@ from les_solver.config import CaseConfig
 from les_solver.io import SLICE_FILE, TIMESERIES_FILE
 from les_solver.physics.turbines import ActuatorDiscs
 from les_solver.simulation import Simulation
-from les_solver.symmetry import batch_plan
+from les_solver.symmetry import batch_plan, mirror_turbines
 from tests.les_turbines.test_members import abl_run_case
 
 MIRRORED = [{"shift": 0.0}, {"mirror": True}]
@@ -50,7 +50,7 @@ def test_plan_maps_turbines_onto_their_mirror_partners():
         [{"x": 300.0, "y": 400.0}, {"x": 300.0, "y": 600.0}, {"x": 700.0, "y": 500.0}],
     )
     plan = batch_plan(case, [[10.0, -4.0, 2.0], [4.0, -10.0, -2.0]])
-    assert plan.turbines == [1, 0, 2]
+    assert plan.turbines == [1, 0, 2] == mirror_turbines(case)
     assert plan.simulated == 2 and plan.source[2:] == [1, 0] and plan.mirrored[2:] == [True] * 2
     # series: turbine i of a reflected member takes turbine pi(i) of its source
     series = np.arange(2 * 3, dtype=float).reshape(1, 2, 3)
@@ -70,6 +70,7 @@ def test_no_reuse_without_the_symmetry():
     for case in (off_axis, one_member, shifted):
         plan = batch_plan(case, sets)
         assert plan.simulated == plan.listed and not any(plan.mirrored)
+        assert mirror_turbines(case) is None  # what result.json tells the service
     # a member (shift c, mirror) pairs with (shift -c, not mirrored)
     paired = abl_run_case("unused", [{"shift": 250.0}, {"shift": 750.0, "mirror": True}])
     assert batch_plan(paired, sets).simulated == 2
@@ -109,6 +110,8 @@ def test_run_with_reuse_matches_the_run_that_simulates_every_member(tmp_path):
         np.testing.assert_allclose(
             reused["slice"][key], full["slice"][key], rtol=0, atol=1e-8 * 8.0, err_msg=key
         )
+    # both runs tell the service that -20 deg answers for +20 deg, the turbines as they are
+    assert reused["mirror_turbines"] == full["mirror_turbines"] == [0, 1]
     text = json.dumps({k: v for k, v in reused.items() if k not in ("series", "slice")})
     assert "simulated_batch" in text
 

@@ -10,15 +10,19 @@ enough that repeats come in the middle of the study and their copied results ste
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from service import loop, scheduler
 from service.api.views import evaluation_out
 from service.engine.records import Candidate
+from service.evaluators import Runs, get_evaluator, register_evaluator
 from service.models import Evaluation, EvaluationStatus, Study, StudyStatus
 from service.runner import run_local
+from service.scheduler.planning import load_records
 from service.spec import LES_REPEAT_TOLERANCE_DEG, FidelitySpec, load_spec
 from tests.service.test_one_loop import evaluate_queued, through_the_service
 
@@ -194,3 +198,140 @@ def test_the_replay_bench_reproduces_a_study_and_finds_its_repeats(sessions):
         e["id"] for e in document["evaluations"][-2:]
     ]
     assert check["fidelities"]["gch"]["runs_without_repeats"] == n - 2
+
+
+THREE = {  # turbine 1 is turbine 0's mirror image about the wind axis, turbine 2 is on it
+    "name": "three",
+    "farm": {
+        "turbine": "nrel_5MW",
+        "layout_x": [0.0, 0.0, 882.0],
+        "layout_y": [-200.0, 200.0, 0.0],
+    },
+    "controls": {"turbines": [0, 1, 2]},
+    "fidelities": [{"name": "les", "evaluator": "les", "case": "two_turbines_d8"}],
+}
+
+
+def test_mirror_map_is_an_involution_of_the_turbines_or_nothing():
+    assert loop.mirror_map({"mirror_turbines": [1, 0, 2]}) == (1, 0, 2)
+    assert loop.mirror_map({"mirror_turbines": [0, 1]}) == (0, 1)
+    for bad in ([1, 2, 0], [0, 0], [0, 1.0], [True, False], "01", [], None, [0, -1]):
+        assert loop.mirror_map({"mirror_turbines": bad}) is None, bad
+    assert loop.mirror_map(None) is None and loop.mirror_map({}) is None
+    assert loop.MIRROR_KEY in loop.EXTRA_KEYS  # the scheduler's reader selects it
+
+
+def test_a_proposal_near_the_mirror_image_of_an_evaluation_repeats_it():
+    spec = load_spec(THREE)
+    ran = loop.Record(
+        level=0,
+        x=(10.0, -4.0, 2.0),
+        source="acquisition",
+        farm_power=9.0,
+        key=3,
+        turbine_powers=(4.0, 3.0, 2.0),
+        gain=0.01,
+        gain_se=0.002,
+        mirror=(1, 0, 2),
+    )
+    # the mirror image of (10, -4, 2): turbine 1 takes -10, turbine 0 takes +4, turbine 2 -2
+    image = loop.repeat_of(spec, [ran], Candidate(x=(4.0, -10.0, -2.004), fidelity=0))
+    assert image.key == 3 and image.mirrored
+    assert image.x == (4.0, -10.0, -2.0) and image.turbine_powers == (3.0, 4.0, 2.0)
+    assert (image.farm_power, image.gain, image.gain_se) == (9.0, 0.01, 0.002)
+    copied = loop.repeat_result(image)
+    assert copied["turbine_powers"] == [3.0, 4.0, 2.0] and copied["farm_power"] == 9.0
+    assert copied["extra"]["repeat_mirrored"] is True
+    assert loop.mirror_map(copied["extra"]) == (1, 0, 2)  # a repeat is a mirror source too
+    assert loop.mirror_image(spec, image).x == ran.x  # and its image is the evaluation
+    # a direct repeat is not mirrored, and wins at equal distance
+    direct = loop.repeat_of(spec, [ran], Candidate(x=(10.0, -4.0, 2.0), fidelity=0))
+    assert direct is ran and "repeat_mirrored" not in loop.repeat_result(direct)["extra"]
+    # no symmetry declared, or the candidate is not near the image: no repeat
+    plain = dataclasses.replace(ran, mirror=None)
+    assert loop.repeat_of(spec, [plain], Candidate(x=(4.0, -10.0, -2.0), fidelity=0)) is None
+    assert loop.repeat_of(spec, [ran], Candidate(x=(-10.0, 4.0, -2.0), fidelity=0)) is None
+    # an image that would yaw a turbine the study does not control is no evaluation of it
+    data = dict(THREE, controls={"turbines": [0, 2]})
+    two = load_spec(data)
+    partial = dataclasses.replace(ran, x=(10.0, 2.0), turbine_powers=(4.0, 3.0, 2.0))
+    assert loop.mirror_image(two, partial) is None
+    zero = dataclasses.replace(partial, x=(0.0, 2.0))
+    assert loop.mirror_image(two, zero).x == (0.0, -2.0)
+    # a map that does not fit the layout is ignored
+    assert loop.mirror_image(spec, dataclasses.replace(ran, mirror=(1, 0))) is None
+
+
+@register_evaluator("test_floris_mirror", runs=Runs.BATCH, queue="floris")
+class FlorisWithMirror:
+    """FLORIS's Gauss model declaring the mirror symmetry as the LES does on a mirror-symmetric
+    case (``extra.mirror_turbines``): on two turbines in a row the Gauss wake has it, to 1e-12."""
+
+    name = "test_floris_mirror"
+
+    def evaluate(self, spec, fidelity, yaw_sets):
+        results = get_evaluator("floris").evaluate(spec, fidelity, yaw_sets)
+        return [
+            dataclasses.replace(r, extra={**r.extra, "mirror_turbines": [0, 1]}) for r in results
+        ]
+
+    def check_fidelity(self, spec, fidelity):
+        return get_evaluator("floris").check_fidelity(spec, fidelity)
+
+
+@pytest.mark.integration
+def test_the_scheduler_takes_mirror_images_as_repeats_as_run_local_does(sessions):
+    """A study on an evaluator that declares the mirror symmetry, through the scheduler on
+    SQLite and PostgreSQL: its proposals near the mirror image of a point it evaluated are
+    written as repeats of that point (``repeat_mirrored``), with its powers, sent to no
+    worker; the same points and powers as ``run_local``, bit for bit. The Gauss wake on two
+    turbines in a row gives +theta and -theta the same power (to 1e-12), so a repeat is
+    what a run of the image would have given."""
+    data = load_spec(CASE).model_dump()
+    data["fidelities"][0].update(
+        evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
+    )
+    spec = load_spec(data)
+    evaluator, fidelity = get_evaluator("floris"), spec.fidelities[0]
+    both = evaluator.evaluate(spec, fidelity, np.array([[17.3, 0.0], [-17.3, 0.0]]))
+    assert both[0].turbine_powers == pytest.approx(both[1].turbine_powers, rel=1e-12)
+    local = run_local(spec)
+    local_mirrored = [h["index"] for h in local["history"] if h.get("repeat_mirrored")]
+    assert local_mirrored  # the study does propose mirror images
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+    sent = drive(sessions, spec, study_id)
+    with sessions.begin() as session:
+        study = session.get(Study, study_id)
+        assert study.status == StudyStatus.COMPLETED
+        assert study.best_efficiency == local["best_efficiency"]
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
+        got = [(list(r.x), str(r.source), r.farm_power) for r in rows]
+        assert got == [(h["x"], h["source"], h["y"]) for h in local["history"]]
+        by_id, first = {r.id: r for r in rows}, rows[0].id
+        mirrored = [r for r in rows if (r.extra or {}).get("repeat_mirrored")]
+        assert [r.id - first for r in mirrored] == local_mirrored
+        for r in mirrored:
+            source = by_id[r.extra["repeat_of"]]
+            assert abs(r.x[0] + source.x[0]) <= 1.0 and r.x[0] * source.x[0] <= 0
+            assert r.farm_power == source.farm_power and r.turbine_powers == source.turbine_powers
+            assert r.worker is None and r.attempts == 0 and r.id not in sent
+            assert r.extra["mirror_turbines"] == [0, 1]
+            out = evaluation_out(r, study)
+            assert out.repeat_of == source.id and out.repeat_mirrored
+            # what a run of the exact mirror image of the run behind it gives
+            origin = source
+            while (origin.extra or {}).get("repeat_of") is not None:
+                origin = by_id[origin.extra["repeat_of"]]
+            run = evaluator.evaluate(spec, fidelity, np.array([[-origin.x[0], 0.0]]))[0]
+            assert run.farm_power == pytest.approx(r.farm_power, rel=1e-12)
+        assert not any(evaluation_out(r, study).repeat_mirrored for r in rows if r not in mirrored)
+        records = load_records(session, study_id)
+        assert all(rec.mirror == (0, 1) for rec in records if rec.succeeded)
+    # without the declaration the same spec runs those points
+    plain = run_local(
+        load_spec({**data, "fidelities": [{**data["fidelities"][0], "evaluator": "floris"}]})
+    )
+    assert not any(h.get("repeat_mirrored") for h in plain["history"])

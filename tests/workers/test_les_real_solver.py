@@ -56,6 +56,8 @@ def test_default_template_runs_the_real_les(kit, real_les):
     assert yawed.farm_power == pytest.approx(run["yaw_sets"][0]["farm_power_paired"], rel=1e-12)
     assert yawed.extra["turbine_powers_raw"] == [t["power"] for t in run["yaw_sets"][0]["turbines"]]
     assert yawed.extra["threads"] == 1  # one thread per rank unless options.threads says
+    # uniform inflow declares no mirror symmetry (service.loop.mirror_map): no mirror repeats
+    assert "mirror_turbines" not in yawed.extra and run["mirror_turbines"] is None
 
 
 def test_options_threads_sets_the_threads_of_each_rank(kit, real_les, monkeypatch):
@@ -177,15 +179,24 @@ def test_runs_of_a_cached_reference_case_share_one_stored_reference(
     data["fidelities"][1] = {"name": "les", "evaluator": "les", "case": "tiny_abl"}
     data["optimizer"]["max_evaluations"] = {"gauss": 8, "les": 5}
     spec = type(kit.tiny_spec()).model_validate(data)
-    runs = []
-    for yaw in ([20.0, 0.0], [10.0, 0.0]):
+    runs, results = [], []
+    for yaw in ([20.0, 0.0], [10.0, 0.0], [-20.0, 0.0]):
         (result,) = get_evaluator("les").evaluate(spec, spec.fidelity("les"), np.array([yaw]))
         runs.append(json.loads((Path(result.extra["run_dir"]) / "result.json").read_text()))
-    first, second = (run["reference_run"] for run in runs)
+        results.append(result)
+    # mirrored members on a layout on the mirror line: the case declares its mirror symmetry,
+    # and a run at -20 deg gives what the run at +20 deg gave, to float32 round-off (so the
+    # study need not run it)
+    assert all(r.extra["mirror_turbines"] == [0, 1] for r in results)
+    plus, minus = results[0], results[2]
+    assert minus.farm_power == pytest.approx(plus.farm_power, rel=1e-6)
+    assert minus.extra["gain_relative"] == pytest.approx(plus.extra["gain_relative"], abs=1e-6)
+    assert plus.extra["gain_relative"] != pytest.approx(results[1].extra["gain_relative"])
+    first, second, _ = (run["reference_run"] for run in runs)
     assert first["source"] == second["source"] == "cached"
     assert (first["built_by_this_run"], second["built_by_this_run"]) == (True, False)
     assert Path(first["directory"]).parent == cache and first["directory"] == second["directory"]
-    assert [run["simulated_batch"] for run in runs] == [2, 2]  # the yaw set on its 2 members
+    assert [run["simulated_batch"] for run in runs] == [2, 2, 2]  # the set on its 2 members
     # both gains are over the one stored reference
     assert runs[0]["reference"]["farm_power"] == runs[1]["reference"]["farm_power"]
     assert runs[0]["core_seconds"] > runs[1]["core_seconds"]  # the first paid for the reference
