@@ -1,6 +1,7 @@
 """Replay an exported study through today's loop: where it would have taken a repeat.
 
     .venv/bin/python bench/study_replay.py bench/records/study_mf_session10.json [--json OUT]
+    .venv/bin/python bench/study_replay.py bench/records/study_sf_session12.json --mirror les=0,1
 
 The study's initial design is taken as recorded; then, step by step, ``service.loop.plan``
 is asked for the next proposal given the records so far (the engine state carried from step
@@ -12,6 +13,12 @@ to step, as the scheduler does):
   point within ``--match-deg``): its recorded result is taken; where the loop proposes
   something else, the replay stops there ("diverged"), since it cannot run it;
 * a ``stop`` ends the replay.
+
+A repeat may be the mirror image of an evaluation whose evaluator declared the mirror
+symmetry (``extra.mirror_turbines``: today's LES on a mirror-symmetric case;
+``service.loop.mirror_map``). ``--mirror FIDELITY=PI`` declares it for a fidelity's recorded
+evaluations that lack it (runs from before the solver wrote it: the D/8 case has it, with
+``PI`` = ``0,1`` on the two-turbine row).
 
 Printed: each step (recorded evaluation, or repeat of which), then per fidelity the
 evaluations, runs and core-hours the study had against those the replay needed, and how the
@@ -40,6 +47,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
 from _common import add_json_arg, limit_threads, report  # noqa: E402
+
+
+def declare_mirror(document: dict[str, Any], fidelity: str, pi: list[int]) -> int:
+    """Give ``fidelity``'s recorded evaluations the mirror symmetry ``pi`` where their
+    ``extra`` has none (``--mirror``); how many were given it."""
+    given = 0
+    for e in document["evaluations"]:
+        if e["fidelity"] == fidelity and "mirror_turbines" not in (e.get("extra") or {}):
+            e["extra"] = {**(e.get("extra") or {}), "mirror_turbines": list(pi)}
+            given += 1
+    return given
 
 
 def replay(document: dict[str, Any], match_deg: float = 0.01) -> dict[str, Any]:
@@ -82,10 +100,18 @@ def replay(document: dict[str, Any], match_deg: float = 0.01) -> dict[str, Any]:
                     noise=earlier.noise,
                     gain=earlier.gain,
                     gain_se=earlier.gain_se,
+                    mirror=earlier.mirror,
                 )
             )
             next_key += 1
-            steps.append({"fidelity": name, "x": list(candidate.x), "repeat_of": earlier.key})
+            steps.append(
+                {
+                    "fidelity": name,
+                    "x": list(candidate.x),
+                    "repeat_of": earlier.key,
+                    "mirrored": earlier.mirrored,
+                }
+            )
             continue
         if not recorded:
             ended, reason = "records", "the loop proposes past the record's last evaluation"
@@ -151,6 +177,7 @@ def record_check(spec: Any, rows: list[dict[str, Any]]) -> dict[str, Any]:
                     {
                         "evaluation": e["id"],
                         "repeat_of": earlier.key,
+                        "mirrored": earlier.mirrored,
                         "deg": math.dist(record.x, earlier.x) / len(record.x),
                         "core_seconds": float(e.get("core_seconds") or 0.0),
                     }
@@ -180,15 +207,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=0.01,
         help="a proposal matches the recorded evaluation this close [deg per variable]",
     )
+    parser.add_argument(
+        "--mirror",
+        action="append",
+        default=[],
+        metavar="FIDELITY=PI",
+        help="declare the mirror symmetry PI (e.g. les=0,1) for that fidelity's evaluations",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     limit_threads(1)
     document = json.loads(args.export.read_text())
+    for item in args.mirror:
+        name, _, pi = item.partition("=")
+        given = declare_mirror(document, name, [int(v) for v in pi.split(",")])
+        print(f"mirror symmetry {pi} declared for {given} evaluations of {name}")
     out = replay(document, match_deg=args.match_deg)
     for n, s in enumerate(out["steps"], 1):
         where = ", ".join(f"{v:.4f}" for v in s["x"])
         if s.get("repeat_of") is not None:
-            what = f"repeat of evaluation {s['repeat_of']}: no run"
+            image = "mirror image" if s.get("mirrored") else "repeat"
+            what = f"{image} of evaluation {s['repeat_of']}: no run"
         elif s.get("beyond_record"):
             what = "not in the record"
         else:
@@ -208,8 +247,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     )
     for r in out["record_check"]["repeats"]:
         print(
-            f"record check: evaluation {r['evaluation']} repeats evaluation {r['repeat_of']} "
-            f"({r['deg']:.2g} deg per variable apart; its run: {r['core_seconds']:.0f} core-s)"
+            f"record check: evaluation {r['evaluation']} repeats evaluation {r['repeat_of']}"
+            f"{' (its mirror image)' if r['mirrored'] else ''} ({r['deg']:.2g} deg per variable "
+            f"apart; its run: {r['core_seconds']:.0f} core-s)"
         )
     for name, f in out["record_check"]["fidelities"].items():
         print(
