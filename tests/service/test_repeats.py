@@ -335,3 +335,33 @@ def test_the_scheduler_takes_mirror_images_as_repeats_as_run_local_does(sessions
         load_spec({**data, "fidelities": [{**data["fidelities"][0], "evaluator": "floris"}]})
     )
     assert not any(h.get("repeat_mirrored") for h in plain["history"])
+
+
+def test_the_replay_bench_finds_the_mirror_images_in_the_sf_record():
+    """Session 12's SF arm ran -40 deg after +40 deg (and started -14.85 deg after 14.85
+    deg): with the D/8 case's symmetry declared (``--mirror les=0,1``), the record check
+    finds both as mirror images; without it, no repeat."""
+    import importlib.util
+    import json
+
+    root = Path(__file__).resolve().parents[2]
+    module_spec = importlib.util.spec_from_file_location(
+        "study_replay", root / "bench" / "study_replay.py"
+    )
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+    document = json.loads((root / "bench" / "records" / "study_sf_session12.json").read_text())
+    spec = load_spec(document["study"]["spec"])
+    rows = sorted(document["evaluations"], key=lambda e: e["id"])
+    assert bench.record_check(spec, rows)["repeats"] == []
+    assert bench.declare_mirror(document, "les", [0, 1]) == len(rows)
+    check = bench.record_check(spec, sorted(document["evaluations"], key=lambda e: e["id"]))
+    assert [(r["evaluation"], r["repeat_of"], r["mirrored"]) for r in check["repeats"]] == [
+        (15, 14, True),
+        (16, 1, True),
+    ]
+    les = check["fidelities"]["les"]
+    assert les["runs"] - les["runs_without_repeats"] == 2
+    assert les["core_hours"] - les["core_hours_without_repeats"] == pytest.approx(
+        717.26 / 3600, rel=1e-3
+    )
