@@ -4,7 +4,10 @@ The imported study is a new study of the importing user with the document's spec
 and every evaluation in the document's order, so the one BO loop sees the same records and,
 with the engine's last warm-start state, proposes what the original would have proposed
 next. What was in flight where it was exported (queued or running) comes back queued, to be
-computed again here. An unfinished study comes back ``paused``: resuming it is a separate,
+computed again here, unless it repeats a succeeded evaluation of the document, or its mirror
+image (``loop.repeat_of``): then it comes back as that repeat, succeeded with its result, as
+the scheduler would have written it (an LES run on the same inflow would only give that
+result again). An unfinished study comes back ``paused``: resuming it is a separate,
 deliberate step, so an import never starts LES runs on its own. A finished one keeps its
 final status, as an archive.
 """
@@ -18,6 +21,7 @@ from sqlalchemy import insert
 from sqlalchemy.orm import Session
 
 from service import loop
+from service.engine.records import Candidate
 from service.models import (
     Evaluation,
     EvaluationSource,
@@ -87,6 +91,7 @@ def import_study(session: Session, document: StudyDocument, owner: str | None) -
         session.execute(insert(Evaluation), rows)
     elif not final:  # exported before it started: its initial design, queued for the resume
         insert_evaluations(session, study.id, spec, loop.initial_design(spec, seed=seed), utcnow())
+    _take_repeats(spec, study.evaluations)
     records = [loop.Record.of_row(e) for e in study.evaluations]
     summary = loop.summarize(spec, records)
     for column, value in best_columns(summary).items():
@@ -105,6 +110,24 @@ def import_study(session: Session, document: StudyDocument, owner: str | None) -
         )
     session.flush()
     return study
+
+
+def _take_repeats(spec: StudySpec, evaluations: list[Evaluation]) -> None:
+    """Write each queued evaluation that repeats an earlier succeeded one (``loop.repeat_of``,
+    the evaluations in id order) as that repeat: succeeded at once, its result, no worker."""
+    now = utcnow()
+    records: list[loop.Record] = []
+    for e in sorted(evaluations, key=lambda e: e.id):
+        if e.status == EvaluationStatus.QUEUED:
+            candidate = Candidate(x=tuple(e.x), fidelity=e.fidelity_index, source=str(e.source))
+            earlier = loop.repeat_of(spec, records, candidate)
+            if earlier is not None:
+                copied = loop.repeat_result(earlier)
+                e.status = EvaluationStatus.SUCCEEDED
+                e.farm_power, e.turbine_powers = copied["farm_power"], copied["turbine_powers"]
+                e.extra = copied["extra"]
+                e.started_at = e.finished_at = now
+        records.append(loop.Record.of_row(e))
 
 
 def _evaluation_problems(

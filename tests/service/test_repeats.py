@@ -365,3 +365,57 @@ def test_the_replay_bench_finds_the_mirror_images_in_the_sf_record():
     assert les["core_hours"] - les["core_hours_without_repeats"] == pytest.approx(
         717.26 / 3600, rel=1e-3
     )
+
+
+@pytest.mark.integration
+def test_an_imported_in_flight_evaluation_that_repeats_one_comes_back_as_the_repeat(sessions):
+    """A study exported with evaluations in flight (session 12's SF arm was exported while it
+    ran -14.85 deg, the mirror image of its first run): on import, an in-flight evaluation
+    near a succeeded one of the document, or near its mirror image, comes back succeeded
+    as that repeat instead of queued to run again; the others come back queued."""
+    import json
+
+    from service.api.views import export_json
+    from service.schemas.transfer import StudyDocument
+
+    data = load_spec(CASE).model_dump()
+    data["fidelities"][0].update(
+        evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
+    )
+    spec = load_spec(data)
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        study_id = study.id
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
+        design = [list(r.x) for r in rows.all()]
+    evaluate_queued(sessions, spec, study_id)
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
+        document = json.loads(export_json(session.get(Study, study_id), rows.all()))
+    done = [e for e in document["evaluations"] if e["status"] == "succeeded"]
+    assert len(done) == len(design) >= 3 and all(e["extra"]["mirror_turbines"] for e in done)
+    base = max(e["id"] for e in document["evaluations"])
+    flight = [
+        {**done[0], "id": base + 1, "x": [-done[0]["x"][0] + 0.3], "status": "running"},
+        {**done[1], "id": base + 2, "x": [done[1]["x"][0] - 0.2], "status": "queued"},
+        {**done[2], "id": base + 3, "x": [33.3], "status": "queued"},
+    ]
+    for e in flight:
+        e.update(source="acquisition", farm_power=None, turbine_powers=None, extra=None)
+        e.update(yaw_deg=[e["x"][0], 0.0], finished_at=None, attempts=0)
+    document["evaluations"] += flight
+    document["study"]["status"] = "running"
+    with sessions.begin() as session:
+        imported = scheduler.import_study(session, StudyDocument.model_validate(document), None)
+        rows = session.query(Evaluation).filter_by(study_id=imported.id).order_by(Evaluation.id)
+        rows = rows.all()
+        first = rows[0].id
+        mirror, direct, fresh = rows[-3:]
+        assert mirror.status == direct.status == EvaluationStatus.SUCCEEDED
+        assert mirror.extra["repeat_of"] == first and mirror.extra["repeat_mirrored"] is True
+        assert mirror.farm_power == done[0]["farm_power"] and mirror.attempts == 0
+        assert direct.extra["repeat_of"] == first + 1 and "repeat_mirrored" not in direct.extra
+        assert direct.turbine_powers == done[1]["turbine_powers"]
+        assert fresh.status == EvaluationStatus.QUEUED and fresh.farm_power is None
+        assert evaluation_out(mirror, imported).repeat_mirrored
