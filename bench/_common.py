@@ -169,3 +169,15 @@ def run_les_cli(
     if os.geteuid() == 0:
         env |= {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
     subprocess.run(command, env=env, check=True)
+
+
+def declare_mirror(document: dict[str, Any], fidelity: str, pi: list[int]) -> int:
+    """Give ``fidelity``'s recorded evaluations of an export the mirror symmetry ``pi`` where
+    their ``extra`` has none (``--mirror`` of study_replay.py and les_study_service.py); how
+    many were given it."""
+    given = 0
+    for e in document["evaluations"]:
+        if e["fidelity"] == fidelity and "mirror_turbines" not in (e.get("extra") or {}):
+            e["extra"] = {**(e.get("extra") or {}), "mirror_turbines": list(pi)}
+            given += 1
+    return given

@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
-from _common import add_json_arg, report  # noqa: E402
+from _common import add_json_arg, declare_mirror, report  # noqa: E402
 
 GAIN_TARGET = 0.95
 RUNS_TARGET = 0.5
@@ -150,14 +150,21 @@ def surrogate_pick(document: dict[str, Any]) -> dict[str, Any] | None:
     }
 
 
-def resume(client: Any, spec: dict[str, Any], path: Path) -> int:
+def resume(client: Any, spec: dict[str, Any], path: Path, mirror: list[int] | None = None) -> int:
     """Import the study exported to ``path`` and resume it; its id. Refused unless its spec
-    is this bench's spec for it (a resumed arm must be the same study)."""
+    is this bench's spec for it (a resumed arm must be the same study). ``mirror``: the LES
+    case's mirror symmetry, declared for the export's LES evaluations that lack it (runs from
+    before the solver wrote it), so that the import and the study take mirror images of them
+    as repeats."""
     import json
 
     from service.spec import load_spec
 
     document = json.loads(path.read_text())
+    if mirror is not None:
+        for fidelity in spec["fidelities"]:
+            if fidelity["evaluator"] == "les":
+                declare_mirror(document, fidelity["name"], mirror)
     # compared parsed: an export from before a spec field was added lacks its default
     if load_spec(document["study"]["spec"]) != load_spec(spec):
         raise SystemExit(f"{path}: its study spec is not this bench's {spec['name']!r} spec")
@@ -202,6 +209,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         metavar="NAME=FILE",
         help="import and resume a study from its export (mf=FILE, sf=FILE) instead of submitting",
     )
+    parser.add_argument(
+        "--mirror",
+        default=None,
+        metavar="PI",
+        help="with --resume-from: the case's mirror symmetry (0,1 for two_turbines_d8) for the "
+        "export's LES runs from before the solver wrote it",
+    )
     parser.add_argument("--table", nargs="+", type=Path, default=None, metavar="FILE",
                         help="print the LES runs of exported studies, run nothing")  # fmt: skip
     add_json_arg(parser)
@@ -223,6 +237,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             print()
         return {}
     resume_from = dict(item.split("=", 1) for item in args.resume_from)
+    mirror = [int(v) for v in args.mirror.split(",")] if args.mirror else None
     if unknown := set(resume_from) - set(args.studies):
         parser.error(f"--resume-from names {sorted(unknown)}, not among --studies")
 
@@ -256,7 +271,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             specs = study_specs(args.case, args.mf_budget, args.sf_budget, args.ranks)
             ids = {
                 name: (
-                    resume(client, specs[name], Path(resume_from[name]))
+                    resume(client, specs[name], Path(resume_from[name]), mirror)
                     if name in resume_from
                     else client.submit(specs[name])["id"]
                 )

@@ -46,18 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
-from _common import add_json_arg, limit_threads, report  # noqa: E402
-
-
-def declare_mirror(document: dict[str, Any], fidelity: str, pi: list[int]) -> int:
-    """Give ``fidelity``'s recorded evaluations the mirror symmetry ``pi`` where their
-    ``extra`` has none (``--mirror``); how many were given it."""
-    given = 0
-    for e in document["evaluations"]:
-        if e["fidelity"] == fidelity and "mirror_turbines" not in (e.get("extra") or {}):
-            e["extra"] = {**(e.get("extra") or {}), "mirror_turbines": list(pi)}
-            given += 1
-    return given
+from _common import add_json_arg, declare_mirror, limit_threads, report  # noqa: E402
 
 
 def replay(document: dict[str, Any], match_deg: float = 0.01) -> dict[str, Any]:

@@ -354,7 +354,7 @@ def test_the_replay_bench_finds_the_mirror_images_in_the_sf_record():
     spec = load_spec(document["study"]["spec"])
     rows = sorted(document["evaluations"], key=lambda e: e["id"])
     assert bench.record_check(spec, rows)["repeats"] == []
-    assert bench.declare_mirror(document, "les", [0, 1]) == len(rows)
+    assert bench.declare_mirror(document, "les", [0, 1]) == len(rows)  # from bench/_common
     check = bench.record_check(spec, sorted(document["evaluations"], key=lambda e: e["id"]))
     assert [(r["evaluation"], r["repeat_of"], r["mirrored"]) for r in check["repeats"]] == [
         (15, 14, True),
