@@ -81,6 +81,14 @@ def test_repeat_of_takes_the_nearest_succeeded_point_of_the_fidelity():
     assert loop.paired_gain(loop.repeat_result(paired)["extra"]) == (0.01, 0.002)
 
 
+def started(sessions, spec) -> int:
+    """A new study of ``spec``, started: its id."""
+    with sessions.begin() as session:
+        study = scheduler.create_study(session, spec)
+        scheduler.start_study(session, study)
+        return study.id
+
+
 def drive(sessions, spec, study_id: int, max_steps: int = 100) -> list[int]:
     """Act as the workers (FLORIS) and the scheduler until the study ends; the ids each
     step sent, concatenated."""
@@ -108,10 +116,7 @@ def test_the_scheduler_writes_repeats_as_run_local_takes_them(sessions):
     assert local["cost"]["gch"] == pytest.approx(
         spec.fidelities[0].cost * (len(local["history"]) - len(repeats))
     )
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
+    study_id = started(sessions, spec)
     sent = drive(sessions, spec, study_id)
     with sessions.begin() as session:
         rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id).all()
@@ -279,6 +284,15 @@ class FlorisWithMirror:
         return get_evaluator("floris").check_fidelity(spec, fidelity)
 
 
+def mirror_spec():
+    """The two-turbine GCH case on ``test_floris_mirror`` (Gauss), repeats within 1 deg."""
+    data = load_spec(CASE).model_dump()
+    data["fidelities"][0].update(
+        evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
+    )
+    return load_spec(data)
+
+
 @pytest.mark.integration
 def test_the_scheduler_takes_mirror_images_as_repeats_as_run_local_does(sessions):
     """A study on an evaluator that declares the mirror symmetry, through the scheduler on
@@ -287,21 +301,14 @@ def test_the_scheduler_takes_mirror_images_as_repeats_as_run_local_does(sessions
     worker; the same points and powers as ``run_local``, bit for bit. The Gauss wake on two
     turbines in a row gives +theta and -theta the same power (to 1e-12), so a repeat is
     what a run of the image would have given."""
-    data = load_spec(CASE).model_dump()
-    data["fidelities"][0].update(
-        evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
-    )
-    spec = load_spec(data)
+    spec = mirror_spec()
     evaluator, fidelity = get_evaluator("floris"), spec.fidelities[0]
     both = evaluator.evaluate(spec, fidelity, np.array([[17.3, 0.0], [-17.3, 0.0]]))
     assert both[0].turbine_powers == pytest.approx(both[1].turbine_powers, rel=1e-12)
     local = run_local(spec)
     local_mirrored = [h["index"] for h in local["history"] if h.get("repeat_mirrored")]
     assert local_mirrored  # the study does propose mirror images
-    with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
+    study_id = started(sessions, spec)
     sent = drive(sessions, spec, study_id)
     with sessions.begin() as session:
         study = session.get(Study, study_id)
@@ -331,9 +338,9 @@ def test_the_scheduler_takes_mirror_images_as_repeats_as_run_local_does(sessions
         records = load_records(session, study_id)
         assert all(rec.mirror == (0, 1) for rec in records if rec.succeeded)
     # without the declaration the same spec runs those points
-    plain = run_local(
-        load_spec({**data, "fidelities": [{**data["fidelities"][0], "evaluator": "floris"}]})
-    )
+    data = spec.model_dump()
+    data["fidelities"][0]["evaluator"] = "floris"
+    plain = run_local(load_spec(data))
     assert not any(h.get("repeat_mirrored") for h in plain["history"])
 
 
@@ -378,15 +385,9 @@ def test_an_imported_in_flight_evaluation_that_repeats_one_comes_back_as_the_rep
     from service.api.views import export_json
     from service.schemas.transfer import StudyDocument
 
-    data = load_spec(CASE).model_dump()
-    data["fidelities"][0].update(
-        evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
-    )
-    spec = load_spec(data)
+    spec = mirror_spec()
+    study_id = started(sessions, spec)
     with sessions.begin() as session:
-        study = scheduler.create_study(session, spec)
-        scheduler.start_study(session, study)
-        study_id = study.id
         rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
         design = [list(r.x) for r in rows.all()]
     evaluate_queued(sessions, spec, study_id)
