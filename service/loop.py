@@ -417,7 +417,7 @@ def recommend(
     problem = spec.to_problem(seed)
     if resolve_strategy(problem) != "gp":  # the wake sweep fits no surrogate
         return observed
-    engine = Engine(problem)
+    engine = Engine(problem, mirror=study_mirror(spec, records))
     if state is not None:
         engine.load_state_dict(portable_state(state))
     points = sorted({r.x for r in top})
@@ -496,6 +496,35 @@ def mirror_image(spec: StudySpec, record: Record) -> Record | None:
     )
 
 
+def study_mirror(spec: StudySpec, records: Sequence[Record]) -> tuple[int, ...] | None:
+    """The mirror symmetry the study's surrogate may use (``Engine(mirror=...)``), as a map
+    of its inputs: ``perm`` with the mirror image of ``x`` being ``x'[perm[j]] = -x[j]``.
+
+    Only where every fidelity has succeeded evaluations and every one of them declared the
+    same turbine map ``pi`` (:func:`mirror_map`; a FLORIS evaluation declares none, so a study
+    with a FLORIS level has none), ``pi`` takes the controlled turbines onto themselves, and
+    ``optimizer.mirror`` is ``"auto"``. ``perm[j]`` is the input of turbine
+    ``pi(controls.turbines[j])``; the yaw box is symmetric (``+-yaw_bound``).
+    """
+    if spec.optimizer.mirror == "off":
+        return None
+    maps: set[tuple[int, ...] | None] = set()
+    for level in range(len(spec.fidelities)):
+        done = [r for r in records if r.level == level and r.succeeded]
+        if not done:
+            return None
+        maps.update(r.mirror for r in done)
+    if len(maps) != 1:
+        return None
+    pi = maps.pop()
+    if pi is None or len(pi) != spec.n_turbines:
+        return None
+    controlled = list(spec.controls.turbines)
+    if any(pi[t] not in controlled for t in controlled):
+        return None
+    return tuple(controlled.index(pi[t]) for t in controlled)
+
+
 def repeat_of(spec: StudySpec, records: Sequence[Record], candidate: Candidate) -> Record | None:
     """The succeeded evaluation of ``candidate``'s fidelity that it repeats, or None.
 
@@ -559,10 +588,15 @@ def portable_state(state: dict[str, Any] | None) -> dict[str, Any] | None:
     return json.loads(json.dumps(state, default=float))
 
 
-def _engine(spec: StudySpec, seed: int | None, state: dict[str, Any] | None) -> Any:
+def _engine(
+    spec: StudySpec,
+    seed: int | None,
+    state: dict[str, Any] | None,
+    records: Sequence[Record] = (),
+) -> Any:
     from service.engine.suggest import Engine  # torch and gpytorch: only where a step fits
 
-    engine = Engine(spec.to_problem(seed))
+    engine = Engine(spec.to_problem(seed), mirror=study_mirror(spec, records))
     if state is not None:
         engine.load_state_dict(state)
     return engine
@@ -653,7 +687,7 @@ def plan(
     observed = observations(records)
     pending = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in in_flight]
     lost = [Candidate(x=r.x, fidelity=r.level, source=r.source) for r in failed]
-    engine = _engine(spec, seed, state)
+    engine = _engine(spec, seed, state, records)
     started = clock()
     decision = engine.should_stop(observed, pending, lost)
     if decision.stop:

@@ -283,6 +283,11 @@ class OptimizerSpec(_Frozen):
         max_failed: evaluations that may fail for good (after their retries, e.g. an LES that
             diverged) while the study goes on without them; one more fails the study. A
             failed zero-yaw baseline always fails it (the gain has no reference).
+        mirror: ``auto``: where every fidelity's evaluations declare the same mirror
+            symmetry (the LES on a case with mirrored inflow members whose layout maps onto
+            itself), the surrogate is symmetric under it, so each evaluation informs its
+            mirror image (``service.loop.study_mirror``); ``off``: never. Mirror images are
+            taken as repeats either way (``repeat_tolerance_deg``).
     """
 
     beta: float = Field(1.0, gt=0.0, le=1e3)
@@ -299,6 +304,7 @@ class OptimizerSpec(_Frozen):
     finish: FinishSpec = Field(default_factory=FinishSpec)
     strategy: Literal["auto", "gp", "wake_sweep"] = "auto"
     max_failed: int = Field(3, ge=0, le=10_000)
+    mirror: Literal["auto", "off"] = "auto"
 
 
 class StudySpec(_Frozen):

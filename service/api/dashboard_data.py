@@ -295,7 +295,9 @@ def surrogate_slice(
     # as service.loop.plan handed them to the engine (with their noise, on the study's levels)
     observations = loop.observations([r for r in records if r.key < first_new])
     problem = spec.to_problem(seed=seed)
-    engine = Engine(problem)
+    engine = Engine(
+        problem, mirror=loop.study_mirror(spec, [r for r in records if r.key < first_new])
+    )
     engine.load_state_dict(state)
     model = engine.fit(observations)
     if model is None:

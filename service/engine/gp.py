@@ -72,31 +72,101 @@ def scaled(kernel: gpytorch.kernels.Kernel, outputscale: float = 1.0) -> gpytorc
 
 _SQRT5 = math.sqrt(5.0)
 KernelFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-DiagFn = Callable[[int], torch.Tensor]
+RowsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # k(x1[i], x2[i]), i = 0..n-1
 
 
-def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, DiagFn]:
+def _reflector(perm: Sequence[int]) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The mirror ``T`` of unit-cube inputs: column ``perm[j]`` of ``T z`` is ``1 - z[:, j]``
+    for the first ``len(perm)`` columns (the yaw angles of a box symmetric about zero); the
+    other columns (NARGP's lower-level outputs) are left as they are."""
+    d = len(perm)
+    inverse = [0] * d
+    for j, c in enumerate(perm):
+        inverse[c] = j
+
+    def reflect(z: torch.Tensor) -> torch.Tensor:
+        image = 1.0 - z[..., inverse]
+        return image if z.shape[-1] == d else torch.cat([image, z[..., d:]], dim=-1)
+
+    return reflect
+
+
+class MirrorKernel(gpytorch.kernels.Kernel):
+    """A kernel for a function that a mirror ``T`` (an involution) leaves unchanged:
+
+        k_T(a, b) = [k(a, b) + k(Ta, b) + k(a, Tb) + k(Ta, Tb)] / 2,
+
+    the covariance of ``(g(z) + g(Tz)) / sqrt(2)`` for ``g`` a GP with kernel ``k``. It is
+    positive semi-definite for any ``k``, every sample of it has ``f(Tz) = f(z)`` exactly,
+    and one observation at ``z`` informs ``Tz`` as much as ``z``. Away from the mirror's
+    fixed points (where ``k(Ta, a)`` is small) its prior variance is ``k``'s; at a fixed
+    point it is twice that.
+
+    ``T`` acts on unit-cube inputs (``_reflector``): the yaw set ``Y'[pi(i)] = -Y[i]`` of a
+    case whose power is the same at ``Y'`` as at ``Y`` (``service.loop.study_mirror``),
+    ``perm`` the map of the study's inputs.
+    """
+
+    def __init__(self, base_kernel: gpytorch.kernels.Kernel, perm: Sequence[int]) -> None:
+        super().__init__()
+        perm = tuple(int(c) for c in perm)
+        if sorted(perm) != list(range(len(perm))):
+            raise ValueError(f"MirrorKernel: perm must be a permutation of 0..d-1, got {perm}")
+        if any(perm[perm[j]] != j for j in range(len(perm))):
+            raise ValueError(f"MirrorKernel: perm must be its own inverse, got {perm}")
+        self.base_kernel = base_kernel
+        self.perm = perm
+        self.reflect = _reflector(perm)
+
+    def forward(
+        self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, **params: Any
+    ) -> torch.Tensor:
+        t1, t2 = self.reflect(x1), self.reflect(x2)
+        parts = [self.base_kernel(a, b, diag=diag) for a in (x1, t1) for b in (x2, t2)]
+        if not diag:
+            parts = [p.to_dense() for p in parts]
+        return 0.5 * (parts[0] + parts[1] + parts[2] + parts[3])
+
+
+def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, RowsFn]:
     """Direct torch evaluators of a GPyTorch kernel: ``k(x1, x2)`` (dense ``n x m``) and
-    ``diag(n)`` (``k(x, x)`` for ``n`` points; the kernels here are stationary).
+    ``rows(x1, x2)`` (``k(x1[i], x2[i])``, ``n``; ``rows(x, x)`` is the prior variance).
 
     They read the kernel modules' own raw hyperparameters through their constraints at every
     call, so they follow the fit; they skip GPyTorch's lazy-tensor and module-attribute
     machinery, whose per-call overhead dominates at the sizes BO works with (a few hundred
-    points, thousands of posterior evaluations per acquisition optimisation). Supports Scale,
-    Product and Additive kernels over ARD RBF and Matern-5/2; a test checks them against
-    GPyTorch's own evaluation. The hyperparameter fit uses :func:`fit_kernel` instead.
+    points, thousands of posterior evaluations per acquisition optimisation). Supports
+    Mirror, Scale, Product and Additive kernels over ARD RBF and Matern-5/2; a test checks
+    them against GPyTorch's own evaluation. The hyperparameter fit uses :func:`fit_inputs`.
     """
+    if isinstance(kernel, MirrorKernel):
+        base, base_rows = compile_kernel(kernel.base_kernel)
+        reflect = kernel.reflect
+
+        def mirror_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            t1, t2 = reflect(x1), reflect(x2)
+            return 0.5 * (base(x1, x2) + base(t1, x2) + base(x1, t2) + base(t1, t2))
+
+        def mirror_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            t1, t2 = reflect(x1), (reflect(x2) if x2 is not x1 else None)
+            if t2 is None:  # k(x, Tx) = k(Tx, x) for the symmetric kernels here
+                return 0.5 * (base_rows(x1, x1) + base_rows(t1, t1)) + base_rows(t1, x1)
+            return 0.5 * (
+                base_rows(x1, x2) + base_rows(t1, x2) + base_rows(x1, t2) + base_rows(t1, t2)
+            )
+
+        return mirror_k, mirror_rows
     if isinstance(kernel, gpytorch.kernels.ScaleKernel):
-        base, base_diag = compile_kernel(kernel.base_kernel)
+        base, base_rows = compile_kernel(kernel.base_kernel)
         raw, constraint = kernel.raw_outputscale, kernel.raw_outputscale_constraint
 
         def scale_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
             return constraint.transform(raw) * base(x1, x2)
 
-        def scale_diag(n: int) -> torch.Tensor:
-            return constraint.transform(raw) * base_diag(n)
+        def scale_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            return constraint.transform(raw) * base_rows(x1, x2)
 
-        return scale_k, scale_diag
+        return scale_k, scale_rows
     if isinstance(kernel, gpytorch.kernels.ProductKernel | gpytorch.kernels.AdditiveKernel):
         parts = [compile_kernel(sub) for sub in kernel.kernels]
         product = isinstance(kernel, gpytorch.kernels.ProductKernel)
@@ -110,10 +180,10 @@ def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, DiagFn]:
         def combo_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
             return combine([k(x1, x2) for k, _ in parts])
 
-        def combo_diag(n: int) -> torch.Tensor:
-            return combine([diag(n) for _, diag in parts])
+        def combo_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            return combine([rows(x1, x2) for _, rows in parts])
 
-        return combo_k, combo_diag
+        return combo_k, combo_rows
     if isinstance(kernel, gpytorch.kernels.RBFKernel | gpytorch.kernels.MaternKernel):
         matern = isinstance(kernel, gpytorch.kernels.MaternKernel)
         if matern and kernel.nu != 2.5:
@@ -121,19 +191,25 @@ def compile_kernel(kernel: gpytorch.kernels.Kernel) -> tuple[KernelFn, DiagFn]:
         raw, constraint = kernel.raw_lengthscale, kernel.raw_lengthscale_constraint
         columns = _columns(kernel.active_dims)
 
-        def stationary_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
-            ls = constraint.transform(raw).reshape(1, -1)
-            a, b = x1[:, columns] / ls, x2[:, columns] / ls
-            sq = ((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T).clamp_min(0.0)
+        def profile(sq: torch.Tensor) -> torch.Tensor:
             if not matern:
                 return torch.exp(-0.5 * sq)
             r = sq.clamp_min(1e-30).sqrt()
             return (1.0 + _SQRT5 * r + (5.0 / 3.0) * sq) * torch.exp(-_SQRT5 * r)
 
-        def unit_diag(n: int) -> torch.Tensor:
-            return torch.ones(n, dtype=DTYPE)
+        def stationary_k(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            ls = constraint.transform(raw).reshape(1, -1)
+            a, b = x1[:, columns] / ls, x2[:, columns] / ls
+            sq = ((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T).clamp_min(0.0)
+            return profile(sq)
 
-        return stationary_k, unit_diag
+        def stationary_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+            if x2 is x1:  # k(x, x) = 1
+                return torch.ones(x1.shape[0], dtype=DTYPE)
+            ls = constraint.transform(raw).reshape(1, -1)
+            return profile((((x1[:, columns] - x2[:, columns]) / ls) ** 2).sum(1))
+
+        return stationary_k, stationary_rows
     raise NotImplementedError(f"compile_kernel: unsupported kernel {type(kernel).__name__}")
 
 
@@ -171,6 +247,8 @@ def fit_kernel(
         kernel: The kernel (``exp``-parametrised hyperparameters, see ``_log_positive``).
         slot_of: Where a raw hyperparameter tensor sits in the fit's parameter vector.
     """
+    if isinstance(kernel, MirrorKernel):
+        raise NotImplementedError("fit_kernel: a MirrorKernel goes outermost (fit_inputs)")
     if isinstance(kernel, gpytorch.kernels.ScaleKernel):
         base = fit_kernel(kernel.base_kernel, slot_of)
         scale_slot = slot_of(kernel.raw_outputscale)
@@ -237,6 +315,55 @@ def fit_kernel(
 
         return stationary_k
     raise NotImplementedError(f"fit_kernel: unsupported kernel {type(kernel).__name__}")
+
+
+def _sqdiff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-column squared differences ``q x n x m`` of inputs ``a`` (``n x q``), ``b``."""
+    return (a.T[:, :, None] - b.T[:, None, :]) ** 2
+
+
+def fit_inputs(
+    kernel: gpytorch.kernels.Kernel, slot_of: Callable[[torch.Tensor], slice]
+) -> Callable[[np.ndarray], Callable[[np.ndarray], tuple[np.ndarray, Backward]]]:
+    """:func:`fit_kernel` on a set of training inputs: ``prepare(z)`` (``n x q``, numpy) does
+    the work that depends on ``z`` alone, once per data set, and returns ``evaluate(vec)``.
+
+    A :class:`MirrorKernel` (outermost) adds the mirror's cross terms: with ``S`` the inputs'
+    squared differences and ``S_T`` those between ``z`` and ``T z``, its matrix is
+    ``(K(S) + K(S') + K(S_T) + K(S_T)^T) / 2``, where ``S'`` (between ``Tz`` and ``Tz``) is
+    ``S`` with its columns permuted; the gradient pulls back through each term.
+    """
+    if not isinstance(kernel, MirrorKernel):
+        evaluate = fit_kernel(kernel, slot_of)
+
+        def prepare(z: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, Backward]]:
+            sq = _sqdiff(z, z)
+            return lambda vec: evaluate(sq, vec)
+
+        return prepare
+    base = fit_kernel(kernel.base_kernel, slot_of)
+    perm, reflect = kernel.perm, kernel.reflect
+
+    def prepare_mirror(z: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, Backward]]:
+        sq = _sqdiff(z, z)
+        sq_image = sq.copy()
+        sq_image[list(perm)] = sq[: len(perm)]
+        sq_cross = _sqdiff(z, reflect(torch.as_tensor(z)).numpy())
+
+        def evaluate(vec: np.ndarray) -> tuple[np.ndarray, Backward]:
+            (k1, b1), (k2, b2), (k3, b3) = (base(s, vec) for s in (sq, sq_image, sq_cross))
+            k = 0.5 * (k1 + k2 + k3 + k3.T)
+
+            def back(g: np.ndarray, grad: np.ndarray) -> None:
+                b1(0.5 * g, grad)
+                b2(0.5 * g, grad)
+                b3(0.5 * (g + g.T), grad)
+
+            return k, back
+
+        return evaluate
+
+    return prepare_mirror
 
 
 class Hyperparameters(torch.nn.Module):
@@ -315,7 +442,7 @@ class GPCore:
                 if default_init and name in default_init:
                     param.fill_(default_init[name])
         self._default = self._vector()
-        self._k, self._diag = compile_kernel(self.model.covar_module)
+        self._k, self._rows = compile_kernel(self.model.covar_module)
         noise_covar = likelihood.noise_covar
         self._noise = lambda: noise_covar.raw_noise_constraint.transform(noise_covar.raw_noise)
         self._slots: dict[int, slice] = {}
@@ -326,7 +453,7 @@ class GPCore:
         self._priors = [
             (self._slot_of(param), float(mu), float(sd)) for param, mu, sd in log_normal_priors
         ]
-        self._fit_k = fit_kernel(self.model.covar_module, self._slot_of)
+        self._fit_on = fit_inputs(self.model.covar_module, self._slot_of)
         self._noise_slot = self._slots.get(id(raw_noise))
         self._fixed_noise = float(self._noise().detach())
         self._set_data(empty, empty[:, 0])
@@ -403,7 +530,7 @@ class GPCore:
     ) -> None:
         self.z, self.t = z.to(DTYPE), t.to(DTYPE)
         self.known_var = _known_variance(known_var, self.t.shape[0])
-        self._sqdiff: np.ndarray | None = None  # computed on the first likelihood evaluation
+        self._fit_k: Callable[[np.ndarray], tuple[np.ndarray, Backward]] | None = None  # lazily
 
     def _kernel_matrix(self, z: torch.Tensor) -> torch.Tensor:
         k = self._k(z, z)
@@ -431,10 +558,9 @@ class GPCore:
         Raises:
             LinAlgError: if the kernel matrix is not positive definite even with added jitter.
         """
-        if self._sqdiff is None:
-            columns = self.z.numpy().T
-            self._sqdiff = (columns[:, :, None] - columns[:, None, :]) ** 2  # q x n x n
-        k, back = self._fit_k(self._sqdiff, vec)
+        if self._fit_k is None:  # the data's squared differences, once per data set
+            self._fit_k = self._fit_on(self.z.numpy())
+        k, back = self._fit_k(vec)
         t = self.t.numpy()
         n = t.shape[0]
         noise = self._fixed_noise
@@ -602,7 +728,7 @@ class GPCore:
         k_star = self._k(zq, self.z)
         mean = k_star @ self._alpha
         v = torch.linalg.solve_triangular(self._chol, k_star.T, upper=False)
-        prior_var = self._diag(zq.shape[0])
+        prior_var = self._rows(zq, zq)
         var = prior_var - (v * v).sum(0)
         if not self.learn_noise:
             # For deterministic data the jitter is a numerical device, not uncertainty: without
@@ -716,6 +842,32 @@ def noise_floor(noise: float | None, y_std: float) -> tuple[float, bool]:
     return max(JITTER, (noise / y_std) ** 2), True
 
 
+def check_mirror(
+    mirror: Sequence[int] | None,
+    bounds: tuple[Sequence[float], Sequence[float]] | None,
+    where: str,
+) -> tuple[int, ...] | None:
+    """``mirror`` (:class:`MirrorKernel`'s ``perm``) checked against the input box: an
+    involution of its columns that maps the box onto itself (``lower[perm[j]] =
+    -upper[j]``), so that the mirror of the unit cube is ``z -> 1 - z`` permuted."""
+    if mirror is None:
+        return None
+    perm = tuple(int(c) for c in mirror)
+    if bounds is None:
+        raise ValueError(f"{where}: a mirror symmetry needs the input box (bounds)")
+    lower, upper = (np.asarray(b, dtype=float) for b in bounds)
+    if sorted(perm) != list(range(lower.size)) or any(perm[c] != j for j, c in enumerate(perm)):
+        raise ValueError(
+            f"{where}: mirror must be an involution of the {lower.size} inputs, got {perm}"
+        )
+    if not np.allclose(lower[list(perm)], -upper, rtol=0.0, atol=1e-9):
+        raise ValueError(
+            f"{where}: the mirror {perm} does not map the box {lower.tolist()} .. "
+            f"{upper.tolist()} onto itself"
+        )
+    return perm
+
+
 class GP:
     """Single-fidelity exact GP surrogate (ARD kernel, standardised outputs).
 
@@ -726,6 +878,9 @@ class GP:
         bounds: ``(lower, upper)`` of the input box; None takes the data's bounding box.
         restarts: Random restarts of the hyperparameter fit (besides the default/warm starts).
         seed: Seed of the random restarts.
+        mirror: A mirror symmetry of the function (:class:`MirrorKernel`): ``perm``, the
+            input map of ``x'[perm[j]] = -x[j]``, under which it is unchanged; needs
+            ``bounds`` that the map takes onto themselves.
 
     ``fit`` takes ``(X, y)`` arrays or one-element lists ``([X], [y])`` like NARGP, and
     optionally each point's known noise standard deviation (``known_noise``, the same form).
@@ -740,6 +895,7 @@ class GP:
         bounds: tuple[Sequence[float], Sequence[float]] | None = None,
         restarts: int = 3,
         seed: int = 0,
+        mirror: Sequence[int] | None = None,
     ) -> None:
         base_kernel(kernel, [0])  # validates the name early
         self.kernel = kernel
@@ -747,6 +903,7 @@ class GP:
         self.bounds = bounds
         self.restarts = restarts
         self.seed = seed
+        self.mirror = check_mirror(mirror, bounds, "GP")
         self._core: GPCore | None = None
         self._scaler: BoxScaler | None = None
         self._std: Standardizer | None = None
@@ -789,7 +946,10 @@ class GP:
         )
         self._std = Standardizer(y)
         floor, learn = noise_floor(self.noise, self._std.std)
-        self._core = GPCore(scaled(base_kernel(self.kernel, range(x.shape[1]))), floor, learn)
+        covar = scaled(base_kernel(self.kernel, range(x.shape[1])))
+        if self.mirror is not None:
+            covar = MirrorKernel(covar, self.mirror)
+        self._core = GPCore(covar, floor, learn)
         self._core.fit(
             self._scaler.to_unit(torch.as_tensor(x, dtype=DTYPE)),
             self._std.forward(y),

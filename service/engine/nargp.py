@@ -30,10 +30,12 @@ from .gp import (
     VAR_FLOOR,
     BoxScaler,
     GPCore,
+    MirrorKernel,
     Standardizer,
     as_inputs,
     as_targets,
     base_kernel,
+    check_mirror,
     known_variance,
     noise_floor,
     scaled,
@@ -73,6 +75,9 @@ class NARGP:
             when its data are deterministic. That level regresses on an estimated feature
             (the lower level's posterior mean), and the nugget absorbs that mismatch; on the
             Perdikaris pair it raised the likelihood and cut the error (0.066 -> 0.014, seed 2).
+        mirror: A mirror symmetry of every level (``GP``'s ``mirror``): each level's kernel is
+            a :class:`MirrorKernel` acting on ``x`` (the lower level's output, itself
+            symmetric, is left as it is).
 
     Example:
         >>> model = NARGP(seed=0).fit([x_lo, x_hi], [y_lo, y_hi])
@@ -89,8 +94,10 @@ class NARGP:
         restarts: int = 2,
         quadrature: int = 20,
         nugget: bool = True,
+        mirror: Sequence[int] | None = None,
     ) -> None:
         base_kernel(kernel, [0])  # validates the name early
+        self.mirror = check_mirror(mirror, bounds, "NARGP")
         if quadrature < 1:
             raise ValueError(f"NARGP: quadrature must be >= 1 node, got {quadrature}")
         self.seed = seed
@@ -123,7 +130,10 @@ class NARGP:
 
     def _make_core(self, m: int, d: int, floor: float, learn: bool) -> GPCore:
         if m == 0:
-            return GPCore(scaled(base_kernel(self.kernel, range(d))), floor, learn)
+            covar = scaled(base_kernel(self.kernel, range(d)))
+            if self.mirror is not None:
+                covar = MirrorKernel(covar, self.mirror)
+            return GPCore(covar, floor, learn)
         k_rho = base_kernel(self.kernel, range(d))
         k_f = base_kernel(self.kernel, [d])
         k_delta = base_kernel(self.kernel, range(d))
@@ -139,6 +149,8 @@ class NARGP:
         covar = scaled(k_rho * k_f, math.exp(2 * CROSS_LENGTHSCALE_PRIOR[0])) + scaled(
             k_delta, 0.01
         )
+        if self.mirror is not None:
+            covar = MirrorKernel(covar, self.mirror)
         prior = (k_f.raw_lengthscale, *CROSS_LENGTHSCALE_PRIOR)
         rho_bounds = (k_rho.raw_lengthscale, math.log(1e-2), math.log(RHO_LENGTHSCALE_MAX))
         return GPCore(covar, floor, learn, log_normal_priors=[prior], log_bounds=[rho_bounds])

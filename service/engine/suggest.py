@@ -22,7 +22,7 @@ from . import stopping
 from ._threads import single_threaded
 from .acquisition import MFUCB, UCB
 from .design import initial_points
-from .gp import GP
+from .gp import GP, check_mirror
 from .nargp import NARGP
 from .optimize import maximize
 from .problem import Problem
@@ -81,6 +81,10 @@ class Engine:
         quadrature: Gauss-Hermite nodes of NARGP.
         n_raw: Sobol points scored before the acquisition's multi-start L-BFGS-B.
         n_starts: Sobol starts of that L-BFGS-B (plus the three best observed points).
+        mirror: A mirror symmetry of every fidelity's evaluations (``perm``: the yaw set
+            ``x'[perm[j]] = -x[j]`` gives what ``x`` gives; ``service.loop.study_mirror``):
+            the surrogate's kernels are then :class:`~service.engine.gp.MirrorKernel`, so
+            every evaluation informs its mirror image too. None: no symmetry.
     """
 
     def __init__(
@@ -92,8 +96,10 @@ class Engine:
         quadrature: int = 20,
         n_raw: int = 512,
         n_starts: int = 6,
+        mirror: Sequence[int] | None = None,
     ) -> None:
         self.problem = problem
+        self.mirror = check_mirror(mirror, (problem.lower, problem.upper), "Engine")
         self.restarts = restarts
         if refit_growth <= 1.0:
             raise ValueError(f"Engine: refit_growth must be > 1, got {refit_growth}")
@@ -165,13 +171,20 @@ class Engine:
         p = self.problem
         bounds = (p.lower, p.upper)
         if p.n_fidelities == 1:
-            return GP(kernel=p.kernel, noise=p.fidelities[0].noise, bounds=bounds, seed=p.seed)
+            return GP(
+                kernel=p.kernel,
+                noise=p.fidelities[0].noise,
+                bounds=bounds,
+                seed=p.seed,
+                mirror=self.mirror,
+            )
         return NARGP(
             seed=p.seed,
             kernel=p.kernel,
             noise=[f.noise for f in p.fidelities],
             bounds=bounds,
             quadrature=self.quadrature,
+            mirror=self.mirror,
         )
 
     def fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
@@ -186,6 +199,8 @@ class Engine:
             return None
         n = len(observations)
         key = _data_key(observations)
+        if self.mirror is not None:  # a fit without the symmetry is not this model's
+            key = f"{key}|mirror={list(self.mirror)}"
         # Same data as the last fit: reuse its hyperparameters unchanged, so that repeated
         # calls (e.g. with other pending points) see the same model whatever came between.
         same = key == self._data_key and self._model_state is not None

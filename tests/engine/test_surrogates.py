@@ -44,7 +44,7 @@ def test_compiled_kernel_matches_gpytorch(kind):
     k, diag = compile_kernel(kernel)
     assert torch.allclose(k(x1, x2), kernel(x1, x2).to_dense(), atol=1e-12)
     assert torch.allclose(k(x1, x1), kernel(x1, x1).to_dense(), atol=1e-12)
-    assert torch.allclose(diag(9), kernel(x1, diag=True), atol=1e-12)
+    assert torch.allclose(diag(x1, x1), kernel(x1, diag=True), atol=1e-12)
     # non-contiguous active dims take the fancy-indexing path
     odd = scaled(base_kernel(kind, [0, 2]), 0.7).double()
     k_odd, _ = compile_kernel(odd)

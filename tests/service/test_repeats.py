@@ -284,13 +284,77 @@ class FlorisWithMirror:
         return get_evaluator("floris").check_fidelity(spec, fidelity)
 
 
-def mirror_spec():
-    """The two-turbine GCH case on ``test_floris_mirror`` (Gauss), repeats within 1 deg."""
+def mirror_spec(mirror: str = "off"):
+    """The two-turbine GCH case on ``test_floris_mirror`` (Gauss), repeats within 1 deg;
+    ``optimizer.mirror`` as given (off: the surrogate ignores the symmetry, so the study
+    proposes mirror images, which the repeat rule must catch)."""
     data = load_spec(CASE).model_dump()
     data["fidelities"][0].update(
         evaluator="test_floris_mirror", wake_model="gauss", repeat_tolerance_deg=1.0
     )
+    data["optimizer"]["mirror"] = mirror
     return load_spec(data)
+
+
+def test_the_surrogate_is_symmetric_only_where_every_level_declares_one_map():
+    """``loop.study_mirror``: the input map of the one turbine map that every succeeded
+    evaluation of every fidelity declares; nothing where a level has none or another one,
+    where the map takes a controlled turbine onto an uncontrolled one, or with
+    ``optimizer.mirror: off``."""
+    spec = load_spec(THREE)
+
+    def rec(level, mirror, x=(1.0, 2.0, 3.0), status="succeeded"):
+        return loop.Record(
+            level=level, x=x, source="initial", status=status, farm_power=1.0, mirror=mirror
+        )
+
+    assert loop.study_mirror(spec, [rec(0, (1, 0, 2)), rec(0, (1, 0, 2))]) == (1, 0, 2)
+    assert loop.study_mirror(spec, []) is None
+    assert loop.study_mirror(spec, [rec(0, (1, 0, 2)), rec(0, None)]) is None
+    assert loop.study_mirror(spec, [rec(0, (1, 0, 2)), rec(0, (0, 1, 2))]) is None
+    # a queued evaluation has no say
+    assert loop.study_mirror(spec, [rec(0, (1, 0, 2)), rec(0, None, status="queued")]) == (1, 0, 2)
+    off = load_spec({**THREE, "optimizer": {"mirror": "off"}})
+    assert loop.study_mirror(off, [rec(0, (1, 0, 2))]) is None
+    # controls [2, 1, 0]: input j is turbine controls[j]; turbine 0 <-> 1 is input 2 <-> 1
+    reordered = load_spec({**THREE, "controls": {"turbines": [2, 1, 0]}})
+    assert loop.study_mirror(reordered, [rec(0, (1, 0, 2))]) == (0, 2, 1)
+    # turbine 0's image is turbine 1, which the study does not control
+    partial = load_spec({**THREE, "controls": {"turbines": [0, 2]}})
+    assert loop.study_mirror(partial, [rec(0, (1, 0, 2), x=(1.0, 2.0))]) is None
+    # two levels: both must declare it
+    data = dict(THREE)
+    data["fidelities"] = [
+        {"name": "gauss", "evaluator": "floris", "wake_model": "gauss"},
+        THREE["fidelities"][0],
+    ]
+    two = load_spec({**data, "optimizer": {"gamma": [8.0]}})
+    assert loop.study_mirror(two, [rec(0, None), rec(1, (1, 0, 2))]) is None
+    assert loop.study_mirror(two, [rec(0, (1, 0, 2)), rec(1, (1, 0, 2))]) == (1, 0, 2)
+    assert loop.study_mirror(two, [rec(1, (1, 0, 2))]) is None
+
+
+def test_a_study_on_a_symmetric_evaluator_learns_from_mirror_images():
+    """The same study with ``optimizer.mirror`` auto and off: with it, the engine's surrogate
+    gives a point and its mirror image the same posterior, so the study never proposes
+    the mirror side of what it has seen, and it stops with fewer evaluations at the same
+    best point."""
+    from service.engine.suggest import Engine
+
+    auto, off = run_local(mirror_spec("auto")), run_local(mirror_spec("off"))
+    assert auto["best_efficiency"] == off["best_efficiency"]
+    assert auto["best_controlled_yaw_deg"] == off["best_controlled_yaw_deg"]
+    assert len(auto["history"]) < len(off["history"]), (len(auto["history"]), len(off["history"]))
+    assert not any(h.get("repeat_mirrored") for h in auto["history"])
+    spec = mirror_spec("auto")
+    records = [
+        loop.Record(level=0, x=tuple(h["x"]), source=h["source"], farm_power=h["y"], mirror=(0, 1))
+        for h in auto["history"]
+    ]
+    engine = Engine(spec.to_problem(), mirror=loop.study_mirror(spec, records))
+    grid = np.linspace(-40.0, 40.0, 33)[:, None]
+    mean, sd = engine.predict(grid, observations=loop.observations(records))
+    assert np.allclose(mean, mean[::-1], rtol=1e-12) and np.allclose(sd, sd[::-1], atol=1e-9)
 
 
 @pytest.mark.integration
