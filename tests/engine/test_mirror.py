@@ -57,14 +57,34 @@ def _symmetric(x):  # f(-x) = f(x), its peak off the mirror line at |x_1| = 15
     return np.exp(-(((np.abs(x[:, 0]) - 15.0) / 8.0) ** 2)) * np.cos(x[:, 1] / 25.0)
 
 
-def test_mirror_gp_likelihood_and_gradient_equal_gpytorch():
+@pytest.mark.parametrize("perm", [(0, 1), (1, 0)])
+def test_mirror_gp_likelihood_and_gradient_equal_gpytorch(perm):
+    """Both maps: every input on the mirror line (x -> -x), and two turbines that are each
+    other's image (x_1 <-> -x_2, where the ARD lengthscales make the permuted term differ)."""
     rng = np.random.default_rng(5)
     x = rng.uniform(-40, 40, (20, 2))
     bounds = ([-40.0, -40.0], [40.0, 40.0])
-    core = GP(noise=0.02, bounds=bounds, mirror=(0, 1)).fit(x, _symmetric(x))._core
+    y = _symmetric(x) if perm == (0, 1) else np.exp(-(((x[:, 0] - x[:, 1]) / 30.0) ** 2))
+    core = GP(noise=0.02, bounds=bounds, mirror=perm).fit(x, y)._core
     fitted = core._vector()
-    _check_likelihood_and_gradient(core, fitted)
+    # the second fit ends with its noise at the floor, where the loss is most sensitive to
+    # the noise (dL/ds2 ~ n / 2 s2 ~ 3500): the kernels agree to 2e-15, the losses to 3e-8
+    _check_likelihood_and_gradient(core, fitted, rtol=1e-8 if perm == (0, 1) else 1e-7)
     _check_likelihood_and_gradient(core, fitted + rng.normal(0.0, 0.5, fitted.shape))
+
+
+def test_mirror_nargp_level_likelihood_gradient_equals_gpytorch():
+    rng = np.random.default_rng(8)
+    bounds = ([-40.0, -40.0], [40.0, 40.0])
+    x_lo = rng.uniform(-40.0, 40.0, (16, 2))
+    x_hi = x_lo[:7]
+    model = NARGP(seed=0, bounds=bounds, mirror=(1, 0), restarts=0)
+    low = np.cos((x_lo[:, 0] + x_lo[:, 1]) / 20.0)  # f(x_1, x_2) = f(-x_2, -x_1)
+    high = np.cos((x_hi[:, 0] + x_hi[:, 1]) / 20.0) ** 2
+    model.fit([x_lo, x_hi], [low, high])
+    core = model._cores[1]
+    vec = core._vector() + rng.normal(0.0, 0.3, core._vector().shape)
+    _check_likelihood_and_gradient(core, vec, rtol=1e-6)
 
 
 def test_mirror_gp_is_symmetric_and_learns_from_the_image():
