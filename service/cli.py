@@ -317,6 +317,14 @@ def cmd_recommend(args: argparse.Namespace) -> int:
             f"largest observation: [{', '.join(f'{v:.2f}' for v in best['x'])}] deg at eta "
             f"{best['efficiency']:.5f} (a noisy maximum: biased up by being the largest)"
         )
+        if pick.get("mirror"):
+            image = [0.0] * len(pick["x"])
+            for j, c in enumerate(pick["mirror"]):
+                image[c] = -pick["x"][j]
+            print(
+                "the case is mirror-symmetric, and so is the surrogate: the image "
+                f"[{', '.join(f'{v + 0.0:.2f}' for v in image)}] deg is as good"
+            )
     else:
         print(
             f"recommended controlled yaw [{yaw}] deg: eta {pick['efficiency']:.5f} "

@@ -378,8 +378,10 @@ def recommend(
         ``{"method": "posterior" | "observed", "x", "yaw_deg", "efficiency",
         "efficiency_std" (None for "observed"), "evaluations" (keys of the records at that
         point, or within the fidelity's ``repeat_tolerance()`` of it), "observed_efficiency"
-        (the mean of their efficiencies), "best_observed":
-        {"x", "efficiency"}}``; None before the baseline and one highest-fidelity success.
+        (the mean of their efficiencies), "best_observed": {"x", "efficiency"}, "mirror"
+        (:func:`study_mirror`'s map where the surrogate is symmetric, so the pick's mirror
+        image is as good; else None)}``; None before the baseline and one highest-fidelity
+        success.
     """
     summary = summarize(spec, records)
     base = summary.baseline_power
@@ -390,6 +392,7 @@ def recommend(
     top = [r for r in levelled if r.level == highest]
 
     near = spec.fidelities[highest].repeat_tolerance()
+    mirror = study_mirror(spec, records)
 
     def answer(x: tuple[float, ...], method: str, eta: float, std: float | None) -> dict[str, Any]:
         at = [r for r in top if math.dist(r.x, x) / len(x) <= near]  # with its repeats
@@ -405,6 +408,7 @@ def recommend(
                 "x": [float(v) for v in summary.best.x],
                 "efficiency": summary.best_efficiency,
             },
+            "mirror": list(mirror) if mirror is not None else None,
         }
 
     observed = answer(summary.best.x, "observed", summary.best_efficiency, None)
@@ -417,7 +421,7 @@ def recommend(
     problem = spec.to_problem(seed)
     if resolve_strategy(problem) != "gp":  # the wake sweep fits no surrogate
         return observed
-    engine = Engine(problem, mirror=study_mirror(spec, records))
+    engine = Engine(problem, mirror=mirror)
     if state is not None:
         engine.load_state_dict(portable_state(state))
     points = sorted({r.x for r in top})

@@ -56,6 +56,12 @@ class Recommendation(BaseModel):
     evaluations: list[int] = Field(description="the evaluations at that point (with repeats)")
     observed_efficiency: float = Field(description="their mean efficiency as measured")
     best_observed: dict[str, Any] = Field(description="the best evaluation's x and efficiency")
+    mirror: list[int] | None = Field(
+        default=None,
+        description="where the surrogate is symmetric under the evaluators' mirror symmetry "
+        "(optimizer.mirror): its map of the controlled yaws, x'[mirror[j]] = -x[j]; the pick's "
+        "mirror image is then as good as the pick",
+    )
 
 
 class FidelityStats(BaseModel):

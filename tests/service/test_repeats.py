@@ -355,6 +355,8 @@ def test_a_study_on_a_symmetric_evaluator_learns_from_mirror_images():
     grid = np.linspace(-40.0, 40.0, 33)[:, None]
     mean, sd = engine.predict(grid, observations=loop.observations(records))
     assert np.allclose(mean, mean[::-1], rtol=1e-12) and np.allclose(sd, sd[::-1], atol=1e-9)
+    assert loop.recommend(spec, records)["mirror"] == [0]  # the API says so
+    assert loop.recommend(mirror_spec("off"), records)["mirror"] is None
 
 
 @pytest.mark.integration
