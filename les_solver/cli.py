@@ -269,6 +269,7 @@ class _Replayed:
     t: float
     steps: int
     precursor_key: str | None
+    precursor_digest: str | None
 
 
 def with_reference(yaw_sets: list[list[float]]) -> tuple[list[list[float]], int]:
@@ -344,14 +345,18 @@ def run_case(
     n_sets = len(batch_sets)
     batch = n_sets * n_members
     member_yaw = [angles for angles in batch_sets for _ in range(n_members)]  # b = k M + m
+    digest = None  # the precursor's content (precursor.record_digest)
     if config.inflow.kind == "precursor":  # compute a missing precursor on this device/dtype
-        from les_solver.precursor import ensure_precursor
+        from les_solver.precursor import ensure_precursor, record_digest
 
         def precursor_status(status: dict[str, Any]) -> None:
             if writes:
                 _write_status(out / STATUS_FILE, status)
 
-        ensure_precursor(config, device=device, dtype=dtype, comm=comm, status=precursor_status)
+        record = ensure_precursor(
+            config, device=device, dtype=dtype, comm=comm, status=precursor_status
+        )
+        digest = record_digest(record)
     stored: StoredReference | None = None
     stored_built = False
     if config.time.reference == "cached" and config.turbines:
@@ -362,6 +367,7 @@ def run_case(
             comm=comm,
             log=_log if writes else None,
             status=lambda status: _write_status(out / STATUS_FILE, status),
+            precursor_digest=digest,
         )
         if stored.end < config.time.spinup + config.time.average - END_TOLERANCE:
             raise RunError(
@@ -639,6 +645,7 @@ def _replay_reference(
         t=float(times[-1]),
         steps=len(times) * config.output.sample_every,
         precursor_key=stored.result.get("precursor_key"),
+        precursor_digest=stored.result.get("precursor_digest"),
     )
     n_members = stored.power.shape[1]
     result = _summarise(
@@ -813,6 +820,8 @@ def _summarise(
         "case": case_name,
         "case_hash": config_key(config),
         "precursor_key": getattr(sim, "precursor_key", None),
+        # which realisation of that precursor (its content: precursor.record_digest)
+        "precursor_digest": getattr(sim, "precursor_digest", None),
         # the first requested yaw set, as before batching (kept for older readers)
         "yaw": first["yaw"],
         "turbines": first["turbines"],
@@ -927,7 +936,7 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
             f"{args.case}: inflow.kind is {config.inflow.kind!r}; only cases with "
             "inflow.kind: precursor have a precursor to compute"
         )
-    from les_solver.precursor import ensure_precursor, precursor_path
+    from les_solver.precursor import ensure_precursor, precursor_path, record_digest
 
     device = _check_device(args.device)
     start = time.perf_counter()
@@ -941,7 +950,12 @@ def _cmd_precursor(args: argparse.Namespace) -> int:
     if config.time.reference == "cached" and config.turbines:  # and the case's stored reference
         start = time.perf_counter()
         stored, built = ensure_reference(
-            config, device=device, dtype=DTYPES[args.dtype], comm=args.comm, log=_log
+            config,
+            device=device,
+            dtype=DTYPES[args.dtype],
+            comm=args.comm,
+            log=_log,
+            precursor_digest=record_digest(record),
         )
         _log(
             f"zero-yaw reference {'simulated and stored' if built else 'found stored'} in "

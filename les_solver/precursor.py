@@ -19,6 +19,7 @@ rank count. The cache directory must be one that every rank sees.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import shutil
 import sys
 import time
@@ -324,6 +325,24 @@ def run_precursor(
         field=whole_field.cpu().contiguous(),
         lx=case.domain.lx,
     )
+
+
+def record_digest(record: PrecursorRecord) -> str:
+    """A fingerprint of a precursor's content: 16 hex digits of the SHA-256 of its times,
+    recorded planes and initial field.
+
+    The cache key names the case a precursor was computed for, not the flow it holds: the ABL
+    is chaotic and round-off differs between machines, so the same key computed on another
+    machine is another realisation of the same inflow statistics (docs/validation.md: gains
+    differ between two realisations by 0.2-0.5 points at 10-25 deg, far more than a paired
+    SE). ``result.json`` carries this digest (``precursor_digest``), so runs on different
+    realisations can be told apart, and a stored zero-yaw reference computed on another
+    realisation is not paired with a run on this one (``les_solver.reference``). About 0.2 s
+    on the D/8 case's 93 MB record."""
+    h = hashlib.sha256()
+    for tensor in (record.times, record.planes, record.field):
+        h.update(tensor.detach().to("cpu").contiguous().view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 def partial_path(config: CaseConfig, *, dtype: torch.dtype = torch.float64) -> Path:

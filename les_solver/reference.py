@@ -28,6 +28,7 @@ import csv
 import dataclasses
 import fcntl
 import json
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -188,6 +189,23 @@ def load_reference(directory: Path, key: str, members: int, turbines: int) -> St
     )
 
 
+def stored_digest(directory: Path) -> str | None:
+    """The precursor digest a stored reference's ``result.json`` names, or None."""
+    try:
+        value = json.loads((directory / RESULT_FILE).read_text()).get("precursor_digest")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str) else None
+
+
+def _usable(directory: Path, precursor_digest: str | None) -> bool:
+    """A stored reference is there, and (where both are known) on the run's precursor."""
+    if not (directory / RESULT_FILE).is_file():
+        return False
+    stored = stored_digest(directory)
+    return precursor_digest is None or stored is None or stored == precursor_digest
+
+
 def ensure_reference(
     config: CaseConfig,
     *,
@@ -196,12 +214,20 @@ def ensure_reference(
     comm: Any = None,
     log: Callable[[str], None] | None = None,
     status: Callable[[dict[str, Any]], None] | None = None,
+    precursor_digest: str | None = None,
 ) -> tuple[StoredReference, bool]:
     """`config`'s stored reference, simulated and stored first if there is none.
 
     Every rank calls it; rank 0 holds the lock while the ranks build it together. `status`
     is told ``{"phase": "reference", "reference_dir": ...}`` before a build (the build's own
     progress is in that folder's ``status.json``).
+
+    A stored reference pairs with a run only on the precursor it was simulated on: the same
+    key computed again (another machine, a cleared cache) is another realisation of the
+    inflow, and a gain paired across two realisations would be the difference of two flows.
+    Given the run's ``precursor_digest`` (``precursor.record_digest``), a stored reference
+    whose ``result.json`` names another digest is moved aside (``<folder>.stale-<digest>``)
+    and simulated again; one stored before digests were written is taken as it is.
 
     Returns:
         (the reference, whether this call built it).
@@ -217,7 +243,7 @@ def ensure_reference(
     lock = None
     if comm.rank == 0:
         directory.parent.mkdir(parents=True, exist_ok=True)
-        if not (directory / RESULT_FILE).is_file():
+        if not _usable(directory, precursor_digest):
             lock = open(directory.parent / f"{directory.name}.lock", "w")  # noqa: SIM115
             try:
                 fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -225,6 +251,17 @@ def ensure_reference(
                 if log:
                     log(f"waiting for another run to store the reference {directory.name}")
                 fcntl.flock(lock, fcntl.LOCK_EX)
+            if (directory / RESULT_FILE).is_file() and not _usable(directory, precursor_digest):
+                old = stored_digest(directory)  # stale: a missing one is built below
+                aside = directory.with_name(f"{directory.name}.stale-{old}")
+                shutil.rmtree(aside, ignore_errors=True)
+                directory.rename(aside)
+                if log:
+                    log(
+                        f"the stored reference {directory.name} was simulated on another "
+                        f"realisation of the precursor (digest {old}, this one "
+                        f"{precursor_digest}): moved to {aside.name}"
+                    )
     try:
         missing = comm.bcast(not (directory / RESULT_FILE).is_file() if comm.rank == 0 else None)
         if missing:

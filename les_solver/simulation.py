@@ -158,6 +158,7 @@ class Simulation:
             self.forcings.append(MeanPressureGradient(physics))
         self.precursor_initial: tuple[Tensor, Tensor, Tensor] | None = None
         self.precursor_key: str | None = None
+        self.precursor_digest: str | None = None  # precursor.record_digest of its content
         if config.inflow.kind != "periodic":
             if inflow_target is None:
                 inflow_target = self._default_target()
@@ -181,12 +182,13 @@ class Simulation:
         inflow = self.config.inflow
         if inflow.kind == "uniform":
             return UniformTarget(self.grid, inflow.speed)
-        from les_solver.precursor import ensure_precursor
+        from les_solver.precursor import ensure_precursor, record_digest
 
         record = ensure_precursor(
             self.config, device=self.grid.device, dtype=self.grid.dtype, comm=self.comm
         )
         self.precursor_key = record.key
+        self.precursor_digest = record_digest(record)
         members = InflowMembers(self.grid, inflow.members)
         index = self.member_index
         if index is None:

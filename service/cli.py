@@ -49,6 +49,13 @@ def _print_summary(study: dict[str, Any], out: TextIO | None = None) -> None:
             f"{fid['core_seconds']:.2f} core-s",
             file=out,
         )
+        if (fid.get("precursor_realisations") or 0) > 1:
+            print(
+                f"  {'':>12}  its runs are on {fid['precursor_realisations']} realisations of "
+                "the precursor (the study went on on another machine): their gains compare "
+                "to about 0.2-0.5 points, not to their paired SE",
+                file=out,
+            )
 
 
 def progress_text(progress: dict[str, Any] | None) -> str:

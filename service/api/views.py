@@ -132,11 +132,15 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
     convergence: list[ConvergencePoint] = []
     running_best: float | None = None
     best: Evaluation | None = None
+    digests: dict[str, set[str]] = {name: set() for name in stats}
     for evaluation, record in zip(evaluations, records, strict=True):
         row = stats[evaluation.fidelity]
         row[str(evaluation.status)] += 1
         row["wall_time"] += evaluation.wall_time or 0.0
         row["core_seconds"] += evaluation.core_seconds or 0.0
+        digest = (evaluation.extra or {}).get("precursor_digest")
+        if evaluation.status == EvaluationStatus.SUCCEEDED and isinstance(digest, str):
+            digests[evaluation.fidelity].add(digest)
         if summary.best is not None and evaluation.id == summary.best.key:
             best = evaluation
         if evaluation.fidelity_index == highest and evaluation.status == EvaluationStatus.SUCCEEDED:
@@ -167,7 +171,10 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
         best=best_point,
         baseline_power=summary.baseline_power,
         gain_percent=summary.gain_percent,
-        fidelities=[FidelityStats(**row) for row in stats.values()],
+        fidelities=[
+            FidelityStats(**row, precursor_realisations=len(digests[name]) or None)
+            for name, row in stats.items()
+        ],
         convergence=convergence,
         converged=study.converged,
         stop_reason=study.stop_reason,

@@ -494,6 +494,11 @@ class StudyPage {
       ...s.fidelities.map((f) => {
         const tr = el("tr");
         for (const v of [f.name, f.queued, f.running, f.succeeded, f.failed, coreHours(f.core_seconds)]) tr.append(el("td", {}, String(v)));
+        if ((f.precursor_realisations || 0) > 1) {
+          // runs on several realisations of one precursor key: their gains do not compare to their SE
+          tr.title = `runs on ${f.precursor_realisations} realisations of the precursor: gains compare to about 0.2-0.5 points`;
+          tr.children[0].textContent = `${f.name} (${f.precursor_realisations} precursor realisations)`;
+        }
         return tr;
       }),
     );

@@ -367,6 +367,7 @@ def _read_result(path: Path, index: int = 0) -> EvaluationResult:
         yaw_set=index,
         batch=len(sets),
         precursor_key=data.get("precursor_key"),
+        precursor_digest=data.get("precursor_digest"),  # which realisation of it
         stopped=(data.get("averaging") or {}).get("stopped"),  # target, cap (or None)
         paired=paired,
     )

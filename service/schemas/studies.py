@@ -75,6 +75,12 @@ class FidelityStats(BaseModel):
     failed: int = Field(ge=0)
     wall_time: float = Field(ge=0.0, description="summed wall time of finished runs [s]")
     core_seconds: float = Field(ge=0.0, description="summed cost of finished runs [core s]")
+    precursor_realisations: int | None = Field(
+        default=None,
+        description="LES: how many realisations of the precursor its succeeded runs were on "
+        "(distinct precursor_digest); more than one where a study went on on another machine, "
+        "whose gains then compare to about 0.2-0.5 points, not to their paired SE",
+    )
 
 
 class ConvergencePoint(BaseModel):

@@ -146,3 +146,41 @@ def test_the_precursor_command_stores_the_reference_ahead_of_the_runs(tmp_path, 
     assert (reference_dir(case) / "result.json").is_file()
     assert main(["precursor", str(path), "--dtype", "float64"]) == 0
     assert "zero-yaw reference found stored" in capsys.readouterr().err
+
+
+@pytest.mark.validation
+def test_a_stored_reference_from_another_realisation_of_the_precursor_is_simulated_again(
+    tmp_path,
+):
+    """The same precursor key computed again (another machine, a cleared cache) is another
+    realisation of the inflow: a run on it is not paired with the reference stored on the
+    first one; that reference is moved aside and simulated again on this one. Every
+    ``result.json`` names its precursor's content (``precursor_digest``)."""
+    from les_solver.precursor import (
+        load_precursor,
+        precursor_path,
+        record_digest,
+        save_precursor,
+    )
+    from les_solver.reference import stored_digest
+
+    case = _cached(abl_run_case(tmp_path / "cache", MIRRORED))
+    first = run_case(case, [[15.0, 0.0]], tmp_path / "first", dtype=torch.float64)
+    path = precursor_path(case, dtype=torch.float64)
+    record = load_precursor(path)
+    digest = record_digest(record)
+    assert first["precursor_digest"] == digest and len(digest) == 16
+    assert first["reference_run"]["built_by_this_run"]
+    directory = reference_dir(case, dtype=torch.float64)
+    assert stored_digest(directory) == digest
+    # another realisation under the same key: the planes differ in their last bits
+    other = dataclasses.replace(record, planes=record.planes * (1.0 + 1e-12))
+    save_precursor(other, path)
+    assert record_digest(load_precursor(path)) != digest
+    second = run_case(case, [[15.0, 0.0]], tmp_path / "second", dtype=torch.float64)
+    assert second["reference_run"]["built_by_this_run"]  # not the stale one
+    assert second["precursor_digest"] == record_digest(other) == stored_digest(directory)
+    assert stored_digest(directory.with_name(f"{directory.name}.stale-{digest}")) == digest
+    third = run_case(case, [[15.0, 0.0]], tmp_path / "third", dtype=torch.float64)
+    assert not third["reference_run"]["built_by_this_run"]  # now it is this realisation's
+    assert third["yaw_sets"][0]["gain"] == second["yaw_sets"][0]["gain"]

@@ -140,6 +140,18 @@ def test_paired_runs_on_moved_levels_take_the_same_steps(sessions):
     assert all(r.gain is not None and r.gain_se is not None for r in paired)
     etas = [p.efficiency for p in detail.convergence]
     assert etas == [1.0 + r.gain for r in paired]
+    # the detail counts the precursor realisations a fidelity's runs were on (a study that
+    # went on on another machine has two): none where no run names its precursor's content
+    assert [f.precursor_realisations for f in detail.fidelities] == [None, None]
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
+        top = [r for r in rows.all() if r.fidelity_index == 1]
+        for k, row in enumerate(top):
+            row.extra = {**(row.extra or {}), "precursor_digest": "ab" * 8 if k < 2 else "cd" * 8}
+    with sessions.begin() as session:
+        rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
+        detail = study_detail(session.get(Study, study_id), rows.all())
+    assert [f.precursor_realisations for f in detail.fidelities] == [None, 2]
     raw = run_local(spec_with("test_unpaired_runs_shifted"))
     assert [h["x"] for h in raw["history"]] != [h["x"] for h in same["history"]]
 

@@ -188,6 +188,9 @@ def test_runs_of_a_cached_reference_case_share_one_stored_reference(
     # and a run at -20 deg gives what the run at +20 deg gave, to float32 round-off (so the
     # study need not run it)
     assert all(r.extra["mirror_turbines"] == [0, 1] for r in results)
+    # every run names the precursor's content: one realisation, the stored reference's too
+    (digest,) = {r.extra["precursor_digest"] for r in results}
+    assert len(digest) == 16 and all(run["precursor_digest"] == digest for run in runs)
     plus, minus = results[0], results[2]
     assert minus.farm_power == pytest.approx(plus.farm_power, rel=1e-6)
     assert minus.extra["gain_relative"] == pytest.approx(plus.extra["gain_relative"], abs=1e-6)
