@@ -62,8 +62,17 @@ GAIN_KEYS = ("gain_relative", "gain_se_relative")
 #: the key of an evaluation's ``extra`` that gives its evaluator's mirror symmetry: per
 #: turbine, the turbine at its mirrored position (:func:`mirror_map`)
 MIRROR_KEY = "mirror_turbines"
+#: the key of an LES evaluation's ``extra`` that names its precursor's realisation (its
+#: content digest); the study's detail counts them per fidelity
+PRECURSOR_KEY = "precursor_digest"
 #: every member of ``extra`` the loop reads (a reader that selects columns selects these)
-EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS + (MIRROR_KEY,)
+EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS + (MIRROR_KEY, PRECURSOR_KEY)
+
+
+def row_extra(row: Any) -> Mapping[str, Any] | None:
+    """An evaluation row's ``extra``: the ORM object's, or the :data:`EXTRA_KEYS` members a
+    plain row selected as columns of those names."""
+    return row.extra if hasattr(row, "extra") else getattr(row, "_mapping", None)
 
 
 def _finite(value: Any, *, low: float = -math.inf) -> float | None:
@@ -182,7 +191,7 @@ class Record:
         noise and the paired gain are read from the row's ``extra`` (an ORM object) or from its
         columns named after :data:`EXTRA_KEYS` (a plain row that selected just those members
         of it)."""
-        extra = row.extra if hasattr(row, "extra") else getattr(row, "_mapping", None)
+        extra = row_extra(row)
         gain, gain_se = paired_gain(extra)
         return cls(
             level=row.fidelity_index,

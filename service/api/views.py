@@ -138,7 +138,7 @@ def study_detail(study: Study, evaluations: Sequence[Evaluation]) -> StudyDetail
         row[str(evaluation.status)] += 1
         row["wall_time"] += evaluation.wall_time or 0.0
         row["core_seconds"] += evaluation.core_seconds or 0.0
-        digest = (evaluation.extra or {}).get("precursor_digest")
+        digest = (loop.row_extra(evaluation) or {}).get(loop.PRECURSOR_KEY)
         if evaluation.status == EvaluationStatus.SUCCEEDED and isinstance(digest, str):
             digests[evaluation.fidelity].add(digest)
         if summary.best is not None and evaluation.id == summary.best.key:

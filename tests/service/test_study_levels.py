@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from service import loop
+from service.api.dashboard_data import _summary_rows
 from service.api.views import study_detail
 from service.evaluators import Runs, get_evaluator, register_evaluator
 from service.models import Evaluation, Study
@@ -151,7 +152,10 @@ def test_paired_runs_on_moved_levels_take_the_same_steps(sessions):
     with sessions.begin() as session:
         rows = session.query(Evaluation).filter_by(study_id=study_id).order_by(Evaluation.id)
         detail = study_detail(session.get(Study, study_id), rows.all())
+        # the dashboard's summary reads plain rows of the columns it selects: the same count
+        plain = study_detail(session.get(Study, study_id), _summary_rows(session, study_id))
     assert [f.precursor_realisations for f in detail.fidelities] == [None, 2]
+    assert [f.precursor_realisations for f in plain.fidelities] == [None, 2]
     raw = run_local(spec_with("test_unpaired_runs_shifted"))
     assert [h["x"] for h in raw["history"]] != [h["x"] for h in same["history"]]
 
