@@ -15,13 +15,23 @@ controlled yaws), single fidelity, several seeds; against each case's optimum (m
 L-BFGS-B on the same model). Per seed and arm: evaluations until the study stopped, the
 evaluations until its best gain came within 1 % of the optimum's, and the best gain found.
 
-    .venv/bin/python bench/mirror_kernel.py [--seeds 0 1 2 3] [--cases row2 row3 row4] [--json OUT]
+``--noise REL`` makes it noisy as the LES is: each yaw set's power times ``1 + REL z``, ``z``
+a standard normal drawn from the yaw set (a run of it again, or of its mirror image, gives
+the same draw: one precursor, one realisation), with ``REL P`` its known noise
+(``extra.farm_power_se``). The best gain is then the noise-free gain of the study's
+recommendation (``service.loop.recommend``: the surrogate's pick among its evaluations), not
+its largest noisy observation; "to 99 %" counts noise-free gains.
+
+    .venv/bin/python bench/mirror_kernel.py [--seeds 0 1 2 3] [--cases row2 row3 row4] \
+        [--noise 0.002] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import math
 import statistics
 import sys
 import time
@@ -44,21 +54,39 @@ CASES = {  # name: (turbines, spacing [D], turbulence intensity, controlled turb
 }
 
 
+NOISE = [0.0]  # relative noise of the evaluator (--noise)
+
+
+def _draw(yaw: np.ndarray) -> float:
+    """A standard normal fixed by the yaw set up to its mirror image (-yaw on a row)."""
+    key = min(tuple(np.round(yaw, 9) + 0.0), tuple(np.round(-yaw, 9) + 0.0))
+    digest = hashlib.sha256(repr(key).encode()).digest()
+    return float(np.random.default_rng(int.from_bytes(digest[:8], "little")).normal())
+
+
 def _register() -> None:
     from service.evaluators import Runs, get_evaluator, register_evaluator
 
     @register_evaluator("bench_floris_mirror", runs=Runs.BATCH, queue="floris")
     class FlorisWithMirror:
-        """FLORIS (the fidelity's wake model) declaring the row's mirror symmetry."""
+        """FLORIS (the fidelity's wake model) declaring the row's mirror symmetry, with the
+        LES's kind of noise where ``NOISE[0] > 0``."""
 
         name = "bench_floris_mirror"
 
         def evaluate(self, spec: Any, fidelity: Any, yaw_sets: Any) -> list[Any]:
             results = get_evaluator("floris").evaluate(spec, fidelity, yaw_sets)
             pi = list(range(spec.n_turbines))  # every turbine is on the mirror line
-            return [
-                dataclasses.replace(r, extra={**r.extra, "mirror_turbines": pi}) for r in results
-            ]
+            out = []
+            for yaw, r in zip(np.atleast_2d(yaw_sets), results, strict=True):
+                extra = {**r.extra, "mirror_turbines": pi}
+                if NOISE[0] > 0:
+                    factor = 1.0 + NOISE[0] * _draw(np.asarray(yaw, dtype=float))
+                    powers = [p * factor for p in r.turbine_powers]
+                    extra["farm_power_se"] = NOISE[0] * r.farm_power
+                    r = dataclasses.replace(r, turbine_powers=powers, farm_power=math.fsum(powers))
+                out.append(dataclasses.replace(r, extra=extra))
+            return out
 
         def check_fidelity(self, spec: Any, fidelity: Any) -> Any:
             return get_evaluator("floris").check_fidelity(spec, fidelity)
@@ -134,13 +162,40 @@ def _optimum(spec: Any) -> tuple[float, list[float]]:
     return best - 1.0, [float(v) for v in best_x]
 
 
-def _evals_to_reach(history: list[dict[str, Any]], p0: float, gain: float) -> int | None:
+def _true_gains(spec: Any, history: list[dict[str, Any]], p0: float) -> list[float]:
+    """The noise-free gain of each evaluated yaw set."""
+    xs = np.array([h["x"] for h in history], dtype=float)
+    return list(_farm_power(spec, xs) / p0 - 1.0)
+
+
+def _evals_to_reach(gains: list[float], gain: float) -> int | None:
     best = -np.inf
-    for i, h in enumerate(history, start=1):
-        best = max(best, h["y"] / p0 - 1.0)
+    for i, g in enumerate(gains, start=1):
+        best = max(best, g)
         if best >= gain:
             return i
     return None
+
+
+def _picked_gain(spec: Any, history: list[dict[str, Any]], p0: float) -> float:
+    """The noise-free gain of the study's recommendation (``loop.recommend``)."""
+    from service import loop
+
+    pi = tuple(range(spec.n_turbines))
+    records = [
+        loop.Record(
+            level=0,
+            x=tuple(h["x"]),
+            source=h["source"],
+            farm_power=h["y"],
+            key=i,
+            noise=h.get("noise"),
+            mirror=pi,
+        )
+        for i, h in enumerate(history)
+    ]
+    pick = loop.recommend(spec, records, seed=spec.seed)
+    return float(_farm_power(spec, np.array([pick["x"]]))[0] / p0 - 1.0)
 
 
 def run_case(case: str, seeds: list[int], verbose: bool) -> dict[str, Any]:
@@ -164,12 +219,15 @@ def run_case(case: str, seeds: list[int], verbose: bool) -> dict[str, Any]:
         row: dict[str, Any] = {}
         for mirror in ("auto", "off"):
             start = time.perf_counter()
-            summary = run_local(_spec(case, seed, mirror))
+            spec = _spec(case, seed, mirror)
+            summary = run_local(spec)
             history = summary["history"]
+            gains = _true_gains(spec, history, p0)
+            best = _picked_gain(spec, history, p0) if NOISE[0] > 0 else max(gains)
             row[mirror] = {
                 "evaluations": len(history),
-                "to_99pct": _evals_to_reach(history, p0, 0.99 * opt_gain),
-                "best_gain_pct": 100 * (summary["best_efficiency"] - 1.0),
+                "to_99pct": _evals_to_reach(gains, 0.99 * opt_gain),
+                "best_gain_pct": 100 * best,
                 "mirror_repeats": sum(bool(h.get("repeat_mirrored")) for h in history),
                 "wall_s": time.perf_counter() - start,
             }
@@ -195,12 +253,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     parser.add_argument("--cases", nargs="+", choices=sorted(CASES), default=sorted(CASES))
+    parser.add_argument(
+        "--noise", type=float, default=0.0, help="relative noise of each evaluation (0.002: 0.2 %%)"
+    )
     parser.add_argument("--verbose", action="store_true")
     add_json_arg(parser)
     args = parser.parse_args()
     limit_threads(1)
+    NOISE[0] = args.noise
     _register()
-    results: dict[str, Any] = {"seeds": args.seeds, "cases": {}}
+    results: dict[str, Any] = {"seeds": args.seeds, "noise": args.noise, "cases": {}}
     print(
         f"{'case':6} {'d':>2} {'optimum':>8} | {'evaluations':>17} | {'to 99 % of optimum':>19} | "
         f"{'best gain, median':>18} | {'worst':>13}"
