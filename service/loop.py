@@ -65,8 +65,16 @@ MIRROR_KEY = "mirror_turbines"
 #: the key of an LES evaluation's ``extra`` that names its precursor's realisation (its
 #: content digest); the study's detail counts them per fidelity
 PRECURSOR_KEY = "precursor_digest"
+#: the keys of a repeat's ``extra`` (:func:`repeat_result`): the evaluation it copies, and
+#: whether it is that one's mirror image
+REPEAT_KEY, REPEAT_MIRRORED_KEY = "repeat_of", "repeat_mirrored"
 #: every member of ``extra`` the loop reads (a reader that selects columns selects these)
-EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS + (MIRROR_KEY, PRECURSOR_KEY)
+EXTRA_KEYS = NOISE_KEYS + GAIN_KEYS + (MIRROR_KEY, PRECURSOR_KEY, REPEAT_KEY, REPEAT_MIRRORED_KEY)
+
+
+def _key(value: Any) -> int | None:
+    """An evaluation key read from ``extra`` (an int), or None."""
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
 
 
 def row_extra(row: Any) -> Mapping[str, Any] | None:
@@ -167,6 +175,9 @@ class Record:
         mirror: the evaluator's mirror symmetry (:func:`mirror_map`), or None.
         mirrored: True for the mirror image of an evaluation (:func:`repeat_of`): ``x`` and
             ``turbine_powers`` are that evaluation's, reflected.
+        repeat_of: for a repeat (:func:`repeat_result`), the key of the evaluation whose
+            result it took; else None.
+        repeat_mirrored: a repeat taken at that evaluation's mirror image.
     """
 
     level: int
@@ -182,6 +193,8 @@ class Record:
     gain_se: float | None = None
     mirror: tuple[int, ...] | None = None
     mirrored: bool = False
+    repeat_of: int | None = None
+    repeat_mirrored: bool = False
 
     @classmethod
     def of_row(cls, row: Any) -> Record:
@@ -208,6 +221,8 @@ class Record:
             gain=gain,
             gain_se=gain_se,
             mirror=mirror_map(extra),
+            repeat_of=_key(extra.get(REPEAT_KEY)) if extra else None,
+            repeat_mirrored=bool(extra and extra.get(REPEAT_MIRRORED_KEY) is True),
         )
 
     @property
@@ -318,7 +333,9 @@ def on_study_levels(records: Sequence[Record]) -> list[Record]:
 
 def observations(records: Sequence[Record]) -> list[Observation]:
     """What the engine is given of a study's records: the succeeded ones, on the study's
-    levels (:func:`on_study_levels`), in creation order."""
+    levels (:func:`on_study_levels`), in creation order; a repeat marked as the copy it is
+    (``Observation.repeat``, :func:`copy_kind`)."""
+    by_key = {r.key: r for r in records if r.key is not None}
     return [
         Observation(
             x=r.x,
@@ -327,10 +344,26 @@ def observations(records: Sequence[Record]) -> list[Observation]:
             source=r.source,
             turbine_powers=r.turbine_powers,
             noise=r.noise,
+            repeat=copy_kind(r, by_key),
         )
         for r in on_study_levels(records)
         if r.succeeded
     ]
+
+
+def copy_kind(record: Record, by_key: Mapping[Any, Record]) -> str | None:
+    """None for a measurement; for a repeat, where it sits against the run whose result it
+    carries: ``"same"`` (its point) or ``"mirror"`` (that point's mirror image). A repeat
+    may copy a repeat: the chain is followed to its run, and two mirror images make the
+    run's own point."""
+    if record.repeat_of is None:
+        return None
+    flipped, seen, current = False, set(), record
+    while current is not None and current.repeat_of is not None and current.key not in seen:
+        seen.add(current.key)
+        flipped ^= current.repeat_mirrored
+        current = by_key.get(current.repeat_of)
+    return "mirror" if flipped else "same"
 
 
 def baseline_record(records: Sequence[Record], highest: int) -> Record | None:
@@ -576,9 +609,9 @@ def repeat_result(record: Record) -> dict[str, Any]:
     members of its ``extra`` that the loop reads (noise, paired gain, mirror symmetry); not
     its cost, which was paid once. ``extra["repeat_of"]`` cites it, and
     ``extra["repeat_mirrored"]`` says the repeat is its mirror image (:func:`repeat_of`)."""
-    extra: dict[str, Any] = {"repeat_of": record.key}
+    extra: dict[str, Any] = {REPEAT_KEY: record.key}
     if record.mirrored:  # the mirror image of that evaluation, its turbines permuted
-        extra["repeat_mirrored"] = True
+        extra[REPEAT_MIRRORED_KEY] = True
     if record.mirror is not None:  # a repeat answers for its own mirror image as well
         extra[MIRROR_KEY] = list(record.mirror)
     if record.noise is not None:  # read back as its noise whichever key it came from

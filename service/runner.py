@@ -155,6 +155,8 @@ def _record(r: Mapping[str, Any]) -> Record:
         gain=r.get("gain"),
         gain_se=r.get("gain_se"),
         mirror=tuple(r["mirror"]) if r.get("mirror") else None,
+        repeat_of=r.get("repeat_of"),
+        repeat_mirrored=bool(r.get("repeat_mirrored")),
     )
 
 

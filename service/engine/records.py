@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass
 
 SOURCES = ("initial", "baseline", "acquisition")
+#: ``Observation.repeat``: a measurement, or a copy at the same point or at its mirror image
+REPEATS = (None, "same", "mirror")
 
 
 def _check(x: tuple[float, ...], fidelity: int, source: str, where: str) -> tuple[float, ...]:
@@ -35,6 +37,13 @@ class Observation:
             The GP adds its square to this point's diagonal of the kernel matrix, on top of
             the fidelity's jitter or learned noise (``FidelityConfig.noise``); the wake sweep
             ignores it.
+        repeat: None for a measurement; ``"same"`` for a copy of an earlier observation's
+            result at its point (an evaluator that gives one input one output: the LES on
+            one precursor), ``"mirror"`` for a copy at its mirror image. A copy counts as an
+            evaluation for the budgets and the stopping rule, but it is not new data: the
+            surrogate is fitted without it (without a ``"mirror"`` copy only where the
+            surrogate is mirror-symmetric itself; otherwise the copy is the one thing it
+            knows at that point).
     """
 
     x: tuple[float, ...]
@@ -43,6 +52,7 @@ class Observation:
     source: str = "acquisition"
     turbine_powers: tuple[float, ...] | None = None
     noise: float | None = None
+    repeat: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _check(self.x, self.fidelity, self.source, "Observation"))
@@ -66,6 +76,10 @@ class Observation:
                     f"got {self.noise!r}"
                 )
             object.__setattr__(self, "noise", noise)
+        if self.repeat not in REPEATS:
+            raise ValueError(
+                f"Observation.repeat: expected one of {list(REPEATS)}, got {self.repeat!r}"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)

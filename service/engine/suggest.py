@@ -194,6 +194,7 @@ class Engine:
 
     def _fit(self, observations: Sequence[Observation]) -> GP | NARGP | None:
         self._check(observations, "observations")
+        observations = self.measurements(observations)
         data = self._datasets(observations)
         if any(x.shape[0] == 0 for x in data.xs):
             return None
@@ -220,6 +221,21 @@ class Engine:
         self._model_state = model.state_dict()
         self._data_key = key
         return model
+
+    def measurements(self, observations: Sequence[Observation]) -> list[Observation]:
+        """The observations the surrogate is fitted to: all but the copies
+        (``Observation.repeat``) that say nothing new to it, the copies at an observation's
+        own point, and those at its mirror image where the surrogate has that symmetry.
+
+        A copy repeats an earlier run's result with that run's error (one realisation, so
+        the same error again): fitted as a second measurement, it would halve the noise
+        variance there and pull the posterior towards that run. It still counts for the
+        budgets and the stopping rule (``should_stop`` is given every observation)."""
+        return [
+            o
+            for o in observations
+            if o.repeat is None or (o.repeat == "mirror" and self.mirror is None)
+        ]
 
     @staticmethod
     def _condition(model: GP | NARGP, data: _Data) -> None:
@@ -280,7 +296,7 @@ class Engine:
         model = self._fit(observations)
         if model is None:
             return []
-        data = self._datasets(observations)
+        data = self._datasets(self.measurements(observations))
         real = data.copy()
         fantasised = bool(pending or failed)
         if fantasised:

@@ -131,6 +131,12 @@ def test_the_scheduler_writes_repeats_as_run_local_takes_them(sessions):
         written = [r for r in rows if r.extra and "repeat_of" in r.extra]
         assert [r.id - first for r in written] == [h["index"] for h in repeats]
         assert all(evaluation_out(r, study).repeat_of is None for r in rows if r not in written)
+        # the scheduler's plain rows carry the copies as run_local's history does: the engine
+        # fits its surrogate without them (their points and powers agree above, bit for bit)
+        records = load_records(session, study_id)
+        assert [r.key for r in records if r.repeat_of is not None] == [r.id for r in written]
+        kinds = [o.repeat for o in loop.observations(records)]
+        assert kinds.count("same") == len(written) and kinds.count(None) == len(rows) - len(written)
         for r in written:
             source = by_id[r.extra["repeat_of"]]
             assert r.extra["repeat_of"] - first == local["history"][r.id - first]["repeat_of"]
@@ -486,3 +492,50 @@ def test_an_imported_in_flight_evaluation_that_repeats_one_comes_back_as_the_rep
         assert direct.turbine_powers == done[1]["turbine_powers"]
         assert fresh.status == EvaluationStatus.QUEUED and fresh.farm_power is None
         assert evaluation_out(mirror, imported).repeat_mirrored
+
+
+def test_a_copy_of_a_copy_is_followed_to_its_run():
+    run = loop.Record(level=0, x=(12.0,), source="acquisition", farm_power=1.0, key=1)
+    image = dataclasses.replace(
+        run, x=(-12.0,), key=2, repeat_of=1, repeat_mirrored=True
+    )  # the run's mirror image
+    back = dataclasses.replace(run, key=3, repeat_of=2, repeat_mirrored=True)  # its image's
+    again = dataclasses.replace(image, key=4, repeat_of=2, repeat_mirrored=False)
+    by_key = {r.key: r for r in (run, image, back, again)}
+    assert [loop.copy_kind(r, by_key) for r in by_key.values()] == [
+        None,
+        "mirror",
+        "same",  # two mirror images: the run's own point
+        "mirror",
+    ]
+    orphan = dataclasses.replace(run, key=5, repeat_of=99)  # its source not among the records
+    assert loop.copy_kind(orphan, by_key) == "same"
+    assert [o.repeat for o in loop.observations([run, image, back, again])] == [
+        None,
+        "mirror",
+        "same",
+        "mirror",
+    ]
+
+
+def test_a_row_names_the_evaluation_it_copies():
+    copied = loop.repeat_result(
+        loop.Record(level=0, x=(3.0,), source="acquisition", farm_power=2.0, key=7, mirrored=True)
+    )
+    row = Evaluation(
+        id=9,
+        fidelity_index=0,
+        x=[-3.0],
+        source="acquisition",
+        status="succeeded",
+        farm_power=2.0,
+        extra=copied["extra"],
+    )
+    record = loop.Record.of_row(row)
+    assert (record.repeat_of, record.repeat_mirrored) == (7, True)
+    measured = Evaluation(
+        id=10, fidelity_index=0, x=[1.0], source="initial", status="succeeded", farm_power=1.0
+    )
+    plain = loop.Record.of_row(measured)
+    assert (plain.repeat_of, plain.repeat_mirrored) == (None, False)
+    assert {loop.REPEAT_KEY, loop.REPEAT_MIRRORED_KEY} <= set(loop.EXTRA_KEYS)
