@@ -73,7 +73,9 @@ def pick(document: dict[str, Any], how: str = "recommended") -> dict[str, Any]:
         "pick": how,
         "yaw_deg": yaw,
         "reported_gain_percent": reported,
-        "les_runs": sum(int(e.get("attempts") or 0) for e in runs),
+        # an evaluation that ran (a repeat did not); a retried one ran once more per attempt
+        "les_runs": sum(1 for e in runs if int(e.get("attempts") or 0) > 0),
+        "les_attempts": sum(int(e.get("attempts") or 0) for e in runs),
         "les_evaluations": len(finished),
         "les_core_hours": sum(e.get("core_seconds") or 0.0 for e in runs) / 3600.0,
     }

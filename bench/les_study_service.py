@@ -11,8 +11,9 @@ bench's own, two studies submitted over the REST API on the same LES level:
 
 Every LES run is the real ``les_solver`` started by the LES worker through the default
 command template (``mpirun -n {ranks} ... --dtype float32``), one yaw set per run
-(``options.batch = 1``, the paper's sequential loop). Reported per study: LES runs (attempts),
-LES core-hours (the runs' own ``core_seconds``), wall time, and the LES-measured gain of its
+(``options.batch = 1``, the paper's sequential loop). Reported per study: LES runs (the
+evaluations that ran; a repeat did not) and attempts (a retried run counts again), LES
+core-hours (the runs' own ``core_seconds``), wall time, and the LES-measured gain of its
 best point; then MF / SF gain (target >= 0.95) and MF / SF LES runs (target <= 0.5; paper:
 7 against 20).
 
@@ -80,7 +81,9 @@ def summarize(study: dict[str, Any], evaluations: list[dict[str, Any]]) -> dict[
         "stop_reason": study.get("stop_reason"),
         "les_evaluations": len(les),
         "les_failed": sum(1 for e in les if e["status"] == "failed"),
-        "les_runs": sum(int(e["attempts"]) for e in les),
+        # an evaluation that ran (a repeat did not); a retried one ran once more per attempt
+        "les_runs": sum(1 for e in les if int(e["attempts"] or 0) > 0),
+        "les_attempts": sum(int(e["attempts"] or 0) for e in les),
         "les_core_hours": sum(e["core_seconds"] or 0.0 for e in les) / 3600.0,
         "gch_evaluations": sum(1 for e in evaluations if e["fidelity"] == "gch"),
         "best_yaw_deg": (study.get("best") or {}).get("yaw_deg"),

@@ -59,7 +59,8 @@ def test_the_picks_are_measured_in_one_batch_and_paired_against_each_other(tmp_p
     solver = json.loads((out / "result.json").read_text())
     assert [s["yaw"] for s in solver["yaw_sets"]] == [[12.0, 0.0], [25.0, 0.0]]
     picks = results["picks"]
-    assert picks["mf"]["les_runs"] == 3 and picks["mf"]["les_core_hours"] == 3.0
+    assert picks["mf"]["les_runs"] == 2 and picks["mf"]["les_attempts"] == 3
+    assert picks["mf"]["les_core_hours"] == 3.0
     for name, entry in zip(("mf", "sf"), solver["yaw_sets"], strict=True):
         # the bench's pairing from the time series is the solver's own (to the CSV's digits)
         assert picks[name]["gain_percent"] == pytest.approx(100 * entry["gain_relative"], 1e-6)

@@ -183,3 +183,23 @@ def test_the_surrogate_pick_of_an_exported_les_study():
     assert pick["observed_best_gain_percent"] == pytest.approx(gains[(14.854998589789872,)])
     assert 0 < pick["posterior_gain_percent"] < pick["observed_best_gain_percent"]
     assert 0 < pick["posterior_std_percent"] < 0.238  # below the best run's own SE
+
+
+def test_an_exported_les_study_counts_its_runs_apart_from_its_attempts():
+    """The SF arm of sessions 8-14: 20 evaluations, one a repeat taken at import (no run),
+    one run three times (twice stopped with its session and retried): 19 runs, 21 attempts."""
+    import importlib.util
+    import json
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
+    sys.path.insert(0, str(root / "bench"))
+    module_spec = importlib.util.spec_from_file_location(
+        "les_study_service", root / "bench" / "les_study_service.py"
+    )
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+    document = json.loads((root / "bench" / "records" / "study_sf_session14.json").read_text())
+    summary = bench.summarize(document["study"], document["evaluations"])
+    assert summary["les_evaluations"] == 20
+    assert (summary["les_runs"], summary["les_attempts"]) == (19, 21)
