@@ -180,21 +180,10 @@ def _evals_to_reach(gains: list[float], gain: float) -> int | None:
 def _picked_gain(spec: Any, history: list[dict[str, Any]], p0: float) -> float:
     """The noise-free gain of the study's recommendation (``loop.recommend``)."""
     from service import loop
+    from service.runner import _record
 
-    pi = tuple(range(spec.n_turbines))
-    records = [
-        loop.Record(
-            level=0,
-            x=tuple(h["x"]),
-            source=h["source"],
-            farm_power=h["y"],
-            key=i,
-            noise=h.get("noise"),
-            mirror=pi,
-        )
-        for i, h in enumerate(history)
-    ]
-    pick = loop.recommend(spec, records, seed=spec.seed)
+    # as the service reads them: the noise, the mirror map, and which ones are copies
+    pick = loop.recommend(spec, [_record(h) for h in history], seed=spec.seed)
     return float(_farm_power(spec, np.array([pick["x"]]))[0] / p0 - 1.0)
 
 
