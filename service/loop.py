@@ -398,6 +398,13 @@ def summarize(spec: StudySpec, records: Sequence[Record]) -> Summary:
     )
 
 
+#: the recommendation's caution: among the evaluated points it takes the one whose posterior
+#: ``mean - RECOMMEND_RISK * sd`` is largest, so that a point the surrogate knows little about
+#: (a noisy run at the edge of the box, whose mean reverts towards the prior) does not outrank
+#: one the runs pin down
+RECOMMEND_RISK = 1.0
+
+
 def recommend(
     spec: StudySpec,
     records: Sequence[Record],
@@ -410,9 +417,12 @@ def recommend(
 
     A noisy study's best observation (``Summary.best``) is the largest of its noisy runs, so
     its gain is biased up by that selection, and one lucky run can stand above neighbours that
-    say otherwise. The surrogate's posterior mean at the evaluated points (the engine fitted
-    to :func:`observations`, with their known noise, warm-started from ``state``) weighs each
-    run by its SE and its neighbours. Where the highest fidelity has no known noise (FLORIS,
+    say otherwise. The surrogate's posterior at the evaluated points (the engine fitted to
+    :func:`observations`, with their known noise, warm-started from ``state``) weighs each
+    run by its SE and its neighbours; the pick maximises its mean less
+    :data:`RECOMMEND_RISK` SDs (bench/mf_vs_sf.py: on a flat-tailed stand-in the mean alone
+    took -40 deg, where one run measured -0.36 +- 0.59 % and the mean reverts towards the
+    prior; on the fitted one the same picks as the mean alone but one, 0.003 points apart). Where the highest fidelity has no known noise (FLORIS,
     deterministic) the best observation is the answer (``method`` "observed"), and the
     wake-sweep strategy, which fits no surrogate, gets it too.
 
@@ -473,7 +483,7 @@ def recommend(
         )
     except RuntimeError:  # no surrogate yet (a fidelity without a success)
         return observed
-    k = int(np.argmax(mean))
+    k = int(np.argmax(mean - RECOMMEND_RISK * std))
     return answer(points[k], "posterior", float(mean[k]) / base, float(std[k]) / base)
 
 

@@ -70,3 +70,25 @@ def test_one_realisation_of_mf_against_sf_on_two_turbines():
         assert arm["gain_pct"] >= 0.9 * out["optimum"]["gain_pct"]
     assert 11.0 <= mf["pick_x"][0] <= 13.5
     assert out["reached_095"] == 1
+
+
+def test_the_recommendation_does_not_take_a_noisy_edge_its_mean_reverts_at():
+    """The flat-tailed variant, realisation 4: MF's LES runs at -40 deg measured -0.36 +-
+    0.59 %; there the surrogate's mean reverts towards its prior, above better-known points.
+    The largest mean is that edge; mean - SD (loop.RECOMMEND_RISK) is a point with a gain."""
+    from service import loop
+    from service.engine.suggest import Engine
+    from service.runner import _record, run_local
+
+    bench = _bench()
+    bench.SETTINGS.update(warp=0.69, scale=0.64, tail=0.0, realisation=4)
+    spec = bench.specs("row2", 4)["mf"]
+    records = [_record(h) for h in run_local(spec)["history"]]
+    top = sorted({r.x for r in records if r.level == 1 and r.succeeded})
+    engine = Engine(spec.to_problem(spec.seed))
+    mean, sd = engine.predict(np.array(top), observations=loop.observations(records))
+    assert top[int(np.argmax(mean))] == (-40.0,)  # what the posterior mean alone would take
+    pick = loop.recommend(spec, records, seed=spec.seed)
+    k = int(np.argmax(mean - loop.RECOMMEND_RISK * sd))
+    assert pick["x"] == list(top[k]) and top[k] != (-40.0,)
+    assert bench.true_gain(spec, np.array(pick["x"])) > 0.001 > bench.true_gain(spec, np.array([-40.0]))
