@@ -91,4 +91,8 @@ def test_the_recommendation_does_not_take_a_noisy_edge_its_mean_reverts_at():
     pick = loop.recommend(spec, records, seed=spec.seed)
     k = int(np.argmax(mean - loop.RECOMMEND_RISK * sd))
     assert pick["x"] == list(top[k]) and top[k] != (-40.0,)
-    assert bench.true_gain(spec, np.array(pick["x"])) > 0.001 > bench.true_gain(spec, np.array([-40.0]))
+    assert (
+        bench.true_gain(spec, np.array(pick["x"]))
+        > 0.001
+        > bench.true_gain(spec, np.array([-40.0]))
+    )
