@@ -19,7 +19,10 @@ at least 95 % of the SF gain").
 
 ``--target-se`` and ``--average`` override the case's SE target and cap (a difference of
 0.1 % between picks needs a smaller SE than the case's 0.25 %). ``--reuse`` reads a finished
-run in ``--out`` instead of running.
+run in ``--out`` instead of running; ``--until T`` uses its samples up to ``T`` only, and
+``--groups 0,1 2,3`` also reports each group of inflow members alone (a case with more
+members, e.g. ``bench/cases/two_turbines_d8_members4.yaml``: the recorded planes, a copy
+shifted by half the span, and the mirror image of each).
 """
 
 from __future__ import annotations
@@ -90,20 +93,18 @@ def derived_case(case: Path, out: Path, target_se: float | None, average: float 
     return case_with_time(case, out, "remeasure", **timing)
 
 
-def measure(picks: dict[str, dict[str, Any]], out: Path, case_path: Path) -> dict[str, Any]:
-    """Gains of the finished run in ``out`` (its sets: the picks in order), paired against
-    the reference and against each other."""
-    result = json.loads((out / "result.json").read_text())
-    times, power = read_powers(out / "power_timeseries.csv")
-    case = yaml.safe_load(case_path.read_text())
-    timing = case["time"]
-    t_start, block = float(timing.get("spinup", 0.0)), float(timing.get("block", 300.0))
+def _paired(
+    picks: dict[str, dict[str, Any]],
+    times: Any,
+    power: Any,
+    reference: int,
+    t_start: float,
+    block: float,
+) -> dict[str, Any]:
+    """Each pick's gain over the reference, and each pair's difference, from ``power``
+    ``(T, K, M, N)`` (the picks are sets 0..K-2 in order)."""
     names = list(picks)
-    sets = list(range(len(result["yaw_sets"])))  # the picks, in order
-    if len(sets) != len(names):
-        raise SystemExit(f"{out}: {len(sets)} yaw sets, {len(names)} picks")
-    index = result.get("reference_index")
-    reference = len(sets) if index is None else int(index)  # appended after the picks
+    sets = list(range(len(names)))
     base = paired_gains(times, power, reference=reference, t_start=t_start, block=block)
     p0 = float(base.farm_power[reference])
     rows: dict[str, Any] = {}
@@ -120,15 +121,53 @@ def measure(picks: dict[str, dict[str, Any]], out: Path, case_path: Path) -> dic
             "gain_percent": 100.0 * float(diff.gain[ka]) / p0,
             "se_percent": 100.0 * float(diff.gain_se[ka]) / p0,
         }
+    return {"p0_w": p0, "blocks": base.blocks, "picks": rows, "pairs": pairs}
+
+
+def measure(
+    picks: dict[str, dict[str, Any]],
+    out: Path,
+    case_path: Path,
+    groups: list[list[int]] | None = None,
+    until: float | None = None,
+) -> dict[str, Any]:
+    """Gains of the finished run in ``out`` (its sets: the picks in order), paired against
+    the reference and against each other; with ``groups``, the same on each group of inflow
+    members alone (``groups`` in the result); with ``until``, on the samples up to that
+    time only (a shorter average of the same run)."""
+    result = json.loads((out / "result.json").read_text())
+    times, power = read_powers(out / "power_timeseries.csv")
+    if until is not None:
+        keep = times <= until
+        times, power = times[keep], power[keep]
+    case = yaml.safe_load(case_path.read_text())
+    timing = case["time"]
+    t_start, block = float(timing.get("spinup", 0.0)), float(timing.get("block", 300.0))
+    sets = len(result["yaw_sets"])  # the picks, in order
+    if sets != len(picks):
+        raise SystemExit(f"{out}: {sets} yaw sets, {len(picks)} picks")
+    index = result.get("reference_index")
+    reference = sets if index is None else int(index)  # appended after the picks
+    table = _paired(picks, times, power, reference, t_start, block)
+    members = power.shape[2]
+    by_group = {}
+    for group in groups or []:
+        if not group or any(not 0 <= m < members for m in group):
+            raise SystemExit(f"member group {group}: the run has members 0..{members - 1}")
+        sub = power[:, :, group, :]
+        by_group[",".join(map(str, group))] = _paired(picks, times, sub, reference, t_start, block)
     return {
         "run": str(out),
-        "p0_w": p0,
-        "blocks": base.blocks,
-        "averaged_s": result.get("averaging", {}).get("time"),
-        "stopped": result.get("averaging", {}).get("stopped"),
+        **{k: table[k] for k in ("p0_w", "blocks")},
+        "averaged_s": (
+            result.get("averaging", {}).get("time") if until is None else until - t_start
+        ),
+        "stopped": result.get("averaging", {}).get("stopped") if until is None else "until",
         "core_seconds": result.get("core_seconds"),
-        "picks": rows,
-        "pairs": pairs,
+        "members": members,
+        "picks": table["picks"],
+        "pairs": table["pairs"],
+        **({"groups": by_group} if by_group else {}),
     }
 
 
@@ -142,6 +181,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--target-se", type=float, default=None, help="override time.target_se")
     parser.add_argument("--average", type=float, default=None, help="override time.average [s]")
     parser.add_argument("--reuse", action="store_true", help="read a finished run in --out")
+    parser.add_argument(
+        "--groups",
+        nargs="+",
+        default=[],
+        metavar="M,M",
+        help="also report each group of inflow members alone (e.g. 0,1 2,3)",
+    )
+    parser.add_argument(
+        "--until", type=float, default=None, help="use the samples up to this time [s] only"
+    )
     parser.add_argument(
         "--pick",
         choices=("recommended", "observed"),
@@ -161,7 +210,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not args.reuse:
         yaws = [",".join(f"{v:.6f}" for v in p["yaw_deg"]) for p in picks.values()]
         run_les_cli(case, args.out, args.cache, yaws, args.ranks)
-    results = measure(picks, args.out, case)
+    groups = [[int(m) for m in g.split(",")] for g in args.groups]
+    results = measure(picks, args.out, case, groups, args.until)
     for name, row in results["picks"].items():
         print(
             f"{name}: yaw {row['yaw_deg']} deg, its study reported {row['reported_gain_percent']}"
@@ -169,6 +219,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     for pair, row in results["pairs"].items():
         print(f"{pair}: {row['gain_percent']:+.3f} +- {row['se_percent']:.3f} % of P0")
+    for group, table in results.get("groups", {}).items():
+        cells = [
+            f"{name} {row['gain_percent']:+.3f} +- {row['gain_se_percent']:.3f} %"
+            for name, row in table["picks"].items()
+        ]
+        cells += [
+            f"{pair} {row['gain_percent']:+.3f} +- {row['se_percent']:.3f} %"
+            for pair, row in table["pairs"].items()
+        ]
+        print(f"members {group}: " + "; ".join(cells))
     names = list(results["picks"])
     if len(names) == 2:
         a, b = (results["picks"][n]["gain_percent"] for n in names)

@@ -93,3 +93,49 @@ def test_the_default_pick_is_the_studys_recommendation():
     assert recommended["reported_gain_percent"] == pytest.approx(0.241, abs=0.02)
     assert observed["yaw_deg"] == pytest.approx([14.855, 0.0], abs=1e-3)
     assert observed["reported_gain_percent"] == document["study"]["gain_percent"]
+
+
+def test_member_groups_and_a_shorter_window_of_a_finished_run(tmp_path):
+    """``--groups`` and ``--until`` on a run folder (written here: 2 picks and the reference
+    on 4 members, 2 turbines, 1 s samples): each group's gains are those of its members
+    alone, and ``until`` keeps the samples up to that time."""
+    import numpy as np
+
+    from les_solver.diagnostics.gains import paired_gains
+
+    rng = np.random.default_rng(0)
+    times = np.arange(0.0, 400.0, 1.0)
+    power = 1e6 + 1e4 * rng.standard_normal((times.size, 3, 4, 2))
+    power[:, 0, 2:, :] += 2e4  # pick 0 gains on members 2 and 3 only
+    run = tmp_path / "run"
+    run.mkdir()
+    header = ["t"] + [
+        f"set{k}_member{m}_power_{i}" for k in range(3) for m in range(4) for i in (0, 1)
+    ]
+    rows = [[t, *power[j].reshape(-1)] for j, t in enumerate(times)]
+    (run / "power_timeseries.csv").write_text(
+        "\n".join(",".join(map(str, r)) for r in [header, *rows]) + "\n"
+    )
+    (run / "result.json").write_text(
+        json.dumps({"yaw_sets": [{}, {}], "reference_index": 2, "averaging": {"time": 300.0}})
+    )
+    case = tmp_path / "case.yaml"
+    case.write_text(yaml.safe_dump({"time": {"spinup": 100.0, "block": 50.0}}))
+    picks = {"a": {}, "b": {}}
+    out = bench().measure(picks, run, case, groups=[[0, 1], [2, 3]], until=299.0)
+    assert out["members"] == 4 and out["stopped"] == "until" and out["averaged_s"] == 199.0
+    keep = times <= 299.0
+    for group, name in (([0, 1], "0,1"), ([2, 3], "2,3")):
+        want = paired_gains(
+            times[keep], power[keep][:, :, group, :], reference=2, t_start=100.0, block=50.0
+        )
+        p0 = float(want.farm_power[2])
+        got = out["groups"][name]["picks"]["a"]
+        assert got["gain_percent"] == pytest.approx(100 * want.gain[0] / p0, rel=1e-9)
+        assert got["gain_se_percent"] == pytest.approx(100 * want.gain_se[0] / p0, rel=1e-9)
+    shifted = out["groups"]["2,3"]["pairs"]["a-b"]["gain_percent"]  # 2 % of farm power
+    assert shifted == pytest.approx(2.0, abs=0.3)
+    assert abs(out["groups"]["0,1"]["pairs"]["a-b"]["gain_percent"]) < 0.3
+    assert out["pairs"]["a-b"]["gain_percent"] == pytest.approx(1.0, abs=0.2)  # all four
+    with pytest.raises(SystemExit, match="members 0..3"):
+        bench().measure(picks, run, case, groups=[[4]])
