@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+
+from tests.les_turbines.benches import load_bench
 
 pytestmark = pytest.mark.integration
 
 
 def _bench():
-    path = Path(__file__).resolve().parents[2] / "bench" / "mf_vs_sf.py"
-    spec = importlib.util.spec_from_file_location("mf_vs_sf_bench", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    module._register()
+    module = load_bench("mf_vs_sf")
+    module._register()  # its evaluator reads this module's SETTINGS
     return module
 
 

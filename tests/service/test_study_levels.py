@@ -163,17 +163,12 @@ def test_paired_runs_on_moved_levels_take_the_same_steps(sessions):
 def test_the_surrogate_pick_of_an_exported_les_study():
     """bench/les_study_service.py's surrogate pick on the SF arm's export of session 9: a
     noisy study's largest observation is shrunk towards its neighbours by the GP."""
-    import importlib.util
     import json
-    import sys
+
+    from tests.les_turbines.benches import load_bench
 
     root = Path(__file__).resolve().parents[2]
-    sys.path.insert(0, str(root / "bench"))
-    module_spec = importlib.util.spec_from_file_location(
-        "les_study_service", root / "bench" / "les_study_service.py"
-    )
-    bench = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(bench)
+    bench = load_bench("les_study_service")
     document = json.loads((root / "bench" / "records" / "study_sf_session9.json").read_text())
     pick = bench.surrogate_pick(document)
     les = [e for e in document["evaluations"] if e["status"] == "succeeded"]
@@ -188,17 +183,12 @@ def test_the_surrogate_pick_of_an_exported_les_study():
 def test_an_exported_les_study_counts_its_runs_apart_from_its_attempts():
     """The SF arm of sessions 8-14: 20 evaluations, one a repeat taken at import (no run),
     one run three times (twice stopped with its session and retried): 19 runs, 21 attempts."""
-    import importlib.util
     import json
-    import sys
+
+    from tests.les_turbines.benches import load_bench
 
     root = Path(__file__).resolve().parents[2]
-    sys.path.insert(0, str(root / "bench"))
-    module_spec = importlib.util.spec_from_file_location(
-        "les_study_service", root / "bench" / "les_study_service.py"
-    )
-    bench = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(bench)
+    bench = load_bench("les_study_service")
     document = json.loads((root / "bench" / "records" / "study_sf_session14.json").read_text())
     summary = bench.summarize(document["study"], document["evaluations"])
     assert summary["les_evaluations"] == 20
