@@ -58,6 +58,7 @@ from _common import add_json_arg, limit_threads, report  # noqa: E402
 D = 126.0
 CASES = {  # name: (turbines, spacing [D], controlled turbines, MF and SF LES budgets)
     "row2": (2, 7.0, [0], 7, 20),
+    "row2_5d": (2, 5.0, [0], 7, 20),  # the same stand-in law on a closer pair (not fitted)
     "row3": (3, 7.0, [0, 1], 10, 30),
 }
 P0 = 3.35e6  # the stand-in's zero-yaw farm power [W] (the D/8 LES's, about)
