@@ -630,10 +630,13 @@ class GPCore:
     ) -> float:
         """Set the data and fit the hyperparameters by multi-start L-BFGS-B on the exact MLL.
 
-        Starts: the warm start if given and compatible (else the default initial values),
-        plus the ``restarts`` most likely of ``SCREEN_FACTOR * restarts`` random draws from
-        ``rng``. The best final likelihood wins. A warm
-        start from the previous fit typically converges in a handful of iterations.
+        Starts: the warm start if given and compatible, the default initial values (unless
+        a warm start is the only start, ``restarts == 0``), and the ``restarts`` most likely
+        of ``SCREEN_FACTOR * restarts`` random draws from ``rng``. The best final likelihood
+        wins. A warm start from the previous fit typically converges in a handful of
+        iterations; but it can also hold a fit in a basin the data have left (a chain of
+        warm starts never sees the default start again), so a multi-start fit keeps that
+        start too.
 
         Args:
             z: ``n x q`` scaled inputs.
@@ -656,6 +659,8 @@ class GPCore:
                 self.condition(self.z, self.t, self.known_var)
                 return self.loss()
             starts.append(self._vector())
+            if restarts > 0:
+                starts.append(self._default)
         else:
             starts.append(self._default)
         bounds = self._bounds()

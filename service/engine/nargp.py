@@ -202,7 +202,7 @@ class NARGP:
         *,
         known_noise: Sequence[np.ndarray | None] | None = None,
         warm_start: Mapping[str, Any] | None = None,
-        restarts: int | None = None,
+        restarts: int | Sequence[int] | None = None,
         rng: np.random.Generator | None = None,
         optimize: bool = True,
     ) -> NARGP:
@@ -215,7 +215,8 @@ class NARGP:
                 deviations of its points (``y`` units, 0 where none is known): added, as
                 variances, to that level's kernel-matrix diagonal.
             warm_start: A previous ``state_dict()``: its hyperparameters start the fit.
-            restarts: Random restarts per level (default: the constructor's).
+            restarts: Random restarts of each level's fit (default: the constructor's), or
+                one number per level, lowest first.
             rng: Generator for the restarts (default: seeded by ``seed``).
             optimize: False to use ``warm_start``'s hyperparameters as they are (no fit).
 
@@ -230,6 +231,9 @@ class NARGP:
         )
         rng = rng if rng is not None else np.random.default_rng(self.seed)
         restarts = self.restarts if restarts is None else restarts
+        per_level = [restarts] * n_levels if isinstance(restarts, int) else list(restarts)
+        if len(per_level) != n_levels:
+            raise ValueError(f"NARGP.fit: expected {n_levels} restart counts, got {len(per_level)}")
         warm_levels = list((warm_start or {}).get("levels", []))
         self._cores, self._stds = [], []
         for m, (x, y) in enumerate(zip(xs, ys, strict=True)):
@@ -250,7 +254,7 @@ class NARGP:
                 std.forward(y),
                 known_var=known_variance(known[m], x.shape[0], std.std, f"NARGP.fit noise_{m}"),
                 rng=rng,
-                restarts=restarts,
+                restarts=per_level[m],
                 warm_start=warm,
                 optimize=optimize,
             )

@@ -77,7 +77,13 @@ class Engine:
             of observations ``n`` crosses a power of this factor (every ~20 % more data by
             default: often early, rarely late); otherwise the fit is warm-started from the
             previous hyperparameters alone (fast: a few L-BFGS-B iterations). The rule
-            depends on ``n`` only, so it keeps the engine deterministic.
+            depends on ``n`` only, so it keeps the engine deterministic. The highest level
+            of a multi-fidelity surrogate is always fitted in full: its few points are what
+            the recommendation and the costly proposals rest on, its fit is cheap, and a
+            chain of warm starts can hold it in a basin its data have left
+            (bench/mf_vs_sf.py --cases row2_5d, realisation 0: a warm-started fit 1.1 nats
+            less likely than a fresh one put the LES mean's peak at -30 deg instead of
+            -16 deg, and the study spent three LES runs at +-30 deg).
         quadrature: Gauss-Hermite nodes of NARGP.
         n_raw: Sobol points scored before the acquisition's multi-start L-BFGS-B.
         n_starts: Sobol starts of that L-BFGS-B (plus the three best observed points).
@@ -207,13 +213,17 @@ class Engine:
         same = key == self._data_key and self._model_state is not None
         full = self._model_state is None or _crosses_power(n, self.refit_growth)
         model = self._new_model()
-        x, y, known_noise = data.model_args(isinstance(model, GP))
+        single = isinstance(model, GP)
+        x, y, known_noise = data.model_args(single)
+        restarts: int | list[int] = self.restarts if full else 0
+        if not single:  # the highest level: always a full fit (see the class docstring)
+            restarts = [restarts] * (self.problem.n_fidelities - 1) + [self.restarts]
         model.fit(
             x,
             y,
             known_noise=known_noise,
             warm_start=self._model_state,
-            restarts=self.restarts if full else 0,
+            restarts=restarts,
             rng=self._rng(n, 0, 0),
             optimize=not same,
         )
