@@ -56,16 +56,22 @@ def _two_level_data():
     return [x_lo, x_hi], [np.sin(3 * x_lo[:, 0]), 1.1 * np.sin(3 * x_hi[:, 0]) + 0.2]
 
 
+def _spy_restarts(monkeypatch, cls) -> list:
+    """Record the ``restarts`` each call of ``cls.fit`` gets."""
+    seen: list = []
+    original = cls.fit
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs["restarts"])
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(cls, "fit", spy)
+    return seen
+
+
 def test_nargp_takes_one_restart_count_per_level(monkeypatch):
     xs, ys = _two_level_data()
-    counts: list[int] = []
-    original = GPCore.fit
-
-    def spy(self, z, t, **kwargs):
-        counts.append(kwargs["restarts"])
-        return original(self, z, t, **kwargs)
-
-    monkeypatch.setattr(GPCore, "fit", spy)
+    counts = _spy_restarts(monkeypatch, GPCore)
     NARGP(seed=0, restarts=0).fit(xs, ys, restarts=[0, 2])
     assert counts == [0, 2]
     counts.clear()
@@ -96,14 +102,7 @@ def test_the_engine_always_refits_the_highest_level_in_full(monkeypatch):
         seed=0,
     )
     engine = Engine(problem, restarts=2, refit_growth=10.0, n_raw=64, n_starts=2)
-    asked: list[object] = []
-    original = NARGP.fit
-
-    def spy(self, xs, ys, **kwargs):
-        asked.append(kwargs["restarts"])
-        return original(self, xs, ys, **kwargs)
-
-    monkeypatch.setattr(NARGP, "fit", spy)
+    asked = _spy_restarts(monkeypatch, NARGP)
     engine.fit(_observations(11))  # 15 observations, the first fit: full
     engine.fit(_observations(12))  # 16: no power of 10 crossed, warm-started
     assert asked == [[2, 2], [0, 2]]
