@@ -11,7 +11,10 @@ in one batch by default:
   zero-yaw reference where the case pairs with its stored run (`time.reference: cached`):
   10 of the 22 members are simulated, and P(+g) = P(-g) exactly (`--no-mirror-reuse` on the CLI simulates them: their difference is then what
   round-off and the domain's own chaos leave);
-* batches "symmetry" ({0, +-15, +-25}) and "curve" ({+-10, +-20}), the earlier layout.
+* batches "symmetry" ({0, +-15, +-25}) and "curve" ({+-10, +-20}), the earlier layout;
+* batch "probe" ({+-15, +-20}, the reference appended): two angles about the D/8 peak and
+  the paper's, for another case (`--case`, e.g. `bench/cases/two_turbines_d10.yaml`, the
+  paper's D/10 grid) where a full curve costs too much.
 
 `--ranks N` runs a batch under `mpirun -n N` (the CLI), one thread per rank.
 
@@ -63,6 +66,7 @@ BATCHES = {
     "mirrored": [0.0, 10.0, -10.0, 12.5, -12.5, 15.0, -15.0, 20.0, -20.0, 25.0, -25.0],
     "symmetry": [0.0, 15.0, -15.0, 25.0, -25.0],
     "curve": [10.0, -10.0, 20.0, -20.0],
+    "probe": [15.0, -15.0, 20.0, -20.0],
 }
 ASYMMETRY_TARGET = 0.003
 SE_TARGET = 0.0025
@@ -70,21 +74,21 @@ COST_TARGET_CORE_MIN = 15.0
 PAPER_PEAK = {"gain_percent": (0.9, 1.5), "theta_deg": (17.7, 19.1)}
 
 
-def run_batch(name: str, out: Path, cache: Path, ranks: int = 1) -> dict:
-    """Run one batch (theta_2 = 0) and return its result.json."""
+def run_batch(name: str, out: Path, cache: Path, ranks: int = 1, case: Path = CASE) -> dict:
+    """Run one batch (theta_2 = 0) of ``case`` and return its result.json."""
     if ranks > 1:
-        return run_batch_mpi(name, out, cache, ranks)
-    config = CaseConfig.from_yaml(CASE)
+        return run_batch_mpi(name, out, cache, ranks, case)
+    config = CaseConfig.from_yaml(case)
     if cache is not None:
         settings = dataclasses.replace(config.inflow.precursor, cache_dir=str(cache))
         config = config.replace(inflow=dataclasses.replace(config.inflow, precursor=settings))
     yaw_sets = [[theta, 0.0] for theta in BATCHES[name]]
-    return run_case(config, yaw_sets, out / name, dtype=torch.float32, case_name=CASE.name)
+    return run_case(config, yaw_sets, out / name, dtype=torch.float32, case_name=case.name)
 
 
-def run_batch_mpi(name: str, out: Path, cache: Path, ranks: int) -> dict:
+def run_batch_mpi(name: str, out: Path, cache: Path, ranks: int, case: Path = CASE) -> dict:
     """The same batch through the CLI under ``mpirun -n ranks`` (the solver's z-slabs)."""
-    run_les_cli(CASE, out / name, cache, [f"{theta},0" for theta in BATCHES[name]], ranks)
+    run_les_cli(case, out / name, cache, [f"{theta},0" for theta in BATCHES[name]], ranks)
     return json.loads((out / name / RESULT_FILE).read_text())
 
 
@@ -163,7 +167,9 @@ def les_deflection(out: Path, case: CaseConfig) -> dict[str, list[float]]:
     return offsets
 
 
-def lifting_line_deflection(result: dict, speed: float, k_w: float = 0.1) -> dict[str, list[float]]:
+def lifting_line_deflection(
+    result: dict, speed: float, rho: float, k_w: float = 0.1
+) -> dict[str, list[float]]:
     """Shapiro et al. (2018)'s wake-centre offsets [D] for the same yaw sets, from the LES thrust.
 
     Lifting line for the initial transverse velocity (`lifting_line_velocity`, the first disc's
@@ -171,7 +177,6 @@ def lifting_line_deflection(result: dict, speed: float, k_w: float = 0.1) -> dic
     ``k_w`` (`lifting_line_offset`; 0.1 is a typical value for TI of about 8-10 %). Signed as
     `les_deflection` (a positive yaw moves the wake to -y).
     """
-    rho = CaseConfig.from_yaml(CASE).physics.rho
     area = math.pi * 126.0**2 / 4.0
     offsets = {}
     for entry in result["yaw_sets"]:
@@ -234,7 +239,9 @@ def points(results: dict[str, dict]) -> list[dict]:
     return sorted(rows, key=lambda r: r["theta"])
 
 
-def plot(rows: list[dict], floris: dict[float, float], path: Path, note: str) -> None:
+def plot(
+    rows: list[dict], floris: dict[float, float], path: Path, note: str, grid: str = "D/8"
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -244,9 +251,11 @@ def plot(rows: list[dict], floris: dict[float, float], path: Path, note: str) ->
     theta = [r["theta"] for r in rows]
     gain = [100 * r["gain"] for r in rows]
     se = [100 * (r["se"] or 0.0) for r in rows]
-    ax.errorbar(theta, gain, yerr=[2 * s for s in se], fmt="o", capsize=3, label="LES D/8 (2 SE)")
-    grid = sorted(floris)
-    ax.plot(grid, [100 * floris[t] for t in grid], "-", label="FLORIS GCH, same inflow")
+    ax.errorbar(
+        theta, gain, yerr=[2 * s for s in se], fmt="o", capsize=3, label=f"LES {grid} (2 SE)"
+    )
+    angles = sorted(floris)
+    ax.plot(angles, [100 * floris[t] for t in angles], "-", label="FLORIS GCH, same inflow")
     for sign in (1, -1):
         ax.add_patch(
             plt.Rectangle(
@@ -352,6 +361,7 @@ def symmetric_peak(rows: list[dict]) -> dict | None:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--case", type=Path, default=CASE, help="the LES case (theta_2 = 0)")
     parser.add_argument("--out", type=Path, default=ROOT / "var" / "gain_d8")
     parser.add_argument("--cache", type=Path, default=ROOT / "var" / "precursors")
     parser.add_argument("--batches", nargs="+", default=["mirrored"], choices=list(BATCHES))
@@ -374,13 +384,15 @@ def main(argv: list[str] | None = None) -> dict:
     for name in args.batches:
         result = read_batch(name, args.out, args.partial) if args.reuse else None
         if result is None and not args.reuse:
-            result = run_batch(name, args.out, args.cache, args.ranks)
+            result = run_batch(name, args.out, args.cache, args.ranks, args.case)
             result["finished"] = True
         if result is not None:
             results[name] = result
     if not results:
         raise SystemExit(f"no batch results under {args.out}")
     rows = points(results)
+    case = CaseConfig.from_yaml(args.case)
+    grid = f"D/{case.turbines[0].diameter / (case.domain.lx / case.grid.nx):.3g}"
     inflow = json.loads(args.inflow.read_text())
     inflow = inflow.get("results", inflow)  # the --json file of bench/_common.report
     speed, ti = inflow["u_hub_mean"], inflow["hub_ti"]
@@ -397,20 +409,25 @@ def main(argv: list[str] | None = None) -> dict:
     }
     slice_batch = next((n for n in results if (args.out / n / "hub_slice.npz").is_file()), None)
     if slice_batch is not None:  # the steered wake's lateral offset, LES against GCH
-        les = les_deflection(args.out / slice_batch, CaseConfig.from_yaml(CASE))
+        les = les_deflection(args.out / slice_batch, case)
         figures["deflection_x_d"] = list(DEFLECTION_X_D)
         figures["deflection_les_d"] = les
         figures["deflection_gch_d"] = gch_deflection([float(t) for t in les], speed, ti)
-        figures["deflection_lifting_line_d"] = lifting_line_deflection(results[slice_batch], speed)
+        figures["deflection_lifting_line_d"] = lifting_line_deflection(
+            results[slice_batch], speed, case.physics.rho
+        )
     state = "finished" if all(r["finished"] for r in results.values()) else "partial (running)"
     plot(
         rows,
         floris,
         args.plot,
-        f"two turbines 7D, D/8 LES, {state}; U {speed:.2f} m/s, TI {100 * ti:.1f} %",
+        f"two turbines 7D, {grid} LES, {state}; U {speed:.2f} m/s, TI {100 * ti:.1f} %",
+        grid,
     )
     figures["plot"] = str(args.plot)
-    report(figures, args.json, title="two-turbine yaw gains (LES D/8)")
+    figures["case"] = str(args.case)
+    figures["grid"] = grid
+    report(figures, args.json, title=f"two-turbine yaw gains (LES {grid})")
     return figures
 
 
