@@ -5,8 +5,9 @@
 # The same domain, turbines, ABL forcing and members; the precursor's shifted-periodic copy
 # moves by 26 cells (327.6 m; 21 cells, 330.75 m, at D/8). It asks whether the gap between
 # the D/8 gain curve (peak +0.40 % at 12.5-15 deg) and the paper's LES (+0.9 to +1.5 % at
-# 17.7-19.1 deg) closes at the paper's grid (docs/validation.md, item 5). Cost: about 2.4x
-# the D/8 case per simulated second (1.95x the cells, 1.25x the steps).
+# 17.7-19.1 deg) closes at the paper's grid (docs/validation.md, item 5: it does not; +0.43 %
+# at 15 deg). Cost, measured on 2 ranks (session 16): the precursor 1621 s of wall (D/8: about
+# 780 s), the probe batch to the cap 4628 s (1.95x the cells of D/8, 1.17x the steps).
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 170, ny: 70, nz: 40}
 time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,
