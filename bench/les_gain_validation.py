@@ -14,7 +14,10 @@ in one batch by default:
 * batches "symmetry" ({0, +-15, +-25}) and "curve" ({+-10, +-20}), the earlier layout;
 * batch "probe" ({+-15, +-20}, the reference appended): two angles about the D/8 peak and
   the paper's, for another case (`--case`, e.g. `bench/cases/two_turbines_d10.yaml`, the
-  paper's D/10 grid) where a full curve costs too much.
+  paper's D/10 grid) where a full curve costs too much;
+* batch "wings" ({+-10, +-17.5, +-25}, the reference appended): run into the probe's `--out`
+  (`--batches wings`) and read with it (`--reuse --batches probe wings`), the issue's curve
+  and the paper's peak angles in two runs of 5 and 7 simulated members on one precursor.
 
 `--ranks N` runs a batch under `mpirun -n N` (the CLI), one thread per rank.
 
@@ -67,6 +70,7 @@ BATCHES = {
     "symmetry": [0.0, 15.0, -15.0, 25.0, -25.0],
     "curve": [10.0, -10.0, 20.0, -20.0],
     "probe": [15.0, -15.0, 20.0, -20.0],
+    "wings": [10.0, -10.0, 17.5, -17.5, 25.0, -25.0],
 }
 ASYMMETRY_TARGET = 0.003
 SE_TARGET = 0.0025
@@ -102,12 +106,42 @@ def read_batch(name: str, out: Path, partial: bool) -> dict | None:
     return None
 
 
-def gch_gains(thetas: list[float], speed: float, ti: float, gch_terms: bool = True) -> list[float]:
+def nrel_5mw(speed: float, ct: float | None = None) -> dict:
+    """FLORIS's NREL 5MW turbine, its thrust table scaled to ``C_T = ct`` at ``speed``.
+
+    With ``ct=None`` the table is FLORIS's own (0.787 at 8.0-8.2 m/s). The scaling matches the
+    wake model's thrust to the LES disc's (the case's ``ct``), so both model the same wake;
+    the power table is left as it is (a gain is a ratio of powers).
+    """
+    import floris
+    import yaml
+
+    library = Path(floris.__file__).parent / "turbine_library" / "nrel_5MW.yaml"
+    turbine = yaml.safe_load(library.read_text())
+    if ct is not None:
+        table = turbine["power_thrust_table"]
+        own = float(np.interp(speed, table["wind_speed"], table["thrust_coefficient"]))
+        table["thrust_coefficient"] = [c * ct / own for c in table["thrust_coefficient"]]
+    return turbine
+
+
+def disc_ct(turbine) -> float:
+    """A case turbine's C_T (from its C_T' where it gives that: C_T = 4a(1 - a), a = C_T'/(4 + C_T'))."""
+    if turbine.ct is not None:
+        return float(turbine.ct)
+    a = turbine.ct_prime / (4.0 + turbine.ct_prime)
+    return 4.0 * a * (1.0 - a)
+
+
+def gch_gains(
+    thetas: list[float], speed: float, ti: float, gch_terms: bool = True, ct: float | None = None
+) -> list[float]:
     """FLORIS v4 GCH gains (P - P0) / P0 [-] of theta_1 (theta_2 = 0), 7D apart.
 
     With ``gch_terms=False`` GCH's secondary steering, transverse velocities and yaw-added
     recovery are off, which leaves the Gauss wake with Bastankhah & Porte-Agel (2016)'s
     deflection: the wake model of a deflected wake without the curled wake's extra recovery.
+    ``ct``: the turbines' C_T at ``speed`` (`nrel_5mw`; None: FLORIS's table).
     """
     from floris import FlorisModel
 
@@ -117,7 +151,8 @@ def gch_gains(thetas: list[float], speed: float, ti: float, gch_terms: bool = Tr
         config["wake"][f"enable_{term}"] = gch_terms
     config["farm"]["layout_x"] = [0.0, 882.0]
     config["farm"]["layout_y"] = [0.0, 0.0]
-    config["farm"]["turbine_type"] = ["nrel_5MW"]
+    config["farm"]["turbine_type"] = [nrel_5mw(speed, ct)]
+    config["flow_field"]["reference_wind_height"] = 90.0
     model = FlorisModel(config)  # the defaults are GCH: gauss + secondary steering + YAR
     yaw = np.array([[0.0, 0.0], *[[t, 0.0] for t in thetas]])
     n = len(yaw)
@@ -187,7 +222,9 @@ def lifting_line_deflection(
     return offsets
 
 
-def gch_deflection(thetas: list[float], speed: float, ti: float) -> dict[str, list[float]]:
+def gch_deflection(
+    thetas: list[float], speed: float, ti: float, ct: float | None = None
+) -> dict[str, list[float]]:
     """The same centroids [D] in FLORIS GCH's hub-height plane behind one NREL 5MW turbine."""
     from floris import FlorisModel
 
@@ -195,7 +232,8 @@ def gch_deflection(thetas: list[float], speed: float, ti: float) -> dict[str, li
     config["logging"]["console"]["enable"] = False
     config["farm"]["layout_x"] = [0.0]
     config["farm"]["layout_y"] = [0.0]
-    config["farm"]["turbine_type"] = ["nrel_5MW"]
+    config["farm"]["turbine_type"] = [nrel_5mw(speed, ct)]
+    config["flow_field"]["reference_wind_height"] = 90.0
     model = FlorisModel(config)
     d = 126.0
     offsets = {}
@@ -377,6 +415,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--plot", type=Path, default=ROOT / "docs" / "validation" / "gain_curve.png"
     )
+    parser.add_argument(
+        "--floris-thrust",
+        choices=["case", "table"],
+        default="case",
+        help="FLORIS's C_T at the hub speed: the case's disc's (default; the same wake in both "
+        "models) or FLORIS's own NREL 5MW table (0.787 at 8 m/s)",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
     limit_threads()
@@ -396,23 +441,24 @@ def main(argv: list[str] | None = None) -> dict:
     inflow = json.loads(args.inflow.read_text())
     inflow = inflow.get("results", inflow)  # the --json file of bench/_common.report
     speed, ti = inflow["u_hub_mean"], inflow["hub_ti"]
+    ct = disc_ct(case.turbines[0]) if args.floris_thrust == "case" else None
     thetas = [float(t) for t in np.linspace(-30, 30, 61)]
-    floris = dict(zip(thetas, gch_gains(thetas, speed, ti), strict=True))
+    floris = dict(zip(thetas, gch_gains(thetas, speed, ti, ct=ct), strict=True))
     figures = summarise(results)
     figures["points"] = rows
-    figures["floris_inflow"] = {"speed": speed, "ti": ti}
+    figures["floris_inflow"] = {"speed": speed, "ti": ti, "ct": ct or "FLORIS's table"}
     figures["floris_gch_at_points"] = {
-        r["theta"]: gch_gains([r["theta"]], speed, ti)[0] for r in rows
+        r["theta"]: gch_gains([r["theta"]], speed, ti, ct=ct)[0] for r in rows
     }
     figures["floris_gauss_deflection_only_at_points"] = {
-        r["theta"]: gch_gains([r["theta"]], speed, ti, gch_terms=False)[0] for r in rows
+        r["theta"]: gch_gains([r["theta"]], speed, ti, gch_terms=False, ct=ct)[0] for r in rows
     }
     slice_batch = next((n for n in results if (args.out / n / "hub_slice.npz").is_file()), None)
     if slice_batch is not None:  # the steered wake's lateral offset, LES against GCH
         les = les_deflection(args.out / slice_batch, case)
         figures["deflection_x_d"] = list(DEFLECTION_X_D)
         figures["deflection_les_d"] = les
-        figures["deflection_gch_d"] = gch_deflection([float(t) for t in les], speed, ti)
+        figures["deflection_gch_d"] = gch_deflection([float(t) for t in les], speed, ti, ct)
         figures["deflection_lifting_line_d"] = lifting_line_deflection(
             results[slice_batch], speed, case.physics.rho
         )

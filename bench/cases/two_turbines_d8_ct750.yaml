@@ -1,8 +1,9 @@
 # The control of the thrust probe (session 17): les_solver/examples/two_turbines_d8.yaml as it
-# is (C_T = 0.75), with the zero-yaw reference in the batch like bench/cases/two_turbines_d8_ct787.yaml.
-# The two cases share one precursor (the key does not depend on the turbines), so run back to
-# back on one cached precursor their gains differ by the thrust and by the chaos of the wakes
-# (the paired SEs), not by the inflow realisation; run with --batches probe (+-15, +-20 deg).
+# was before it (C_T = 0.75), with the zero-yaw reference in the batch like
+# bench/cases/two_turbines_d8_ct787.yaml. The two cases share one precursor (the key does not
+# depend on the turbines), so run back to back on one cached precursor their gains differ by the
+# thrust and by the chaos of the wakes (the paired SEs), not by the inflow realisation; run with
+# --batches probe (+-15, +-20 deg).
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 136, ny: 56, nz: 32}
 time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,

@@ -1,10 +1,12 @@
-# A thrust probe (session 17): les_solver/examples/two_turbines_d8.yaml with the NREL 5MW's
-# own thrust coefficient, C_T = 0.787 (FLORIS's turbine library at 8.0-8.2 m/s; the paper's
-# Winc3d disc takes C_T from the turbine's table), in place of momentum theory's 0.75
-# (C_T' = 1.47 against 4/3). Everything else as the HF case, on the same precursor (its key
-# does not depend on the turbines), with the zero-yaw reference in the batch. It asks whether
-# the thrust is part of the gap between the D/8 gain curve (+0.40 % at 12.5-15 deg) and the
-# paper's LES (+0.9 to +1.5 % at 17.7-19.1 deg); run with --batches probe (+-15, +-20 deg).
+# A thrust probe (session 17): les_solver/examples/two_turbines_d8.yaml as it is since this
+# probe, with the zero-yaw reference in the batch. The discs have the NREL 5MW's thrust at the
+# hub speed, C_T = 0.787 (FLORIS's turbine library at 8.0-8.2 m/s, the table of the study's
+# FLORIS levels; the paper names the turbine, not the disc's C_T), in place of momentum theory's
+# 0.75 (C_T' = 1.47 against 4/3), which the example had before. Its control, on the same
+# precursor (the key does not depend on the turbines), is
+# bench/cases/two_turbines_d8_ct750.yaml. Run with --batches probe (+-15, +-20 deg) and then
+# --batches wings (+-10, +-17.5, +-25 deg) into the same --out (docs/validation.md, "The disc's
+# thrust").
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 136, ny: 56, nz: 32}
 time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,
