@@ -467,7 +467,9 @@ def main(argv: list[str] | None = None) -> dict:
         rows,
         floris,
         args.plot,
-        f"two turbines 7D, {grid} LES, {state}; U {speed:.2f} m/s, TI {100 * ti:.1f} %",
+        f"two turbines 7D, {grid} LES, {state}; U {speed:.2f} m/s, TI {100 * ti:.1f} %, "
+        f"disc C_T {disc_ct(case.turbines[0]):.3g}"
+        + ("" if ct is not None else " (FLORIS: its table)"),
         grid,
     )
     figures["plot"] = str(args.plot)

@@ -16,6 +16,10 @@
 # once per precursor, to the cap, and stored beside it (time.reference: cached): a one-set run
 # then simulates its set's 2 members instead of 3, and zero yaw alone costs nothing
 # (les_solver/reference.py; bench/les_reference_cache.py measures it against the batch's own).
+# The discs have the NREL 5MW's thrust at the hub speed, C_T = 0.787 (FLORIS's turbine
+# library at 8.0-8.2 m/s, the table the FLORIS levels of a study use), not momentum theory's
+# 0.75: the gain is a small difference of two large terms and moves by +0.63 points at 15 deg
+# and +1.03 at 20 deg between the two on one inflow (docs/validation.md, "The disc's thrust").
 domain: {lx: 2142.0, ly: 882.0, lz: 500.0}
 grid: {nx: 136, ny: 56, nz: 32}
 time: {cfl: 0.5, spinup: 300.0, average: 2400.0, block: 300.0, target_se: 0.0025, min_blocks: 4,
@@ -28,6 +32,6 @@ inflow:
   precursor: {spinup: 3600.0, shift: 330.75}
   members: [{shift: 0.0}, {shift: 0.0, mirror: true}]
 turbines:
-  - {x: 378.0, y: 441.0, ct: 0.75}
-  - {x: 1260.0, y: 441.0, ct: 0.75}
+  - {x: 378.0, y: 441.0, ct: 0.787}
+  - {x: 1260.0, y: 441.0, ct: 0.787}
 output: {sample_every: 1, progress_every: 30.0}
