@@ -22,6 +22,16 @@ best point; then MF / SF gain (target >= 0.95) and MF / SF LES runs (target <= 0
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies mf --mf-budget 7 \
         --ranks 2 --json bench/out/study_mf.json   # the MF arm alone, the paper's 7 LES runs
 
+``--les-inflow FILE`` (bench/les_inflow_validation.py's JSON of the LES case's precursor) sets
+the studies' inflow to the precursor's measured hub speed and TI, so the FLORIS level models
+the flow the LES level simulates: GCH's optimum of this layout moves from 12.5 deg (+0.68 %)
+at the paper's 8.2 m/s and 8.6 % to 17.0 deg (+1.73 %) at the D/8 precursor's 8.07 m/s and
+8.13 %, where the LES curve peaks at 17.6 deg (docs/validation.md, "The study at the NREL
+5MW's thrust").
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies mf --ranks 2 \
+        --les-inflow bench/records/inflow_d8_session17.json
+
 A study that outlives its machine goes on elsewhere: ``--save DIR`` writes each study's JSON
 export (``GET /studies/{id}/export``: its evaluations, their noise and cost, the engine's
 state) to ``DIR/<mf|sf>.json`` at every poll, and ``--resume-from sf=FILE`` imports such a
@@ -60,11 +70,18 @@ GAIN_TARGET = 0.95
 RUNS_TARGET = 0.5
 
 
-def study_specs(case: str, mf_budget: int, sf_budget: int, ranks: int) -> dict[str, dict]:
-    """The MF and SF specs on LES case ``case`` (an id of the case registry)."""
+def study_specs(
+    case: str, mf_budget: int, sf_budget: int, ranks: int, inflow: dict[str, float] | None = None
+) -> dict[str, dict]:
+    """The MF and SF specs on LES case ``case`` (an id of the case registry). ``inflow``:
+    ``{"wind_speed", "turbulence_intensity"}`` of the studies' inflow instead of the case
+    file's (the paper's 8.2 m/s and 8.6 %); the FLORIS level models it, the LES its own
+    precursor."""
     import yaml
 
     mf = yaml.safe_load((ROOT / "cases" / "two_turbines_les.yaml").read_text())
+    if inflow is not None:
+        mf["inflow"] = {**mf["inflow"], **inflow}
     les = mf["fidelities"][1]
     les.update({"case": case, "options": {"ranks": ranks, "batch": 1}})
     mf["optimizer"]["max_evaluations"] = {"les": mf_budget}
@@ -219,6 +236,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help="with --resume-from: the case's mirror symmetry (0,1 for two_turbines_d8) for the "
         "export's LES runs from before the solver wrote it",
     )
+    parser.add_argument(
+        "--les-inflow",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="bench/les_inflow_validation.py's JSON of the LES case's precursor: the studies' "
+        "inflow (so the FLORIS level's) becomes its hub speed and TI",
+    )
     parser.add_argument("--table", nargs="+", type=Path, default=None, metavar="FILE",
                         help="print the LES runs of exported studies, run nothing")  # fmt: skip
     add_json_arg(parser)
@@ -240,6 +265,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             print()
         return {}
     resume_from = dict(item.split("=", 1) for item in args.resume_from)
+    les_inflow = None
+    if args.les_inflow is not None:
+        import json
+
+        measured = json.loads(args.les_inflow.read_text())["results"]
+        les_inflow = {
+            "wind_speed": round(float(measured["u_hub_mean"]), 3),
+            "turbulence_intensity": round(float(measured["hub_ti"]), 4),
+        }
+        print(f"studies' inflow from {args.les_inflow}: {les_inflow}", flush=True)
     mirror = [int(v) for v in args.mirror.split(",")] if args.mirror else None
     if unknown := set(resume_from) - set(args.studies):
         parser.error(f"--resume-from names {sorted(unknown)}, not among --studies")
@@ -263,7 +298,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "OMP_NUM_THREADS": "1",
     }
     print(f"state folder {state}; LES case {args.case}", flush=True)
-    results: dict[str, Any] = {"case": args.case, "state": str(state)}
+    results: dict[str, Any] = {"case": args.case, "state": str(state), "inflow": les_inflow}
     with Cluster(
         "127.0.0.1", free_port("127.0.0.1"), env=env, log_dir=state,
         queues=("floris", "les", "scheduler"),
@@ -271,7 +306,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         with session_scope(database_url) as session:
             _, key = create_key(session, scope="user", owner="bench")
         with MfboClient(cluster.url, api_key=key, timeout=60) as client:
-            specs = study_specs(args.case, args.mf_budget, args.sf_budget, args.ranks)
+            specs = study_specs(
+                args.case, args.mf_budget, args.sf_budget, args.ranks, inflow=les_inflow
+            )
             ids = {
                 name: (
                     resume(client, specs[name], Path(resume_from[name]), mirror)

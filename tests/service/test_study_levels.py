@@ -193,3 +193,23 @@ def test_an_exported_les_study_counts_its_runs_apart_from_its_attempts():
     summary = bench.summarize(document["study"], document["evaluations"])
     assert summary["les_evaluations"] == 20
     assert (summary["les_runs"], summary["les_attempts"]) == (19, 21)
+
+
+def test_the_study_bench_can_give_the_floris_level_the_les_precursors_inflow():
+    """``--les-inflow``: both arms' inflow becomes the precursor's measured hub speed and TI
+    (the FLORIS level of the MF arm models the flow the LES level simulates); the rest of the
+    specs, and the specs without it, stay the case file's."""
+    from service.spec import load_spec
+    from tests.les_turbines.benches import load_bench
+
+    bench = load_bench("les_study_service")
+    plain = bench.study_specs("two_turbines_d8", 10, 20, 2)
+    measured = {"wind_speed": 8.066, "turbulence_intensity": 0.0813}
+    matched = bench.study_specs("two_turbines_d8", 10, 20, 2, inflow=measured)
+    for name in ("mf", "sf"):
+        assert plain[name]["inflow"]["wind_speed"] == 8.2
+        assert plain[name]["inflow"]["turbulence_intensity"] == 0.086
+        spec = load_spec(matched[name])
+        assert (spec.inflow.wind_speed, spec.inflow.turbulence_intensity) == (8.066, 0.0813)
+        assert spec.inflow.wind_direction == 270.0
+        assert matched[name]["fidelities"] == plain[name]["fidelities"]
