@@ -15,6 +15,13 @@ yaw.
 
     .venv/bin/python bench/les_run_pair.py var/gain_ct750/probe var/gain_ct787/probe \\
         --labels ct0.75 ct0.787 --json bench/records/thrust_pair_session17.json
+
+``--pair I J`` compares set I of A with set J of B whatever their yaw angles: two studies'
+picks, each a one-set run of the service on the same precursor and the same stored
+reference, differenced block by block (is one pick better than the other, beyond the noise
+they share?).
+
+    .venv/bin/python bench/les_run_pair.py RUN_A RUN_B --pair 0 0 --labels mf sf
 """
 
 from __future__ import annotations
@@ -72,8 +79,15 @@ def batch_se(values: np.ndarray) -> float:
     return float(values.std(ddof=1) / math.sqrt(len(values))) if len(values) > 1 else math.nan
 
 
-def compare(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str]) -> dict[str, Any]:
-    """Per yaw set figures of runs ``a`` and ``b`` and their block-paired difference."""
+def compare(
+    a: dict[str, Any],
+    b: dict[str, Any],
+    labels: tuple[str, str],
+    pair: tuple[int, int] | None = None,
+) -> dict[str, Any]:
+    """Per yaw set figures of runs ``a`` and ``b`` and their block-paired difference: every
+    positive yaw set the two runs share, or with ``pair = (i, j)`` set i of ``a`` against set
+    j of ``b``."""
     for key in ("spinup", "block"):
         if a[key] != b[key]:
             raise SystemExit(f"the runs differ in {key}: {a[key]} against {b[key]}")
@@ -92,12 +106,21 @@ def compare(a: dict[str, Any], b: dict[str, Any], labels: tuple[str, str]) -> di
         out[f"{label}_p2_over_p1"] = float(zero[1] / zero[0]) if len(zero) > 1 else None
         out[f"{label}_averaged_s"] = run["result"]["averaging"]["time"]
     rows = []
-    for k, yaw in enumerate(a["sets"]):
-        if yaw not in b["sets"] or yaw[0] < 0:
-            continue  # the negative sets are the mirror images of the positive ones
-        j = b["sets"].index(yaw)
+    if pair is not None:
+        for run, i in zip((a, b), pair, strict=True):
+            if not 0 <= i < len(run["sets"]):
+                raise SystemExit(f"--pair: set {i} is not among the run's {len(run['sets'])}")
+        pairs = [pair]
+    else:  # the negative sets are the mirror images of the positive ones
+        pairs = [
+            (k, b["sets"].index(yaw))
+            for k, yaw in enumerate(a["sets"])
+            if yaw in b["sets"] and yaw[0] >= 0
+        ]
+    for k, j in pairs:
         ga, gb = a["blocks"][:n, k], b["blocks"][:n, j]
-        row: dict[str, Any] = {"yaw": yaw}
+        yaw = a["sets"][k]
+        row: dict[str, Any] = {"yaw": yaw} if b["sets"][j] == yaw else {"yaw": [yaw, b["sets"][j]]}
         for label, run, g, i in ((labels[0], a, ga, k), (labels[1], b, gb, j)):
             zero, yawed = run["turbines"][run["reference"]], run["turbines"][i]
             row[f"{label}_gain_percent"] = 100.0 * float(g.mean())
@@ -119,9 +142,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("a", type=Path, help="run directory A (result.json, power_timeseries.csv)")
     parser.add_argument("b", type=Path, help="run directory B, on the same precursor")
     parser.add_argument("--labels", nargs=2, default=["A", "B"], metavar=("A", "B"))
+    parser.add_argument(
+        "--pair",
+        nargs=2,
+        type=int,
+        default=None,
+        metavar=("I", "J"),
+        help="compare set I of A with set J of B, whatever their yaw (default: the sets they "
+        "share)",
+    )
     add_json_arg(parser)
     args = parser.parse_args(argv)
-    figures = compare(load_run(args.a), load_run(args.b), tuple(args.labels))
+    pair = tuple(args.pair) if args.pair else None
+    figures = compare(load_run(args.a), load_run(args.b), tuple(args.labels), pair)
     report(
         figures, args.json, title=f"two LES runs on one precursor: {' against '.join(args.labels)}"
     )

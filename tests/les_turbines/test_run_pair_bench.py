@@ -14,7 +14,14 @@ from tests.les_turbines.benches import load_bench
 P0 = 3.0e6  # zero-yaw farm power [W]
 
 
-def write_run(path: Path, gain: float, inflow: np.ndarray, noise: np.ndarray, digest: str) -> Path:
+def write_run(
+    path: Path,
+    gain: float,
+    inflow: np.ndarray,
+    noise: np.ndarray,
+    digest: str,
+    yaw: tuple[float, float] = (15.0, 0.0),
+) -> Path:
     """A finished run with one yaw set (15, 0) and its zero-yaw reference (the last set)."""
     path.mkdir(parents=True)
     times = np.arange(1, len(inflow) + 1, dtype=float)
@@ -37,7 +44,7 @@ def write_run(path: Path, gain: float, inflow: np.ndarray, noise: np.ndarray, di
         "averaging": {"block": 50.0, "time": float(times[-1] - 100.0)},
         "reference": {"farm_power": P0},
         "reference_index": None,
-        "yaw_sets": [{"yaw": [15.0, 0.0]}],
+        "yaw_sets": [{"yaw": list(yaw)}],
     }
     (path / "result.json").write_text(json.dumps(result))
     return path
@@ -73,3 +80,20 @@ def test_runs_on_different_precursors_are_refused(tmp_path):
     b = write_run(tmp_path / "b", 0.004, inflow, np.zeros(600), "d2")
     with pytest.raises(SystemExit, match="different precursors"):
         bench.main([str(a), str(b)])
+
+
+def test_two_picks_at_different_yaw_are_paired_with_pair(tmp_path):
+    """Two studies' picks (one-set runs at 12 and 17 deg on one precursor): no shared yaw
+    set, so nothing to compare by default; ``--pair 0 0`` differences them block by block."""
+    bench = load_bench("les_run_pair")
+    rng = np.random.default_rng(5)
+    inflow = shared_inflow(rng, 1100)
+    a = write_run(tmp_path / "a", 0.008, inflow, 1e-4 * rng.standard_normal(1100), "d1", (12, 0))
+    b = write_run(tmp_path / "b", 0.011, inflow, 1e-4 * rng.standard_normal(1100), "d1", (17, 0))
+    assert bench.main([str(a), str(b)])["sets"] == []
+    (row,) = bench.main([str(a), str(b), "--pair", "0", "0"])["sets"]
+    assert row["yaw"] == [[12, 0], [17, 0]]
+    assert row["difference_percent"] == pytest.approx(0.3, abs=0.01)
+    assert row["difference_se_percent"] < 0.05 * row["unpaired_se_percent"]
+    with pytest.raises(SystemExit, match="set 1 is not among"):
+        bench.main([str(a), str(b), "--pair", "0", "1"])
