@@ -22,15 +22,16 @@ best point; then MF / SF gain (target >= 0.95) and MF / SF LES runs (target <= 0
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies mf --mf-budget 7 \
         --ranks 2 --json bench/out/study_mf.json   # the MF arm alone, the paper's 7 LES runs
 
-``--les-inflow FILE`` (bench/les_inflow_validation.py's JSON of the LES case's precursor) sets
-the studies' inflow to the precursor's measured hub speed and TI, so the FLORIS level models
-the flow the LES level simulates: GCH's optimum of this layout moves from 12.5 deg (+0.68 %)
-at the paper's 8.2 m/s and 8.6 % to 17.0 deg (+1.73 %) at the D/8 precursor's 8.07 m/s and
-8.13 %, where the LES curve peaks at 17.6 deg (docs/validation.md, "The study at the NREL
-5MW's thrust").
+The case file's inflow is the hub speed and TI measured on the D/8 precursor (key e419f7e5,
+content 76ba73b9). On another precursor (another seed, CPU or thread count), ``--les-inflow
+FILE`` (bench/les_inflow_validation.py's JSON of it) sets the studies' inflow to its measured
+hub speed and TI, so the FLORIS level models the flow the LES level simulates. It matters:
+GCH's optimum of this layout is 12.5 deg (+0.68 %) at the paper's 8.2 m/s and 8.6 % and
+17.0 deg (+1.73 %) at the D/8 precursor's 8.07 m/s and 8.13 %, where the LES curve peaks at
+17.6 deg (docs/validation.md, "The study at the NREL 5MW's thrust").
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/les_study_service.py --studies mf --ranks 2 \
-        --les-inflow bench/records/inflow_d8_session17.json
+        --les-inflow bench/records/inflow_d8_seed1_session17.json
 
 A study that outlives its machine goes on elsewhere: ``--save DIR`` writes each study's JSON
 export (``GET /studies/{id}/export``: its evaluations, their noise and cost, the engine's
@@ -75,8 +76,8 @@ def study_specs(
 ) -> dict[str, dict]:
     """The MF and SF specs on LES case ``case`` (an id of the case registry). ``inflow``:
     ``{"wind_speed", "turbulence_intensity"}`` of the studies' inflow instead of the case
-    file's (the paper's 8.2 m/s and 8.6 %); the FLORIS level models it, the LES its own
-    precursor."""
+    file's (the D/8 precursor's measured 8.066 m/s and 8.13 %); the FLORIS level models it,
+    the LES its own precursor."""
     import yaml
 
     mf = yaml.safe_load((ROOT / "cases" / "two_turbines_les.yaml").read_text())

@@ -4,7 +4,16 @@
 name: two-turbines-les
 seed: 0
 farm: {turbine: nrel_5MW, layout_x: [0.0, 882.0], layout_y: [0.0, 0.0]}   # 7D apart [m]
-inflow: {wind_speed: 8.2, wind_direction: 270.0, turbulence_intensity: 0.086}
+# The inflow is the one the LES level simulates, so that GCH models the same flow: the hub
+# speed and TI of the D/8 precursor (bench/les_inflow_validation.py on precursor e419f7e5,
+# content 76ba73b9; bench/records/inflow_d8_session17.json), not the paper's 8.2 m/s and 8.6 %,
+# which the LES's inflow does not reach. GCH's gain here is steep in both: its optimum is
+# 12.5 deg (+0.68 %) at the paper's inflow and 17.0 deg (+1.73 %) at this one, where the LES
+# curve peaks at 17.6 deg; with the paper's inflow the MF study converged on GCH's 12.1 deg and
+# measured +0.46 +- 0.12 points less in the LES than with this one (docs/validation.md, "The
+# study at the NREL 5MW's thrust"). A precursor from another CPU or thread count is another
+# realisation: measure it and set these two numbers to it.
+inflow: {wind_speed: 8.066, wind_direction: 270.0, turbulence_intensity: 0.0813}
 controls: {turbines: [0], yaw_bound: 40.0}   # theta_1 optimised, theta_2 = 0
 fidelities:   # lowest first; cost in core-seconds per evaluation
   - {name: gch, evaluator: floris, wake_model: gch, initial_points: 6, cost: 0.0015}

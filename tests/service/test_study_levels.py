@@ -204,12 +204,12 @@ def test_the_study_bench_can_give_the_floris_level_the_les_precursors_inflow():
 
     bench = load_bench("les_study_service")
     plain = bench.study_specs("two_turbines_d8", 10, 20, 2)
-    measured = {"wind_speed": 8.066, "turbulence_intensity": 0.0813}
+    measured = {"wind_speed": 7.921, "turbulence_intensity": 0.0829}  # the seed-1 precursor
     matched = bench.study_specs("two_turbines_d8", 10, 20, 2, inflow=measured)
     for name in ("mf", "sf"):
-        assert plain[name]["inflow"]["wind_speed"] == 8.2
-        assert plain[name]["inflow"]["turbulence_intensity"] == 0.086
+        assert plain[name]["inflow"]["wind_speed"] == 8.066  # cases/two_turbines_les.yaml's
+        assert plain[name]["inflow"]["turbulence_intensity"] == 0.0813
         spec = load_spec(matched[name])
-        assert (spec.inflow.wind_speed, spec.inflow.turbulence_intensity) == (8.066, 0.0813)
+        assert (spec.inflow.wind_speed, spec.inflow.turbulence_intensity) == (7.921, 0.0829)
         assert spec.inflow.wind_direction == 270.0
         assert matched[name]["fidelities"] == plain[name]["fidelities"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import numpy as np
@@ -236,6 +237,8 @@ def test_shipped_cases_have_paper_settings():
     }
     assert expected <= set(by_name)
     for spec in by_name.values():
+        if spec.highest.evaluator == "les":  # the inflow its LES level simulates: below
+            continue
         assert spec.inflow.wind_speed == 8.2 and spec.inflow.turbulence_intensity == 0.086
         assert spec.inflow.wind_direction == 270.0 and spec.controls.yaw_bound == 40.0
         assert np.allclose(np.diff(sorted(set(spec.farm.layout_x))), 7 * 126.0)
@@ -251,4 +254,12 @@ def test_shipped_cases_have_paper_settings():
     assert [f.wake_model for f in mf.fidelities] == ["gauss", "gch"]
     assert [f.initial_points for f in mf.fidelities] == [6, 3] and mf.optimizer.gamma == [8.0]
     assert by_name["two_turbines_mf_jensen"].fidelities[0].wake_model == "jensen"
-    assert by_name["two_turbines_les"].highest.evaluator == "les"
+    les = by_name["two_turbines_les"]
+    assert les.highest.evaluator == "les"
+    # its FLORIS level models the flow of its LES level: the precursor's measured hub speed and
+    # TI (the paper's 8.2 m/s and 8.6 % move GCH's optimum by 4.5 deg from the LES's)
+    measured = json.loads((ROOT / "bench" / "records" / "inflow_d8_session17.json").read_text())
+    assert les.highest.case == "two_turbines_d8"
+    assert les.inflow.wind_speed == round(measured["results"]["u_hub_mean"], 3)
+    assert les.inflow.turbulence_intensity == round(measured["results"]["hub_ti"], 4)
+    assert les.inflow.wind_direction == 270.0 and les.controls.yaw_bound == 40.0
