@@ -312,7 +312,7 @@ def surrogate_slice(
         xt = torch.as_tensor(points, dtype=torch.float64)
         mean, std = model.posterior(xt)
         # the acquisition the engine maximised for this step (Engine._propose)
-        if stopping.finishing(problem, observations):
+        if stopping.finishing(problem, observations, engine.mirror):
             ucb = UCB(model, problem.finish_beta)
             acquisition, kind = ucb.forward(xt), f"UCB, finishing (beta {ucb.beta:g})"
         elif problem.n_fidelities == 1:

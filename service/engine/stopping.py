@@ -11,15 +11,28 @@ from .problem import Problem
 from .records import Candidate, Observation, StopDecision
 
 
-def lambda_step(points: Sequence[Sequence[float]]) -> float | None:
+def lambda_step(
+    points: Sequence[Sequence[float]], mirror: Sequence[int] | None = None
+) -> float | None:
     """``||x_t - x_{t-1}|| / N`` for the last two points (N = number of design variables).
+
+    With a mirror symmetry (``mirror``, the engine's ``perm``: the mirror image of ``x`` is
+    ``x'[perm[j]] = -x[j]``, and it gives what ``x`` gives), ``x_{t-1}`` and its mirror image
+    are one point of the problem, and the step is the smaller of the two distances: a search
+    whose acquisitions alternate between an optimum and its mirror image (+17.9 deg, then
+    -17.9 deg for one yawed turbine) has converged, not moved by twice the angle.
 
     Returns None with fewer than two points.
     """
     if len(points) < 2:
         return None
     last, prev = np.asarray(points[-1], dtype=float), np.asarray(points[-2], dtype=float)
-    return float(np.linalg.norm(last - prev) / last.size)
+    step = float(np.linalg.norm(last - prev))
+    if mirror is not None:
+        image = np.empty_like(prev)
+        image[list(mirror)] = -prev
+        step = min(step, float(np.linalg.norm(last - image)))
+    return step / last.size
 
 
 def counts(problem: Problem, items: Sequence[Observation | Candidate]) -> list[int]:
@@ -73,22 +86,27 @@ def available_fidelities(
 NEAR_BEST = 1e-3
 
 
-def lambda_met_at(problem: Problem, observations: Sequence[Observation]) -> int | None:
+def lambda_met_at(
+    problem: Problem, observations: Sequence[Observation], mirror: Sequence[int] | None = None
+) -> int | None:
     """Where the lambda criterion was first met: the index, among the highest-fidelity
     acquisition points in creation order, of the first point within lambda of the one before
     it (paper section 3.3) *and* within ``NEAR_BEST`` of the best highest-fidelity value
     observed up to it; None if it has not been met.
 
     Two close points below what the data already show is reachable are a stalled search,
-    not convergence (see :func:`stalled_at`).
+    not convergence (see :func:`stalled_at`). ``mirror``: the problem's mirror symmetry
+    (:func:`lambda_step`).
     """
-    for t, (step, near) in enumerate(_lambda_steps(problem, observations)):
+    for t, (step, near) in enumerate(_lambda_steps(problem, observations, mirror)):
         if step < problem.tolerance_deg and near:
             return t + 1
     return None
 
 
-def stalled_at(problem: Problem, observations: Sequence[Observation]) -> tuple[int, float] | None:
+def stalled_at(
+    problem: Problem, observations: Sequence[Observation], mirror: Sequence[int] | None = None
+) -> tuple[int, float] | None:
     """The last place two consecutive highest-fidelity acquisition points were within lambda
     although the later one was below the best value seen (not counted as convergence): its
     index and the shortfall (a fraction of the best); None if there is none."""
@@ -102,7 +120,7 @@ def stalled_at(problem: Problem, observations: Sequence[Observation]) -> tuple[i
         if o.source == "acquisition":
             points.append(o)
             if len(points) > 1:
-                step = lambda_step([points[-2].x, o.x])
+                step = lambda_step([points[-2].x, o.x], mirror)
                 if (
                     step is not None
                     and step < problem.tolerance_deg
@@ -127,7 +145,7 @@ def _near(problem: Problem, o: Observation, best: Observation | None) -> bool:
 
 
 def _lambda_steps(
-    problem: Problem, observations: Sequence[Observation]
+    problem: Problem, observations: Sequence[Observation], mirror: Sequence[int] | None = None
 ) -> list[tuple[float, bool]]:
     """For each highest-fidelity acquisition point after the first: its lambda step and
     whether it is near the best highest-fidelity value observed up to it."""
@@ -143,7 +161,7 @@ def _lambda_steps(
         if o.source != "acquisition":
             continue
         if prev is not None:
-            step = lambda_step([prev, o.x])
+            step = lambda_step([prev, o.x], mirror)
             out.append((float(step), _near(problem, o, best)))
         prev = o.x
     return out
@@ -157,10 +175,13 @@ def top_acquisition_points(
     return [o.x for o in observations if o.fidelity == top and o.source == "acquisition"]
 
 
-def finishing(problem: Problem, observations: Sequence[Observation]) -> bool:
+def finishing(
+    problem: Problem, observations: Sequence[Observation], mirror: Sequence[int] | None = None
+) -> bool:
     """True once the lambda criterion has been met and the problem has a finishing phase:
     proposals are then highest-fidelity exploitation points (``Problem.finish_beta``)."""
-    return problem.finish_evaluations > 0 and lambda_met_at(problem, observations) is not None
+    met = lambda_met_at(problem, observations, mirror)
+    return problem.finish_evaluations > 0 and met is not None
 
 
 def should_stop(
@@ -168,6 +189,7 @@ def should_stop(
     observations: Sequence[Observation],
     pending: Sequence[Candidate],
     failed: Sequence[Candidate] = (),
+    mirror: Sequence[int] | None = None,
 ) -> StopDecision:
     """The stop decision for a study.
 
@@ -180,14 +202,15 @@ def should_stop(
     that met lambda) differ by less than ``Problem.finish_tolerance``. Stopped without
     convergence when the highest fidelity's evaluation budget or the cost budget is used up
     (pending and failed evaluations count as used), or no fidelity has budget left. Failed
-    evaluations are not points of the lambda criterion.
+    evaluations are not points of the lambda criterion. ``mirror``: the problem's mirror
+    symmetry, under which a point and its mirror image are one point (:func:`lambda_step`).
     """
     top = problem.highest
     name = problem.fidelities[top].name
     points = top_acquisition_points(problem, observations)
-    met = lambda_met_at(problem, observations)
+    met = lambda_met_at(problem, observations, mirror)
     if met is not None:
-        lam = lambda_step(points[met - 1 : met + 1])
+        lam = lambda_step(points[met - 1 : met + 1], mirror)
         if problem.finish_evaluations == 0:
             return StopDecision(
                 True,
@@ -196,7 +219,7 @@ def should_stop(
                 f"per variable < lambda = {problem.tolerance_deg} deg",
             )
         finish = points[met + 1 :]
-        step = lambda_step(points[-2:]) if finish else None
+        step = lambda_step(points[-2:], mirror) if finish else None
         if step is not None and step < problem.finish_tolerance:
             return StopDecision(
                 True,
@@ -216,7 +239,7 @@ def should_stop(
     decision = budget_decision(
         problem, observations, pending, converged=met is not None, failed=failed
     )
-    stalled = stalled_at(problem, observations) if met is None else None
+    stalled = stalled_at(problem, observations, mirror) if met is None else None
     if decision.stop and stalled is not None:
         t, short = stalled
         return StopDecision(

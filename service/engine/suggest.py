@@ -316,7 +316,7 @@ class Engine:
                 self._add_fantasy(model, data, cand, worst=True)
             self._condition(model, data)
 
-        finish = stopping.finishing(self.problem, observations)
+        finish = stopping.finishing(self.problem, observations, self.mirror)
         out: list[Candidate] = []
         for i in range(k):
             allowed = stopping.available_fidelities(
@@ -525,7 +525,9 @@ class GlobalBO:
         pending: Sequence[Candidate],
         failed: Sequence[Candidate] = (),
     ) -> StopDecision:
-        return stopping.should_stop(self.engine.problem, observations, pending, failed)
+        return stopping.should_stop(
+            self.engine.problem, observations, pending, failed, mirror=self.engine.mirror
+        )
 
 
 def _crosses_power(n: int, base: float) -> bool:
